@@ -1,0 +1,1 @@
+"""Subcommand groups of the `companion` CLI; each module exposes ``register(app)``."""

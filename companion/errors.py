@@ -1,0 +1,88 @@
+"""The one exception tree of the product.
+
+::
+
+    CompanionError                 anything the product raises on purpose
+    ├── ConfigError                a configuration file or value is invalid (names file, key, allowed)
+    ├── InputError                 bad numeric input to a pure function (shape, NaN, negative evidence)
+    ├── CameraError                a camera source failed
+    │   ├── CameraOpenError        it could not be opened
+    │   ├── CameraStalledError     it stopped delivering frames
+    │   └── EndOfStream            a finite source (file, replay) has no more frames
+    ├── EvidenceError              an evidence stage failed on a frame
+    ├── VehicleError               the autopilot link failed; carries the operation and result
+    │   ├── VehicleTimeoutError    an operation missed its deadline
+    │   ├── VehicleRejectedError   the autopilot refused (carries its result code)
+    │   └── VehicleLinkLostError   no heartbeat from the autopilot
+    ├── SafetyError                the safety envelope refused an action (e.g. arming with a bad audit)
+    └── ControlSocketError         the CLI could not talk to the running service
+
+Errors carry what was being done and with which input in their message.
+"""
+
+from __future__ import annotations
+
+
+class CompanionError(Exception):
+    """Base class of every error the product raises on purpose."""
+
+
+class ConfigError(CompanionError):
+    """Invalid configuration: the message names the file, the key and what is allowed."""
+
+
+class InputError(CompanionError, ValueError):
+    """Invalid numeric input to a pure function (wrong shape, non-finite or negative values)."""
+
+
+class CameraError(CompanionError):
+    """A camera source failed."""
+
+
+class CameraOpenError(CameraError):
+    """A camera source could not be opened."""
+
+
+class CameraStalledError(CameraError):
+    """A camera source stopped delivering frames."""
+
+
+class EndOfStream(CameraError):
+    """A finite camera source (video file, log replay) has no more frames."""
+
+
+class EvidenceError(CompanionError):
+    """An evidence stage failed on a frame."""
+
+
+class VehicleError(CompanionError):
+    """The autopilot link failed.
+
+    ``operation`` names what was being done ("arm", "offboard.start", ...); ``result`` carries the
+    autopilot's or MAVSDK's result code when there is one.
+    """
+
+    def __init__(self, operation: str, message: str, result: object | None = None) -> None:
+        super().__init__(f"{operation}: {message}" + (f" (result: {result})" if result else ""))
+        self.operation = operation
+        self.result = result
+
+
+class VehicleTimeoutError(VehicleError):
+    """A vehicle operation missed its deadline."""
+
+
+class VehicleRejectedError(VehicleError):
+    """The autopilot refused a command."""
+
+
+class VehicleLinkLostError(VehicleError):
+    """No heartbeat from the autopilot."""
+
+
+class SafetyError(CompanionError):
+    """The safety envelope refused an action."""
+
+
+class ControlSocketError(CompanionError):
+    """The CLI could not talk to the running service."""
