@@ -86,3 +86,11 @@ class SafetyError(CompanionError):
 
 class ControlSocketError(CompanionError):
     """The CLI could not talk to the running service."""
+
+
+class RecorderError(CompanionError):
+    """The flight log could not be written or read (directory, file, format)."""
+
+
+class LogReadError(RecorderError):
+    """A flight log could not be read (missing, not MCAP, no such channel)."""
