@@ -1,0 +1,675 @@
+"""The paper's neural decision dynamics, exact and O(k): never builds the k x k coupling matrix.
+
+Model (Methods of the paper; notation of ``docs/model.md``):
+
+- ``k`` neurons, state ``n`` (k,) on the unit simplex (``n >= 0``, ``sum(n) = 1``).
+- ``P`` (d, k): coupling directions, column ``i`` the unit vector of neuron ``i`` (``d = 3`` for
+  body-frame rays from :mod:`companion.geometry`; ``d = 2`` for planar models; any ``d >= 1``).
+- ``u`` (k,): evidence, finite and ``>= 0``. Coupling ``W(u) = U P^T P U`` with ``U = diag(u)``,
+  applied as ``W n = u * (P^T (P (u * n)))``: rank <= d, O(k d).
+- ``S(x) = a / (1 + exp(-alpha x))``, ``f(n) = -n + S(W n)``.
+- Continuous time ``dn/dt = f - (1^T f) n`` (:func:`vector_field`); discrete time: Euler
+  ``n_hat = (1 - dt) n + dt S(W n)``, then ``n = n_hat / sum(n_hat)`` (:func:`step`).
+- Time is in the model's units (the neural time constant is 1). ``dt`` must be in (0, 1], so
+  ``n_hat`` is a positive combination and the state cannot leave the simplex.
+
+Coarse-grained K-target model (Methods, clustered inputs): ``P`` replaced by ``P_bar`` (d, K), the
+unit vectors towards the K targets, and ``C = diag(|C_s|)`` multiplying ``S``; the evidence does not
+enter (it is binary and absorbed into the clusters): :func:`coarse_vector_field`,
+:func:`coarse_step`.
+
+Decision modes: :func:`dominant_tangent_eigenvalue` is the eigenvalue with the largest real part
+of the Jacobian of :func:`vector_field` restricted to the simplex's tangent space, with the
+correct derivative ``S' = alpha S (1 - S/a)``; :func:`paper_lambda1` is the paper's printed
+quantity, for comparison only. See ``docs/model.md`` for the derivation.
+
+Every public function validates its inputs and raises :class:`companion.errors.InputError`
+naming what was wrong and what is allowed. All arrays are float64.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.errors import InputError
+
+__all__ = [
+    "NeuralPopulation",
+    "coarse_dominant_tangent_eigenvalue",
+    "coarse_step",
+    "coarse_tangent_jacobian",
+    "coarse_vector_field",
+    "dominant_tangent_eigenvalue",
+    "full_jacobian_dense",
+    "paper_lambda1",
+    "paper_sigmoid_derivative",
+    "sigmoid",
+    "sigmoid_derivative",
+    "step",
+    "tangent_basis",
+    "tangent_eigenvalues_dense",
+    "tangent_jacobian_dense",
+    "vector_field",
+]
+
+# exp() of float64 overflows above ~709.78; arguments are clipped to this only when needed.
+_EXP_LIMIT = 700.0
+# Tolerance on sum(n) == 1 for the functions whose derivation needs n on the simplex.
+_SIMPLEX_ATOL = 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# validation
+
+
+def _positive(name: str, value: float, upper: float | None = None) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be a positive number, got {value!r}") from exc
+    if not math.isfinite(v) or v <= 0.0 or (upper is not None and v > upper):
+        allowed = f"(0, {upper:g}]" if upper is not None else "> 0 and finite"
+        raise InputError(f"{name} must be {allowed}, got {value!r}")
+    return v
+
+
+def _directions(P: np.ndarray, name: str = "P") -> np.ndarray:
+    P = np.asarray(P)
+    if P.ndim != 2 or P.shape[0] < 1 or P.shape[1] < 1:
+        raise InputError(f"{name} must have shape (d, k) with d, k >= 1, got {P.shape}")
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    if not np.all(np.isfinite(P)):
+        raise InputError(f"{name} contains NaN or inf; directions must be finite unit vectors")
+    return P
+
+
+def _evidence(u: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """Validate evidence: shape (k,), finite, >= 0. Returns (u float64, max(u))."""
+    u = np.asarray(u)
+    if u.shape != (k,):
+        raise InputError(f"evidence u must have shape ({k},) to match P (d, {k}), got {u.shape}")
+    u = u.astype(np.float64, copy=False)
+    u_min = float(u.min())  # NaN propagates through min and max
+    u_max = float(u.max())
+    if not (u_min >= 0.0 and u_max < math.inf):
+        if np.isnan(u).any():
+            what = "NaN"
+        elif np.isinf(u).any():
+            what = "inf"
+        else:
+            what = f"negative values (min {u_min:g})"
+        raise InputError(f"evidence u contains {what}; evidence must be finite and >= 0")
+    return u, u_max
+
+
+def _state(n: np.ndarray, k: int, *, simplex: bool) -> np.ndarray:
+    n = np.asarray(n)
+    if n.shape != (k,):
+        raise InputError(f"state n must have shape ({k},) to match P (d, {k}), got {n.shape}")
+    n = n.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(n)):
+        raise InputError("state n contains NaN or inf; the state must be finite")
+    if simplex and (float(n.min()) < -_SIMPLEX_ATOL or abs(float(n.sum()) - 1.0) > _SIMPLEX_ATOL):
+        raise InputError(
+            f"state n must lie on the unit simplex (n >= 0, sum 1 within {_SIMPLEX_ATOL:g}), "
+            f"got min {float(n.min()):g}, sum {float(n.sum()):.9g}"
+        )
+    return n
+
+
+# --------------------------------------------------------------------------------------------
+# the nonlinearity
+
+
+def sigmoid(x: np.ndarray, a: float, alpha: float) -> np.ndarray:
+    """``S(x) = a / (1 + exp(-alpha x))``, elementwise; never overflows (any finite ``x``)."""
+    a = _positive("a", a)
+    alpha = _positive("alpha", alpha)
+    t = np.multiply(np.asarray(x, dtype=np.float64), -alpha)
+    np.clip(t, -_EXP_LIMIT, _EXP_LIMIT, out=t)
+    np.exp(t, out=t)
+    t += 1.0
+    return np.divide(a, t, out=t)
+
+
+def sigmoid_derivative(x: np.ndarray, a: float, alpha: float) -> np.ndarray:
+    """``S'(x) = alpha S (1 - S/a) = (a alpha / 4) sech^2(alpha x / 2)``, elementwise.
+
+    Computed as ``a alpha e / (1 + e)^2`` with ``e = exp(-alpha |x|)`` (exact, no overflow).
+    """
+    a = _positive("a", a)
+    alpha = _positive("alpha", alpha)
+    e = np.exp(-alpha * np.abs(np.asarray(x, dtype=np.float64)))
+    return a * alpha * e / (1.0 + e) ** 2
+
+
+def paper_sigmoid_derivative(x: np.ndarray, a: float, alpha: float) -> np.ndarray:
+    """The derivative printed in the paper's Jacobian, ``a alpha sech^2(alpha x)``. WRONG.
+
+    For comparison with the paper only: the true derivative of ``S`` is
+    :func:`sigmoid_derivative`, ``(a alpha / 4) sech^2(alpha x / 2)``; the printed one is 4x too
+    large at ``x = 0`` and decays twice as fast.
+    """
+    a = _positive("a", a)
+    alpha = _positive("alpha", alpha)
+    e = np.exp(-2.0 * alpha * np.abs(np.asarray(x, dtype=np.float64)))
+    return a * alpha * 4.0 * e / (1.0 + e) ** 2
+
+
+# --------------------------------------------------------------------------------------------
+# the full model
+
+
+def _coupled_input(n: np.ndarray, u: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``W(u) n = u * (P^T (P (u * n)))``, (k,), without forming W."""
+    y = P @ (u * n)
+    z = y @ P
+    z *= u
+    return z
+
+
+def vector_field(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> np.ndarray:
+    """Continuous-time dynamics ``dn/dt = f - (1^T f) n``, ``f = -n + S(W(u) n)``.
+
+    ``n`` (k,) finite (normally on the simplex), ``u`` (k,) evidence >= 0, ``P`` (d, k) unit
+    coupling directions, ``a > 0`` saturation bound, ``alpha > 0`` slope. Returns (k,), in state
+    units per model time unit; its components sum to ``(1^T f)(1 - 1^T n)`` (zero on the simplex).
+    """
+    P = _directions(P)
+    k = P.shape[1]
+    u, _ = _evidence(u, k)
+    n = _state(n, k, simplex=False)
+    f = sigmoid(_coupled_input(n, u, P), a, alpha)
+    f -= n
+    f -= f.sum() * n
+    return f
+
+
+def step(
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    dt: float,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """One discrete update: ``n_hat = (1 - dt) n + dt S(W(u) n)``, ``n_new = n_hat / sum(n_hat)``.
+
+    ``n`` (k,) a point of the simplex (finite, >= 0), ``u`` (k,) evidence >= 0, ``P`` (d, k),
+    ``a, alpha > 0``, ``dt`` in (0, 1] model time units. Returns the new state (k,) float64,
+    written into ``out`` if given (``out`` may not be ``n``). All-zero evidence is legal:
+    ``S(0) = a/2`` for every neuron, so the state relaxes toward uniform.
+
+    Validation is folded into the computation (one reduction over ``u`` and one over ``n``; a
+    NaN/inf anywhere shows up in the d-vector ``P (u * n)``); the precise error message is built
+    only on failure. For many steps under the same evidence use :class:`NeuralPopulation`.
+    """
+    P = _directions(P) if not (type(P) is np.ndarray and P.dtype == np.float64) else P
+    if P.ndim != 2:
+        raise InputError(f"P must have shape (d, k), got {P.shape}")
+    k = P.shape[1]
+    u = np.asarray(u, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+    if u.shape != (k,) or n.shape != (k,):
+        raise InputError(
+            f"u and n must have shape ({k},) to match P (d, {k}), got u {u.shape}, n {n.shape}"
+        )
+    a = _positive("a", a)
+    alpha = _positive("alpha", alpha)
+    dt = _positive("dt", dt, upper=1.0)
+    if out is None:
+        out = np.empty(k)
+    elif out.shape != (k,) or out.dtype != np.float64 or out is n:
+        raise InputError(f"out must be a new float64 array of shape ({k},), not n")
+    # one errstate for the whole kernel: bad input (0 * inf) is reported below as InputError, and
+    # exp -> inf gives S = 0, the correct limit.
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = u * n
+        y = P @ x
+        if not (u.min() >= 0.0 and n.min() >= 0.0 and np.isfinite(y).all()):
+            _directions(P)
+            _evidence(u, k)
+            _state(n, k, simplex=False)
+            raise InputError("state n must be >= 0 (a point of the simplex)")
+        y *= -alpha
+        t = np.dot(y, P, out=x)
+        t *= u  # t = -alpha W n
+        np.exp(t, out=t)
+    t += 1.0
+    if dt < 1.0:
+        # (1 - dt) n + dt S, up to a positive factor that the normalisation removes
+        np.divide(a * dt / (1.0 - dt), t, out=t)
+        np.add(n, t, out=out)
+    else:
+        np.divide(a, t, out=out)
+    out /= out.sum()
+    return out
+
+
+class NeuralPopulation:
+    """Stateful population: owns the state, preallocated buffers, and sub-stepping per frame.
+
+    ``P`` (d, k) coupling directions (copied), ``a, alpha > 0``, ``dt`` in (0, 1] (model time per
+    sub-step), ``substeps >= 1`` (default sub-steps per :meth:`advance`), ``noise_sigma >= 0``:
+    standard deviation of Gaussian noise added to the state after every sub-step (then clipped
+    at 0 and renormalised, so the state stays on the simplex); needs ``rng``
+    (a :class:`numpy.random.Generator`) when > 0. ``dtype``: ``float64`` (default) or
+    ``float32`` for the hot loop (about 1.5x faster at k = 2304; the state and the eigenvalue
+    are still reported in float64).
+
+    The state starts uniform (``1/k``). :meth:`advance` validates the evidence once per call and
+    runs the sub-steps with no allocation. Inside one call it carries the state unnormalised
+    (``n_true = n / sigma``) and folds the ``1 - dt`` factor into the normalisation, which is
+    exact algebra (the result equals repeated :func:`step` to rounding) and saves two passes
+    over the array per sub-step. :attr:`state` and the array returned by :meth:`advance` are
+    read-only *views*: they change on the next call; copy them to keep a history.
+    """
+
+    def __init__(
+        self,
+        P: np.ndarray,
+        a: float,
+        alpha: float,
+        dt: float,
+        substeps: int = 1,
+        noise_sigma: float = 0.0,
+        rng: np.random.Generator | None = None,
+        dtype: type | np.dtype = np.float64,
+    ) -> None:
+        self._P = _directions(P).copy()
+        d, k = self._P.shape
+        self.k = k
+        self.a = _positive("a", a)
+        self.alpha = _positive("alpha", alpha)
+        self.dt = _positive("dt", dt, upper=1.0)
+        self.substeps = self._check_substeps(substeps)
+        sigma = float(noise_sigma)
+        if not math.isfinite(sigma) or sigma < 0.0:
+            raise InputError(f"noise_sigma must be finite and >= 0, got {noise_sigma!r}")
+        if sigma > 0.0 and not isinstance(rng, np.random.Generator):
+            raise InputError("noise_sigma > 0 needs rng, a numpy.random.Generator (seeded)")
+        self.noise_sigma = sigma
+        self._rng = rng
+        dt_ = np.dtype(dtype)
+        if dt_ not in (np.dtype(np.float64), np.dtype(np.float32)):
+            raise InputError(f"dtype must be float64 or float32, got {dtype!r}")
+        self.dtype = dt_
+        self._n = np.full(k, 1.0 / k)  # float64 state, always normalised between calls
+        self._u = np.zeros(k)
+        self._w = np.empty(k, dtype=dt_)  # work state (unnormalised inside advance)
+        self._Pu = np.empty((d, k), dtype=dt_)
+        self._y = np.empty(d, dtype=dt_)
+        self._t = np.empty(k, dtype=dt_)
+        self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
+        self._view = self._n.view()
+        self._view.flags.writeable = False
+
+    @staticmethod
+    def _check_substeps(substeps: int) -> int:
+        if isinstance(substeps, bool) or int(substeps) != substeps or int(substeps) < 1:
+            raise InputError(f"substeps must be an integer >= 1, got {substeps!r}")
+        return int(substeps)
+
+    @property
+    def P(self) -> np.ndarray:
+        """(d, k) coupling directions (read-only view)."""
+        v = self._P.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def state(self) -> np.ndarray:
+        """(k,) current state on the simplex (read-only view; changes on the next advance)."""
+        return self._view
+
+    @property
+    def evidence(self) -> np.ndarray:
+        """(k,) evidence of the last :meth:`advance` (read-only view; zeros before the first)."""
+        v = self._u.view()
+        v.flags.writeable = False
+        return v
+
+    def reset(self, n0: np.ndarray | None = None) -> None:
+        """Set the state to uniform ``1/k`` (default) or to ``n0`` (k,), a point of the simplex."""
+        if n0 is None:
+            self._n.fill(1.0 / self.k)
+        else:
+            self._n[:] = _state(n0, self.k, simplex=True)
+            np.maximum(self._n, 0.0, out=self._n)
+            self._n /= self._n.sum()
+
+    def advance(self, u: np.ndarray, substeps: int | None = None) -> np.ndarray:
+        """Integrate ``substeps`` (default: the constructor's) Euler+normalise steps under ``u``.
+
+        ``u``: evidence, shape (k,) or any 2-D grid with k cells in row-major order (e.g.
+        (rows, cols)), finite and >= 0. Returns the new state (read-only view).
+        """
+        m = self.substeps if substeps is None else self._check_substeps(substeps)
+        u_arr = np.asarray(u)
+        if u_arr.ndim == 2 and u_arr.size == self.k:
+            u_arr = u_arr.reshape(self.k)
+        u_arr, _ = _evidence(u_arr, self.k)
+        self._u[:] = u_arr
+        Pu, w, t, y = self._Pu, self._w, self._t, self._y
+        np.multiply(self._P, self._u, out=Pu)  # P U, once per frame
+        w[:] = self._n
+        sigma = 1.0  # w = sigma * n_true
+        neg_alpha, dt = -self.alpha, self.dt
+        # (1-dt) n + dt S  ~  n + (dt/(1-dt)) S  (same direction; normalisation removes scale)
+        gain = self.a * dt / (1.0 - dt) if dt < 1.0 else self.a
+        with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
+            for _ in range(m):
+                np.dot(Pu, w, out=y)
+                y *= neg_alpha / sigma
+                np.dot(y, Pu, out=t)  # -alpha W n_true
+                np.exp(t, out=t)
+                t += 1.0
+                np.divide(gain * sigma, t, out=t)  # sigma * (dt/(1-dt)) S
+                if dt < 1.0:
+                    w += t
+                else:
+                    w, t = t, w
+                if self._noise is not None:
+                    sigma = float(w.sum())
+                    self._rng.standard_normal(out=self._noise)  # type: ignore[union-attr]
+                    self._noise *= self.noise_sigma * sigma
+                    w += self._noise
+                    np.maximum(w, 0.0, out=w)
+                sigma = float(w.sum())
+                if not sigma > 0.0:  # every neuron clipped to zero by noise: restart uniform
+                    w.fill(1.0 / self.k)
+                    sigma = 1.0
+                elif sigma > 1e30:
+                    w /= sigma
+                    sigma = 1.0
+        np.divide(w, sigma, out=self._n)
+        if w is not self._w:  # dt == 1 swapped the buffers an odd number of times
+            self._w, self._t = w, t
+        return self._view
+
+    def vector_field(self) -> np.ndarray:
+        """:func:`vector_field` at the current state under the last evidence."""
+        return vector_field(self._n, self._u, self._P, self.a, self.alpha)
+
+    def dominant_tangent_eigenvalue(self) -> complex:
+        """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence."""
+        return dominant_tangent_eigenvalue(self._n, self._u, self._P, self.a, self.alpha)
+
+
+# --------------------------------------------------------------------------------------------
+# decision modes: Jacobian restricted to the simplex's tangent space, O(k)
+
+
+def _pick_dominant(eigs: np.ndarray) -> complex:
+    """Largest real part; among a complex pair, the one with positive imaginary part."""
+    eigs = np.asarray(eigs, dtype=np.complex128)
+    order = np.lexsort((-eigs.imag, -eigs.real))
+    return complex(eigs[order[0]])
+
+
+def dominant_tangent_eigenvalue(
+    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
+) -> complex:
+    """Dominant decision eigenvalue at ``n``: largest-real-part eigenvalue of the Jacobian of
+    :func:`vector_field` restricted to the tangent space ``{v : 1^T v = 0}`` of the simplex.
+
+    ``n`` (k,) on the simplex (sum 1 within 1e-6), ``u`` (k,) evidence >= 0, ``P`` (d, k).
+    Units: 1 / model time. Positive real part = the current (undecided) state is unstable.
+
+    O(k d + d^3): with ``z = W n``, ``s = S(z)``, ``D = diag(S'(z))``, ``beta = 1 + 1^T f`` and
+    ``Q = I - n 1^T``, the Jacobian is ``J = -beta I + n 1^T + Q D W``; on the tangent space the
+    ``n 1^T`` term vanishes and ``Q D W = (Q D U P^T)(P U)`` has rank <= d with range inside the
+    tangent space, so the tangent spectrum is ``-beta + eig(M)`` (M the d x d matrix
+    ``P diag(u^2 S') P^T - (P (u n)) (P (u S'))^T``) plus ``-beta`` repeated ``k - 1 - d`` times.
+    For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
+    ``-inf`` is returned (nothing to decide).
+    """
+    P = _directions(P)
+    d, k = P.shape
+    u, _ = _evidence(u, k)
+    n = _state(n, k, simplex=True)
+    a = _positive("a", a)
+    alpha = _positive("alpha", alpha)
+    if k == 1:
+        return complex(-math.inf, 0.0)
+    if k <= d:
+        return _pick_dominant(tangent_eigenvalues_dense(n, u, P, a, alpha))
+    z = _coupled_input(n, u, P)
+    s = sigmoid(z, a, alpha)
+    ds = sigmoid_derivative(z, a, alpha)
+    beta = 1.0 + float(s.sum() - n.sum())
+    us = u * ds
+    M = (P * (u * us)) @ P.T - np.outer(P @ (u * n), P @ us)
+    eigs = np.linalg.eigvals(M) - beta
+    if k - 1 > d:
+        eigs = np.append(eigs, -beta)
+    return _pick_dominant(eigs)
+
+
+def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:
+    """The paper's lambda_1, for comparison only: the largest-real-part eigenvalue of the paper's
+    printed ``J(n) = (I - n 1^T)(-I + a alpha diag(sech^2(alpha W n)) W) - (1^T f) I`` over all
+    of R^k.
+
+    Two things make it unsuitable as a decision signal (see docs/paper-corrections.md): the
+    derivative ``a alpha sech^2(alpha x)`` is not the derivative of ``S`` (it should be
+    ``(a alpha / 4) sech^2(alpha x / 2)``), and the spectrum includes the mode transverse to the
+    simplex (left eigenvector ``1^T``, eigenvalue ``-(1^T f)``), which the dynamics never move
+    along and which is often the largest. O(k d + d^3) via the rank <= d + 1 structure.
+    """
+    P = _directions(P)
+    d, k = P.shape
+    u, _ = _evidence(u, k)
+    n = _state(n, k, simplex=False)
+    a = _positive("a", a)
+    alpha = _positive("alpha", alpha)
+    z = _coupled_input(n, u, P)
+    s = sigmoid(z, a, alpha)
+    dsp = paper_sigmoid_derivative(z, a, alpha)
+    beta = 1.0 + float(s.sum() - n.sum())
+    if k <= d + 1:
+        J = _jacobian_from_parts(n, u, P, dsp, beta)
+        return _pick_dominant(np.linalg.eigvals(J))
+    # J = -beta I + A B, A = [n, Q D U P^T] (k, d+1), B = [1^T; P U] (d+1, k): eig(B A) + -beta.
+    n_sum = float(n.sum())
+    us = u * dsp
+    Pus = P @ us
+    BA = np.empty((d + 1, d + 1))
+    BA[0, 0] = n_sum
+    BA[0, 1:] = (1.0 - n_sum) * Pus
+    BA[1:, 0] = P @ (u * n)
+    BA[1:, 1:] = (P * (u * us)) @ P.T - np.outer(BA[1:, 0], Pus)
+    eigs = np.append(np.linalg.eigvals(BA) - beta, -beta)
+    return _pick_dominant(eigs)
+
+
+# --------------------------------------------------------------------------------------------
+# dense references (small k: tests and diagnostics)
+
+
+def _jacobian_from_parts(
+    n: np.ndarray, u: np.ndarray, P: np.ndarray, dsig: np.ndarray, beta: float
+) -> np.ndarray:
+    k = n.shape[0]
+    W = (P * u).T @ (P * u)
+    Q = np.eye(k) - np.outer(n, np.ones(k))
+    return -beta * np.eye(k) + np.outer(n, np.ones(k)) + Q @ (dsig[:, None] * W)
+
+
+def full_jacobian_dense(
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    method: str = "exact",
+    eps: float = 1e-6,
+) -> np.ndarray:
+    """(k, k) Jacobian of :func:`vector_field` over R^k, built densely (small k only).
+
+    ``method="exact"`` uses the analytic form ``-beta I + n 1^T + (I - n 1^T) D W``;
+    ``method="fd"`` uses central finite differences of :func:`vector_field` with step ``eps``.
+    """
+    P = _directions(P)
+    k = P.shape[1]
+    u, _ = _evidence(u, k)
+    n = _state(n, k, simplex=False)
+    if method == "fd":
+        h = _positive("eps", eps)
+        J = np.empty((k, k))
+        for j in range(k):
+            e = np.zeros(k)
+            e[j] = h
+            J[:, j] = (
+                vector_field(n + e, u, P, a, alpha) - vector_field(n - e, u, P, a, alpha)
+            ) / (2.0 * h)
+        return J
+    if method != "exact":
+        raise InputError(f"method must be 'exact' or 'fd', got {method!r}")
+    z = _coupled_input(n, u, P)
+    s = sigmoid(z, a, alpha)
+    beta = 1.0 + float(s.sum() - n.sum())
+    return _jacobian_from_parts(n, u, P, sigmoid_derivative(z, a, alpha), beta)
+
+
+def tangent_basis(k: int) -> np.ndarray:
+    """(k, k-1) orthonormal basis of the simplex's tangent space ``{v : 1^T v = 0}``."""
+    if int(k) != k or k < 1:
+        raise InputError(f"k must be an integer >= 1, got {k!r}")
+    k = int(k)
+    if k == 1:
+        return np.zeros((1, 0))
+    # Householder reflector mapping e_1 to 1/sqrt(k): its other columns span 1-perp.
+    v = np.full(k, 1.0 / math.sqrt(k))
+    v[0] -= 1.0
+    H = np.eye(k) - 2.0 * np.outer(v, v) / float(v @ v)
+    return np.ascontiguousarray(H[:, 1:])
+
+
+def tangent_jacobian_dense(
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    method: str = "exact",
+    eps: float = 1e-6,
+) -> np.ndarray:
+    """(k-1, k-1) Jacobian of :func:`vector_field` restricted to the simplex's tangent space,
+    in the orthonormal basis :func:`tangent_basis` (``V^T J V``; exact because the tangent space
+    is invariant under J when ``1^T n = 1``). ``n`` must lie on the simplex. Small k only.
+    """
+    P = _directions(P)
+    k = P.shape[1]
+    n = _state(n, k, simplex=True)
+    J = full_jacobian_dense(n, u, P, a, alpha, method=method, eps=eps)
+    V = tangent_basis(k)
+    return V.T @ J @ V
+
+
+def tangent_eigenvalues_dense(
+    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float, method: str = "exact"
+) -> np.ndarray:
+    """All k-1 tangent-space eigenvalues (complex), from a dense solve. Small k only."""
+    return np.linalg.eigvals(tangent_jacobian_dense(n, u, P, a, alpha, method=method)).astype(
+        np.complex128
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# coarse-grained K-target model
+
+
+def _coarse_inputs(
+    n: np.ndarray, P_bar: np.ndarray, C: np.ndarray, *, simplex: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    P_bar = _directions(P_bar, "P_bar")
+    K = P_bar.shape[1]
+    C = np.asarray(C)
+    if C.shape != (K,):
+        raise InputError(f"C must have shape ({K},) to match P_bar (d, {K}), got {C.shape}")
+    C = C.astype(np.float64, copy=False)
+    if not (np.all(np.isfinite(C)) and float(C.min()) > 0.0):
+        raise InputError("cluster weights C must be finite and > 0")
+    return _state(n, K, simplex=simplex), P_bar, C
+
+
+def coarse_vector_field(
+    n: np.ndarray, P_bar: np.ndarray, C: np.ndarray, a: float, alpha: float
+) -> np.ndarray:
+    """Coarse-grained K-target dynamics ``dn/dt = f - (1^T f) n``, ``f = -n + C S(G n)``,
+    ``G = P_bar^T P_bar``.
+
+    ``n`` (K,) cluster activities (on the simplex), ``P_bar`` (d, K) unit vectors towards the
+    targets (d = 2 or 3), ``C`` (K,) cluster sizes ``|C_s| > 0`` (all ones for the paper's
+    equal-input benchmark model), ``a, alpha > 0``. Evidence does not enter (Methods: binary
+    inputs, absorbed into ``C``). Returns (K,).
+    """
+    n, P_bar, C = _coarse_inputs(n, P_bar, C, simplex=False)
+    G = P_bar.T @ P_bar
+    f = C * sigmoid(G @ n, a, alpha) - n
+    return f - f.sum() * n
+
+
+def coarse_step(
+    n: np.ndarray,
+    P_bar: np.ndarray,
+    C: np.ndarray,
+    a: float,
+    alpha: float,
+    dt: float,
+    noise: np.ndarray | None = None,
+) -> np.ndarray:
+    """One coarse-model update: ``n_hat = (1 - dt) n + dt C S(P_bar^T P_bar n) [+ noise]``,
+    clipped at 0 when noise is given, then normalised to the simplex.
+
+    ``n`` (K,) on the simplex, ``P_bar`` (d, K), ``C`` (K,) > 0, ``dt`` in (0, 1].
+    ``noise``: optional (K,) additive perturbation of the state, drawn by the caller from a
+    seeded generator (e.g. ``0.01 * rng.standard_normal(K)``). Returns a new (K,) array.
+    """
+    n, P_bar, C = _coarse_inputs(n, P_bar, C, simplex=False)
+    if float(n.min()) < 0.0 or not float(n.sum()) > 0.0:
+        raise InputError("state n must be >= 0 with a positive sum (a point of the simplex)")
+    dt = _positive("dt", dt, upper=1.0)
+    G = P_bar.T @ P_bar
+    n_hat = (1.0 - dt) * n + dt * C * sigmoid(G @ n, a, alpha)
+    if noise is not None:
+        eta = np.asarray(noise, dtype=np.float64)
+        if eta.shape != n.shape or not np.all(np.isfinite(eta)):
+            raise InputError(f"noise must be a finite array of shape {n.shape}, got {eta.shape}")
+        n_hat += eta
+        np.maximum(n_hat, 0.0, out=n_hat)
+        total = float(n_hat.sum())
+        if total <= 0.0:
+            return np.full(n.shape, 1.0 / n.shape[0])
+    return n_hat / n_hat.sum()
+
+
+def coarse_tangent_jacobian(
+    n: np.ndarray, P_bar: np.ndarray, C: np.ndarray, a: float, alpha: float
+) -> np.ndarray:
+    """(K-1, K-1) Jacobian of :func:`coarse_vector_field` on the simplex's tangent space
+    (basis :func:`tangent_basis`). ``n`` on the simplex."""
+    n, P_bar, C = _coarse_inputs(n, P_bar, C, simplex=True)
+    K = n.shape[0]
+    G = P_bar.T @ P_bar
+    z = G @ n
+    s = sigmoid(z, a, alpha)
+    Df = -np.eye(K) + (C * sigmoid_derivative(z, a, alpha))[:, None] * G
+    f = C * s - n
+    J = (np.eye(K) - np.outer(n, np.ones(K))) @ Df - f.sum() * np.eye(K)
+    V = tangent_basis(K)
+    return V.T @ J @ V
+
+
+def coarse_dominant_tangent_eigenvalue(
+    n: np.ndarray, P_bar: np.ndarray, C: np.ndarray, a: float, alpha: float
+) -> complex:
+    """Largest-real-part tangent eigenvalue of the coarse model (``-inf`` for K = 1)."""
+    J = coarse_tangent_jacobian(n, P_bar, C, a, alpha)
+    if J.shape[0] == 0:
+        return complex(-math.inf, 0.0)
+    return _pick_dominant(np.linalg.eigvals(J))

@@ -1,0 +1,230 @@
+"""Population geometry: one unit ray per neuron, and area downsampling of evidence maps.
+
+Conventions (all functions here):
+
+- **Camera frame** (OpenCV): x right, y down, z forward (along the optical axis).
+- **Body frame** FRD: x forward, y right, z down.
+- **Population grid**: ``rows x cols`` cells over the image. Neuron index ``i = r * cols + c``
+  (row-major), row 0 at the top of the image, column 0 at the left. Every array of per-neuron
+  values (evidence ``u``, state ``n``) uses this order, so ``evidence_rc.ravel()`` is ``u``.
+- A ray matrix ``P`` has shape ``(3, k)`` (float64), column ``i`` the unit FRD direction of the
+  centre of cell ``i``.
+- ``R_body_cam`` (3, 3) maps camera-frame vectors to body-frame vectors: ``v_body = R @ v_cam``.
+  The default mount looks forward (camera z = body x, camera x = body y, camera y = body z).
+
+Pure numpy; shape and value checks at the boundary raise :class:`companion.errors.InputError`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.errors import InputError
+
+__all__ = [
+    "R_BODY_CAM_FORWARD",
+    "AreaDownsampler",
+    "camera_mount_rotation",
+    "downsample_area",
+    "equiangular_rays",
+    "pinhole_rays",
+    "ray_angles_deg",
+]
+
+#: Camera (x right, y down, z forward) to body FRD for a camera looking straight forward.
+R_BODY_CAM_FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=np.float64)
+R_BODY_CAM_FORWARD.setflags(write=False)
+
+
+def _check_grid(cols: int, rows: int) -> tuple[int, int]:
+    if isinstance(cols, bool) or isinstance(rows, bool):
+        raise InputError(f"grid size must be integers, got cols={cols!r}, rows={rows!r}")
+    try:
+        c, r = int(cols), int(rows)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"grid size must be integers, got cols={cols!r}, rows={rows!r}") from exc
+    if c != cols or r != rows or c < 1 or r < 1:
+        raise InputError(f"grid size must be positive integers, got cols={cols!r}, rows={rows!r}")
+    return c, r
+
+
+def _check_fov(name: str, value_deg: float, max_deg: float) -> float:
+    v = float(value_deg)
+    if not math.isfinite(v) or v <= 0.0 or v >= max_deg:
+        raise InputError(f"{name} must be in (0, {max_deg:g}) degrees, got {value_deg!r}")
+    return v
+
+
+def _check_rotation(R_body_cam: np.ndarray | None) -> np.ndarray:
+    if R_body_cam is None:
+        return R_BODY_CAM_FORWARD
+    R = np.asarray(R_body_cam, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise InputError(f"R_body_cam must be a finite 3 x 3 rotation matrix, got shape {R.shape}")
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0.0:
+        raise InputError("R_body_cam must be a proper rotation (orthonormal, det +1)")
+    return R
+
+
+def camera_mount_rotation(
+    pitch_deg: float = 0.0, yaw_deg: float = 0.0, roll_deg: float = 0.0
+) -> np.ndarray:
+    """Rotation ``R_body_cam`` (3, 3) for a camera mounted with the given angles.
+
+    ``pitch_deg``: optical axis tilted up (positive) or down (negative) from body forward.
+    ``yaw_deg``: optical axis turned to the right (positive) of body forward.
+    ``roll_deg``: image rotated clockwise (positive) about the optical axis, as seen from behind.
+    Applied in the order roll, then pitch, then yaw (intrinsic z-y-x of the mount in FRD):
+    ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll) @ R_BODY_CAM_FORWARD``. With FRD (z down), a positive
+    rotation about body y turns forward towards up, so ``Ry(+pitch)`` is "pitch up".
+    """
+    vals = (float(pitch_deg), float(yaw_deg), float(roll_deg))
+    if not all(math.isfinite(v) for v in vals):
+        raise InputError(f"mount angles must be finite degrees, got {vals}")
+    p, y, r = (math.radians(v) for v in vals)
+    cp, sp, cy, sy, cr, sr = (
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+        math.cos(r),
+        math.sin(r),
+    )
+    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return Rz @ Ry @ Rx @ R_BODY_CAM_FORWARD
+
+
+def _to_body(d_cam: np.ndarray, R: np.ndarray) -> np.ndarray:
+    d = R @ d_cam
+    d /= np.linalg.norm(d, axis=0, keepdims=True)
+    return np.ascontiguousarray(d, dtype=np.float64)
+
+
+def pinhole_rays(
+    cols: int,
+    rows: int,
+    hfov_deg: float,
+    vfov_deg: float | None = None,
+    R_body_cam: np.ndarray | None = None,
+) -> np.ndarray:
+    """Unit FRD body-frame rays through the centres of a ``rows x cols`` grid on a pinhole image.
+
+    The image plane spans exactly ``hfov_deg`` horizontally (its left and right *edges* are at
+    -+hfov/2; cell centres are half a cell inside) and ``vfov_deg`` vertically. ``vfov_deg``
+    defaults to the value for square pixels: ``2 atan(tan(hfov/2) * rows / cols)``.
+
+    Returns ``P``, shape ``(3, rows * cols)``, float64, column ``r * cols + c`` for row ``r``
+    (0 = top) and column ``c`` (0 = left).
+    """
+    c, r = _check_grid(cols, rows)
+    h = _check_fov("hfov_deg", hfov_deg, 180.0)
+    R = _check_rotation(R_body_cam)
+    half_w = math.tan(math.radians(h) / 2.0)  # image half-width at unit focal length
+    if vfov_deg is None:
+        half_h = half_w * r / c
+    else:
+        half_h = math.tan(math.radians(_check_fov("vfov_deg", vfov_deg, 180.0)) / 2.0)
+    x = ((np.arange(c) + 0.5) / c * 2.0 - 1.0) * half_w
+    y = ((np.arange(r) + 0.5) / r * 2.0 - 1.0) * half_h
+    xx, yy = np.meshgrid(x, y)  # (r, c), row-major
+    d_cam = np.stack([xx.ravel(), yy.ravel(), np.ones(r * c)])
+    return _to_body(d_cam, R)
+
+
+def equiangular_rays(
+    cols: int,
+    rows: int,
+    hfov_deg: float,
+    vfov_deg: float | None = None,
+    R_body_cam: np.ndarray | None = None,
+) -> np.ndarray:
+    """Unit FRD rays for a grid uniform in azimuth and elevation (an equiangular camera model).
+
+    Cell centres are at azimuth ``((c + 0.5)/cols - 0.5) * hfov`` (positive right) and elevation
+    ``((r + 0.5)/rows - 0.5) * vfov`` (positive down, row 0 at the top). ``vfov_deg`` defaults to
+    the same angular pitch as the columns: ``hfov * rows / cols``. hfov up to 360 deg (a full
+    ring), vfov below 180 deg. Direction in camera coordinates:
+    ``(cos(el) sin(az), sin(el), cos(el) cos(az))``.
+
+    Returns ``P`` (3, rows * cols), float64, same index order as :func:`pinhole_rays`.
+    """
+    c, r = _check_grid(cols, rows)
+    h = _check_fov("hfov_deg", hfov_deg, 360.0 + 1e-9)
+    v = h * r / c if vfov_deg is None else float(vfov_deg)
+    v = _check_fov("vfov_deg", v, 180.0)
+    R = _check_rotation(R_body_cam)
+    az = np.radians(((np.arange(c) + 0.5) / c - 0.5) * h)
+    el = np.radians(((np.arange(r) + 0.5) / r - 0.5) * v)
+    aa, ee = np.meshgrid(az, el)
+    aa, ee = aa.ravel(), ee.ravel()
+    d_cam = np.stack([np.cos(ee) * np.sin(aa), np.sin(ee), np.cos(ee) * np.cos(aa)])
+    return _to_body(d_cam, R)
+
+
+def ray_angles_deg(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth (right of body forward, positive right) and elevation (positive up), degrees.
+
+    ``P``: (3, k) FRD unit rays. Returns two (k,) arrays.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    if P.ndim != 2 or P.shape[0] != 3:
+        raise InputError(f"P must have shape (3, k), got {P.shape}")
+    az = np.degrees(np.arctan2(P[1], P[0]))
+    el = np.degrees(np.arctan2(-P[2], np.hypot(P[0], P[1])))
+    return az, el
+
+
+def _area_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """(n_out, n_in) averaging weights: output cell j covers input span [j, j+1) * n_in/n_out."""
+    scale = n_in / n_out
+    lo = np.arange(n_out)[:, None] * scale
+    hi = lo + scale
+    edges = np.arange(n_in)[None, :]
+    overlap = np.clip(np.minimum(hi, edges + 1) - np.maximum(lo, edges), 0.0, None)
+    return overlap / scale
+
+
+class AreaDownsampler:
+    """Area-averaging resize of an ``(H, W)`` evidence map to the ``(rows, cols)`` grid.
+
+    Each output cell is the mean of the input over the cell's footprint, with fractional pixel
+    weights where cell borders cut pixels (any integer or non-integer ratio; upsampling gives a
+    piecewise-constant image). So the mean is preserved exactly and a one-pixel blob survives
+    with value ``blob / (cell area in pixels)``. Precomputes two separable weight matrices
+    (``rows x H`` and ``W x cols``); :meth:`__call__` does two small matrix products.
+    """
+
+    def __init__(self, in_hw: tuple[int, int], rows: int, cols: int) -> None:
+        c, r = _check_grid(cols, rows)
+        if len(in_hw) != 2:
+            raise InputError(f"in_hw must be (H, W), got {in_hw!r}")
+        w_in, h_in = _check_grid(in_hw[1], in_hw[0])
+        self.in_hw = (h_in, w_in)
+        self.out_rc = (r, c)
+        self._A_rows = _area_matrix(h_in, r)  # (rows, H)
+        self._A_cols_T = np.ascontiguousarray(_area_matrix(w_in, c).T)  # (W, cols)
+
+    def __call__(self, evidence_hw: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``evidence_hw`` (H, W) finite -> (rows, cols) float64 cell means."""
+        e = np.asarray(evidence_hw)
+        if e.shape != self.in_hw:
+            raise InputError(f"evidence map must have shape {self.in_hw}, got {e.shape}")
+        e = e.astype(np.float64, copy=False)
+        if not np.all(np.isfinite(e)):
+            raise InputError("evidence map contains NaN or inf; only finite values are allowed")
+        tmp = self._A_rows @ e  # (rows, W)
+        if out is None:
+            return tmp @ self._A_cols_T
+        return np.matmul(tmp, self._A_cols_T, out=out)
+
+
+def downsample_area(evidence_hw: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Area-average an ``(H, W)`` map to ``(rows, cols)`` (see :class:`AreaDownsampler`)."""
+    e = np.asarray(evidence_hw)
+    if e.ndim != 2:
+        raise InputError(f"evidence map must be 2-D (H, W), got shape {e.shape}")
+    return AreaDownsampler(e.shape, rows, cols)(e)
