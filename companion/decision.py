@@ -1,0 +1,181 @@
+"""Online decision detection from the tangent eigenvalue trace and the population's options.
+
+The math (see ``docs/fov-mechanism.md``): while the robot is undecided between options, the
+neural state sits near the symmetric (undecided) equilibrium. The dominant eigenvalue
+``lambda`` of the Jacobian restricted to the simplex's tangent space is the growth rate of the
+decision mode there. ``lambda < 0``: the undecided state is stable. ``lambda`` crossing zero
+upwards is the pitchfork (the undecided state has become unstable: *indecision*, the start of
+the decision); the state then leaves it, and at the decided state ``lambda`` is negative again,
+so the trace shows a spike. The detector turns that into events:
+
+- :class:`Indecision` when ``Re(lambda) / rate_ref`` rises above ``+on`` while several options
+  are active (``on >= 0``; the exact crossing time is interpolated linearly between updates);
+- :class:`Commitment` (kind ``"bifurcation"``) when, after an indecision, ``Re(lambda)/rate_ref``
+  falls below ``-off`` or a single option remains;
+- :class:`Commitment` (kind ``"vision"``) when the number of active options drops to one without
+  a preceding indecision (a target left the view or was occluded), or when evidence first shows
+  a single option.
+
+``rate_ref`` makes the thresholds dimensionless; the controller passes ``a * k`` (= ``c``), the
+scale of every rate in the model. Hysteresis: once committed, a new indecision needs the
+eigenvalue to rise above ``+on`` again with at least two options.
+
+The detector is O(1) per update and has no dependence on the dynamics module.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from companion.errors import InputError
+from companion.types import DecisionPhase
+
+__all__ = ["Commitment", "DecisionConfig", "DecisionDetector", "DecisionEvent", "Indecision"]
+
+
+class DecisionConfig(BaseModel):
+    """Thresholds of the decision detector (dimensionless, eigenvalue / rate_ref)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    on: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Indecision when Re(lambda)/rate_ref rises above this (>= 0; 0 = the exact "
+        "loss of stability of the undecided state). Range 0..1.",
+    )
+    off: float = Field(
+        0.002,
+        ge=0.0,
+        le=1.0,
+        description="After an indecision, commitment when Re(lambda)/rate_ref falls below -off "
+        "(hysteresis against chatter at the crossing). Range 0..1.",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Indecision:
+    """The undecided state lost stability (tangent eigenvalue crossed zero upwards)."""
+
+    t_s: float
+    eigenvalue: complex
+
+
+@dataclass(frozen=True, slots=True)
+class Commitment:
+    """A decision was taken. ``direction_body``: unit FRD vector of the chosen direction.
+
+    ``kind``: ``"bifurcation"`` (after an indecision) or ``"vision"`` (options vanished from
+    view). ``t_onset_s``: time of the indecision that started it (None for vision decisions).
+    ``azimuth_deg`` positive right, ``elevation_deg`` positive up.
+    """
+
+    t_s: float
+    kind: Literal["bifurcation", "vision"]
+    direction_body: tuple[float, float, float] | None
+    azimuth_deg: float
+    elevation_deg: float
+    t_onset_s: float | None
+
+
+DecisionEvent = Indecision | Commitment
+
+
+def _angles(d: tuple[float, float, float] | None) -> tuple[float, float]:
+    if d is None:
+        return math.nan, math.nan
+    x, y, z = d
+    return math.degrees(math.atan2(y, x)), math.degrees(math.atan2(-z, math.hypot(x, y)))
+
+
+class DecisionDetector:
+    """Stateful, online: call :meth:`update` once per controller update (camera rate)."""
+
+    def __init__(self, config: DecisionConfig | None = None) -> None:
+        self.config = config or DecisionConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self._phase = DecisionPhase.NO_EVIDENCE
+        self._t_prev: float | None = None
+        self._x_prev = math.nan
+        self._onset: float | None = None  # time of the pending indecision
+        self._armed = True  # a new indecision needs the eigenvalue below -off since the last one
+
+    @property
+    def phase(self) -> DecisionPhase:
+        return self._phase
+
+    @property
+    def indecisive(self) -> bool:
+        """True between an indecision event and the commitment that ends it."""
+        return self._onset is not None
+
+    def update(
+        self,
+        t_s: float,
+        eigenvalue: complex,
+        n_options: int,
+        direction_body: tuple[float, float, float] | None,
+        rate_ref: float = 1.0,
+    ) -> list[DecisionEvent]:
+        """Advance with one sample; return the events it produced (usually none).
+
+        ``t_s``: sample time (s, non-decreasing). ``eigenvalue``: dominant tangent eigenvalue
+        (1/model time). ``n_options``: active options (clusters of above-background activity;
+        0 = no evidence). ``direction_body``: the commanded unit direction or None.
+        ``rate_ref`` > 0 scales the eigenvalue (the controller passes ``a * k``).
+        """
+        t = float(t_s)
+        if not math.isfinite(t) or (self._t_prev is not None and t < self._t_prev):
+            raise InputError(f"t_s must be finite and non-decreasing, got {t_s!r}")
+        if not (rate_ref > 0.0 and math.isfinite(rate_ref)):
+            raise InputError(f"rate_ref must be positive, got {rate_ref!r}")
+        if n_options < 0:
+            raise InputError(f"n_options must be >= 0, got {n_options!r}")
+        x = complex(eigenvalue).real / rate_ref
+        if not math.isfinite(x):
+            x = self._x_prev if math.isfinite(self._x_prev) else -1.0
+        events: list[DecisionEvent] = []
+        on, off = self.config.on, self.config.off
+
+        if n_options == 0:
+            self._phase = DecisionPhase.NO_EVIDENCE
+            self._onset = None
+        elif self._onset is None and self._armed and n_options >= 2 and x > on:
+            # the undecided state lost stability: interpolate the crossing of `on`
+            t_on = t
+            if self._t_prev is not None and math.isfinite(self._x_prev) and self._x_prev <= on:
+                frac = (on - self._x_prev) / (x - self._x_prev)
+                t_on = self._t_prev + frac * (t - self._t_prev)
+            self._onset = t_on
+            self._armed = False
+            self._phase = DecisionPhase.UNDECIDED
+            events.append(Indecision(t_s=t_on, eigenvalue=complex(eigenvalue)))
+        elif self._onset is not None and (x < -off or n_options == 1):
+            events.append(self._commit(t, "bifurcation", direction_body))
+        elif self._onset is None and n_options == 1 and self._phase != DecisionPhase.COMMITTED:
+            events.append(self._commit(t, "vision", direction_body))
+        elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.NO_EVIDENCE:
+            self._phase = DecisionPhase.UNDECIDED
+        elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.COMMITTED:
+            # a new option became active alongside the chosen one: undecided again
+            self._phase = DecisionPhase.UNDECIDED
+        if x < -off:
+            self._armed = True
+        self._t_prev, self._x_prev = t, x
+        return events
+
+    def _commit(
+        self, t: float, kind: Literal["bifurcation", "vision"], d: tuple[float, float, float] | None
+    ) -> Commitment:
+        az, el = _angles(d)
+        ev = Commitment(t, kind, d, az, el, self._onset if kind == "bifurcation" else None)
+        self._onset = None
+        self._phase = DecisionPhase.COMMITTED
+        return ev

@@ -1,0 +1,1 @@
+"""Simulated worlds for the controller (no rendering): analytic evidence from known geometry."""
