@@ -20,6 +20,7 @@ from companion.types import Frame
 TUKEY_C = 4.685  # Tukey biweight constant (95 % efficiency under Gaussian noise)
 MAD_TO_SIGMA = 1.4826
 MIN_FLOW_SIDE_PX = 16
+L1_ITERATIONS = 6
 
 
 def _design(points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -41,9 +42,10 @@ def fit_affine_irls(points_px: np.ndarray, flow_px: np.ndarray, iterations: int,
     """Robust affine model of a flow field: ``flow ~= A @ [x, y, 1]``.
 
     ``points_px``: N x 2 pixel coordinates (x, y); ``flow_px``: N x 2 flow (px/frame).
-    Starts from the median translation, then ``iterations`` rounds of iteratively reweighted
-    least squares with Tukey biweights on the residual norm (scale: MAD, floored at
-    ``min_scale_px``), so up to about half the points may move independently.
+    Starts with a few rounds of L1 regression (IRLS, weights 1/|r|, from the median
+    translation), then ``iterations`` rounds of iteratively reweighted least squares with Tukey
+    biweights on the residual norm (scale: MAD, floored at ``min_scale_px``), which give
+    independently moving points (up to about a third of them) zero weight.
     Returns A, 2 x 3 float64. Deterministic.
     """
     points_px = np.asarray(points_px, dtype=np.float64)
@@ -53,6 +55,19 @@ def fit_affine_irls(points_px: np.ndarray, flow_px: np.ndarray, iterations: int,
     X, centre, scale = _design(points_px)
     coef = np.zeros((3, 2))
     coef[2] = np.median(flow_px, axis=0)
+
+    def solve(w: np.ndarray, coef: np.ndarray) -> np.ndarray:
+        Xw = X * w[:, None]
+        try:
+            return np.linalg.solve(X.T @ Xw + 1e-9 * np.eye(3), Xw.T @ flow_px)
+        except np.linalg.LinAlgError:
+            return coef
+
+    # L1 regression (IRLS with 1/|r| weights): convex, so the start does not matter
+    for _ in range(L1_ITERATIONS):
+        resid = np.linalg.norm(flow_px - X @ coef, axis=1)
+        coef = solve(1.0 / np.maximum(resid, min_scale_px), coef)
+    # Tukey biweights: outliers get exactly zero weight
     for _ in range(iterations):
         resid = np.linalg.norm(flow_px - X @ coef, axis=1)
         sigma = max(MAD_TO_SIGMA * float(np.median(resid)), min_scale_px)
@@ -60,11 +75,7 @@ def fit_affine_irls(points_px: np.ndarray, flow_px: np.ndarray, iterations: int,
         w = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
         if np.count_nonzero(w) < 6:
             break
-        Xw = X * w[:, None]
-        try:
-            coef = np.linalg.solve(X.T @ Xw + 1e-9 * np.eye(3), Xw.T @ flow_px)
-        except np.linalg.LinAlgError:
-            break
+        coef = solve(w, coef)
     return _to_pixel_affine(coef, centre, scale)
 
 

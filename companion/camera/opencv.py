@@ -1,0 +1,211 @@
+"""OpenCV capture: a V4L2 device, a GStreamer pipeline, an RTSP/HTTP URL (FFmpeg) or a video file.
+
+``cv2.VideoCapture.read`` blocks, so a capture thread reads continuously and keeps only the
+newest frame. A live source that fails (read error, end of a network stream) is released and
+reopened with bounded exponential back-off; a file ends with ``EndOfStream`` (or loops).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from functools import cache
+from pathlib import Path
+
+import cv2
+
+from companion.camera.config import (
+    DeviceCameraConfig,
+    FileCameraConfig,
+    GStreamerCameraConfig,
+    UrlCameraConfig,
+)
+from companion.camera.threaded import ThreadedSource, fit_size
+from companion.errors import CameraError, CameraOpenError
+from companion.types import Frame
+
+OpenCVConfig = DeviceCameraConfig | GStreamerCameraConfig | UrlCameraConfig | FileCameraConfig
+
+DEFAULT_FILE_FPS_HZ = 30.0
+
+
+@cache
+def opencv_backend_status() -> dict[str, bool]:
+    """Which video I/O backends this OpenCV build has (``GStreamer``, ``FFMPEG``, ``V4L/V4L2``),
+    from ``cv2.getBuildInformation()``."""
+    status: dict[str, bool] = {}
+    in_video_io = False
+    for line in cv2.getBuildInformation().splitlines():
+        stripped = line.strip()
+        if stripped.startswith("Video I/O:"):
+            in_video_io = True
+            continue
+        if in_video_io:
+            if not line.startswith("    ") and stripped:
+                break
+            if ":" in stripped:
+                key, _, value = stripped.partition(":")
+                status[key.strip()] = value.strip().upper().startswith("YES")
+    return status
+
+
+def gstreamer_available() -> bool:
+    """True if this OpenCV was built with GStreamer support."""
+    return opencv_backend_status().get("GStreamer", False)
+
+
+GSTREAMER_MISSING = (
+    "OpenCV {version} (from {path}) was built without GStreamer; the PyPI opencv-python wheels "
+    "never include it. Use a system OpenCV built with GStreamer (e.g. Debian/Raspberry Pi OS: "
+    "`apt install python3-opencv gstreamer1.0-plugins-good gstreamer1.0-libcamera` and a venv "
+    "created with --system-site-packages, without opencv-python-headless), or use camera kind "
+    "'device' (V4L2) or 'url' (FFmpeg) instead."
+)
+
+
+def _describe(cfg: OpenCVConfig) -> str:
+    if isinstance(cfg, DeviceCameraConfig):
+        return f"device {cfg.device}"
+    if isinstance(cfg, GStreamerCameraConfig):
+        return f"gstreamer '{cfg.pipeline}'"
+    if isinstance(cfg, UrlCameraConfig):
+        return f"url {cfg.url}"
+    return f"file {cfg.path}"
+
+
+class OpenCVSource(ThreadedSource):
+    """A camera read with ``cv2.VideoCapture`` in a capture thread (see module docstring)."""
+
+    def __init__(self, cfg: OpenCVConfig) -> None:
+        open_timeout_s = getattr(cfg, "open_timeout_s", 10.0)
+        super().__init__(_describe(cfg), cfg.stall_timeout_s, open_timeout_s)
+        self.config = cfg
+        self._cap: cv2.VideoCapture | None = None
+        self._seq = -1
+
+    # -- opening -------------------------------------------------------------------------------
+
+    def _make_capture(self) -> cv2.VideoCapture:
+        cfg = self.config
+        if isinstance(cfg, DeviceCameraConfig):
+            api = cv2.CAP_V4L2 if sys.platform.startswith("linux") else cv2.CAP_ANY
+            cap = cv2.VideoCapture(cfg.device, api)
+            if cap.isOpened():
+                if cfg.fourcc:
+                    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*cfg.fourcc))
+                if cfg.width_px and cfg.height_px:
+                    cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width_px)
+                    cap.set(cv2.CAP_PROP_FRAME_HEIGHT, cfg.height_px)
+                if cfg.fps_hz:
+                    cap.set(cv2.CAP_PROP_FPS, cfg.fps_hz)
+                cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not a driver queue
+            return cap
+        if isinstance(cfg, GStreamerCameraConfig):
+            return cv2.VideoCapture(cfg.pipeline, cv2.CAP_GSTREAMER)
+        if isinstance(cfg, UrlCameraConfig):
+            ms = int(cfg.open_timeout_s * 1000)
+            read_ms = int(max(cfg.stall_timeout_s, 0.5) * 1000)
+            params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, read_ms]
+            return cv2.VideoCapture(cfg.url, cv2.CAP_FFMPEG, params)
+        return cv2.VideoCapture(cfg.path, cv2.CAP_FFMPEG)
+
+    def _start_blocking(self) -> None:
+        cfg = self.config
+        if isinstance(cfg, GStreamerCameraConfig) and not gstreamer_available():
+            raise CameraOpenError(
+                f"camera {self.name}: "
+                + GSTREAMER_MISSING.format(version=cv2.__version__, path=cv2.__file__)
+            )
+        if isinstance(cfg, FileCameraConfig) and not Path(cfg.path).is_file():
+            raise CameraOpenError(f"camera {self.name}: no such video file")
+        device = getattr(cfg, "device", None)
+        if isinstance(device, str) and not os.path.exists(device):
+            raise CameraOpenError(f"camera {self.name}: no such device node")
+        cap = self._make_capture()
+        if not cap.isOpened():
+            cap.release()
+            raise CameraOpenError(f"camera {self.name}: {self._open_hint()}")
+        if self._stop.is_set():  # open() gave up waiting, or close() ran meanwhile
+            cap.release()
+            return
+        self._cap = cap
+
+    def _open_hint(self) -> str:
+        cfg = self.config
+        if isinstance(cfg, DeviceCameraConfig):
+            return ("OpenCV could not open it (V4L2); check `v4l2-ctl --list-devices`, that the "
+                    "user is in the 'video' group and no other process holds the camera")
+        if isinstance(cfg, UrlCameraConfig):
+            return "OpenCV/FFmpeg could not open the stream; check the URL and that it is serving"
+        if isinstance(cfg, GStreamerCameraConfig):
+            return "the GStreamer pipeline did not start; test it with gst-launch-1.0"
+        return "OpenCV/FFmpeg could not decode this file"
+
+    def _release_blocking(self) -> None:
+        cap, self._cap = self._cap, None
+        if cap is not None:
+            cap.release()
+
+    # -- capture thread ------------------------------------------------------------------------
+
+    def _next_frame(self, image: object) -> Frame:
+        self._seq += 1
+        return Frame(self._seq, time.time(), fit_size(image, self.config.expected_size))
+
+    def _produce(self, emit: Callable[[Frame], None], emit_wait: Callable[[Frame], bool]) -> None:
+        if isinstance(self.config, FileCameraConfig):
+            self._produce_file(self.config, emit, emit_wait)
+        else:
+            self._produce_live(emit)
+
+    def _produce_file(self, cfg: FileCameraConfig, emit: Callable[[Frame], None],
+                      emit_wait: Callable[[Frame], bool]) -> None:
+        cap = self._cap
+        assert cap is not None
+        fps = cfg.fps_hz or cap.get(cv2.CAP_PROP_FPS) or DEFAULT_FILE_FPS_HZ
+        period_s = 1.0 / fps
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            ok, image = cap.read()
+            if not ok:
+                if cfg.loop and self._seq >= 0:
+                    cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                    continue
+                return
+            if cfg.pace == "fast":
+                if not emit_wait(self._next_frame(image)):
+                    return
+                continue
+            if self._sleep(t_next - time.monotonic()):
+                return
+            t_next = max(t_next + period_s, time.monotonic() - period_s)
+            emit(self._next_frame(image))
+
+    def _produce_live(self, emit: Callable[[Frame], None]) -> None:
+        cfg = self.config
+        reconnect = cfg.reconnect  # type: ignore[union-attr]
+        while not self._stop.is_set():
+            cap = self._cap
+            ok, image = (False, None) if cap is None else cap.read()
+            if ok and image is not None:
+                emit(self._next_frame(image))
+                continue
+            self._release_blocking()
+            attempt = 0
+            while not self._stop.is_set():
+                if reconnect.max_attempts is not None and attempt >= reconnect.max_attempts:
+                    raise CameraError(
+                        f"camera {self.name}: lost, and {attempt} reconnection attempts failed "
+                        "(reconnect.max_attempts); giving up"
+                    )
+                if self._sleep(reconnect.delay_s(attempt)):
+                    return
+                attempt += 1
+                try:
+                    self._start_blocking()
+                except CameraOpenError:
+                    continue
+                self._reconnects += 1
+                break
