@@ -171,9 +171,7 @@ class Renderer:
             self._draw_target(image, depth, rays_img, p, r_cn, target)
         return image
 
-    def _roi(
-        self, c_cam: np.ndarray, radius_m: float
-    ) -> tuple[int, int, int, int] | None:
+    def _roi(self, c_cam: np.ndarray, radius_m: float) -> tuple[int, int, int, int] | None:
         """Pixel box (row0, row1, col0, col1) holding a sphere of ``radius_m`` around the
         camera-frame point ``c_cam``; the whole image if the sphere reaches behind the camera;
         None if it is entirely behind."""

@@ -138,7 +138,8 @@ class TrajectorySpec(_Frozen):
     ``kind: waypoints``: a shape-preserving (PCHIP-slope) cubic Hermite spline through
     ``waypoints``: continuous position and velocity, no overshoot between waypoints (equal
     consecutive offsets mean hovering), zero velocity at the first and last waypoint; the target
-    holds its first offset before the first time and its last offset after the last time. ``kind: circle``: constant speed on a horizontal circle of
+    holds its first offset before the first time and its last offset after the last time.
+    ``kind: circle``: constant speed on a horizontal circle of
     ``radius_m`` around the offset ``center_offset_ned_m``, one lap per ``period_s``, starting at
     ``phase_deg`` (0 = north of the centre, clockwise seen from above).
     """
@@ -291,9 +292,7 @@ class FaultSpec(_Frozen):
         try:
             parsed = model.model_validate(self.params)
         except ValidationError as exc:
-            raise ValueError(
-                f"params of {self.kind}: {_describe_errors(exc, model)}"
-            ) from None
+            raise ValueError(f"params of {self.kind}: {_describe_errors(exc, model)}") from None
         object.__setattr__(self, "params", parsed.model_dump())
         return self
 
@@ -395,8 +394,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 def _resolve(name_or_path: str | Path, relative_to: Path | None) -> Path:
     text = str(name_or_path)
-    looks_like_path = isinstance(name_or_path, Path) or "/" in text or text.endswith(
-        (".yaml", ".yml")
+    looks_like_path = (
+        isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml"))
     )
     if looks_like_path:
         p = Path(text)
@@ -425,7 +424,9 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: top level must be a mapping of keys (got {type(data).__name__})")
+        raise ScenarioError(
+            f"{path}: top level must be a mapping of keys (got {type(data).__name__})"
+        )
     base = data.pop("base", None)
     if base is None:
         return data

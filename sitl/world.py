@@ -93,7 +93,9 @@ class World:
     def mark_reached(self, target_id: str, t_s: float) -> None:
         """Record that the vehicle reached ``target_id`` at scenario time ``t_s`` (first wins)."""
         if target_id not in self.target_ids:
-            raise ScenarioError(f"unknown target id {target_id!r}; allowed: {list(self.target_ids)}")
+            raise ScenarioError(
+                f"unknown target id {target_id!r}; allowed: {list(self.target_ids)}"
+            )
         self._reached_at_s.setdefault(target_id, float(t_s))
 
     def targets_at(self, t_s: float) -> tuple[TargetState, ...]:
