@@ -126,10 +126,13 @@ class CameraSpec(_Frozen):
 
 class WaypointSpec(_Frozen):
     """One point of a waypoint trajectory: the offset from the target's ``position_ned_m`` at
-    scenario time ``t_s``."""
+    scenario time ``t_s``, and optionally the velocity there (default: a shape-preserving
+    estimate from the neighbours; zero at the first and last waypoint). Give equal velocities at
+    the knots that several targets share to keep them in exact formation."""
 
     t_s: Annotated[float, Field(ge=0, allow_inf_nan=False)]
     offset_ned_m: Vec3
+    velocity_ned_m_s: Vec3 | None = None
 
 
 class TrajectorySpec(_Frozen):

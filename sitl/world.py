@@ -47,6 +47,9 @@ class _Path:
             p = np.array([w.offset_ned_m for w in spec.waypoints], dtype=float)
             slopes = PchipInterpolator(t, p, axis=0).derivative()(t)
             slopes[0] = slopes[-1] = 0.0  # start and stop at rest
+            for i, w in enumerate(spec.waypoints):
+                if w.velocity_ned_m_s is not None:
+                    slopes[i] = w.velocity_ned_m_s
             self._spline = CubicHermiteSpline(t, p, slopes, axis=0)
             self._t0, self._t1 = float(t[0]), float(t[-1])
 

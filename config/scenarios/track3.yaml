@@ -1,10 +1,11 @@
 # Three moving quadrotor-like targets (Fig. 6), for the optical-flow stage: small dark flat
 # boxes 1 m above the vehicle's altitude, seen against the sky. Phases (scenario time):
-#   0-20 s   hover in a line formation 8 m ahead (time for take-off)
-#   20-40 s  fly north together at about 0.75 m/s (formation)
-#   40-55 s  c leaves: climbs and breaks off to the east
-#   55-80 s  a and b separate: a to the west, b to the north-east
-#   80 s on  each holds its last position
+#   0-20 s   hover in a line formation 8 m ahead, 1 m apart (time for take-off)
+#   20-40 s  speed up and fly north together, 0.75 m/s at 40 s (formation)
+#   40-55 s  c leaves: climbs 2 m and breaks off to the east; a and b keep flying north
+#   55-80 s  a and b separate: a to the north-west, b to the north-east; c hovers far east
+#   80 s on  each hovers at its last position
+# Equal velocities at shared knots keep the formation exact.
 description: >
   Three dark 0.8 m x 0.8 m x 0.3 m quadrotor-like boxes fly in formation ahead of the vehicle,
   then one leaves, then the other two separate.
@@ -20,10 +21,10 @@ targets:
       kind: waypoints
       waypoints:
         - {t_s: 0,  offset_ned_m: [0.0, 0.0, 0.0]}
-        - {t_s: 20, offset_ned_m: [0.0, 0.0, 0.0]}
-        - {t_s: 40, offset_ned_m: [15.0, 0.0, 0.0]}
-        - {t_s: 55, offset_ned_m: [26.0, 0.0, 0.0]}
-        - {t_s: 80, offset_ned_m: [38.0, -12.0, 0.0]}
+        - {t_s: 20, offset_ned_m: [0.0, 0.0, 0.0], velocity_ned_m_s: [0.0, 0.0, 0.0]}
+        - {t_s: 40, offset_ned_m: [10.0, 0.0, 0.0], velocity_ned_m_s: [0.75, 0.0, 0.0]}
+        - {t_s: 55, offset_ned_m: [21.25, 0.0, 0.0], velocity_ned_m_s: [0.75, 0.0, 0.0]}
+        - {t_s: 80, offset_ned_m: [36.0, -10.0, 0.0]}
   - id: b
     shape: box
     size_m: [0.8, 0.8, 0.3]
@@ -33,10 +34,10 @@ targets:
       kind: waypoints
       waypoints:
         - {t_s: 0,  offset_ned_m: [0.0, 0.0, 0.0]}
-        - {t_s: 20, offset_ned_m: [0.0, 0.0, 0.0]}
-        - {t_s: 40, offset_ned_m: [15.0, 0.0, 0.0]}
-        - {t_s: 55, offset_ned_m: [26.0, 0.0, 0.0]}
-        - {t_s: 80, offset_ned_m: [42.0, 8.0, 0.0]}
+        - {t_s: 20, offset_ned_m: [0.0, 0.0, 0.0], velocity_ned_m_s: [0.0, 0.0, 0.0]}
+        - {t_s: 40, offset_ned_m: [10.0, 0.0, 0.0], velocity_ned_m_s: [0.75, 0.0, 0.0]}
+        - {t_s: 55, offset_ned_m: [21.25, 0.0, 0.0], velocity_ned_m_s: [0.75, 0.0, 0.0]}
+        - {t_s: 80, offset_ned_m: [38.0, 9.0, 0.0]}
   - id: c
     shape: box
     size_m: [0.8, 0.8, 0.3]
@@ -46,7 +47,7 @@ targets:
       kind: waypoints
       waypoints:
         - {t_s: 0,  offset_ned_m: [0.0, 0.0, 0.0]}
-        - {t_s: 20, offset_ned_m: [0.0, 0.0, 0.0]}
-        - {t_s: 40, offset_ned_m: [15.0, 0.0, 0.0]}
-        - {t_s: 55, offset_ned_m: [21.0, 14.0, -2.0]}
-        - {t_s: 80, offset_ned_m: [22.0, 30.0, -2.0]}
+        - {t_s: 20, offset_ned_m: [0.0, 0.0, 0.0], velocity_ned_m_s: [0.0, 0.0, 0.0]}
+        - {t_s: 40, offset_ned_m: [10.0, 0.0, 0.0], velocity_ned_m_s: [0.75, 0.0, 0.0]}
+        - {t_s: 55, offset_ned_m: [18.0, 12.0, -2.0]}
+        - {t_s: 80, offset_ned_m: [20.0, 28.0, -2.0]}
