@@ -1,0 +1,431 @@
+"""The service's configuration: one YAML file, validated once into frozen objects.
+
+``load_config(path)`` reads the file with ``yaml.safe_load`` and validates it into a
+:class:`ServiceConfig`. Any problem (missing file, YAML syntax, unknown key, wrong type, value out
+of range) raises :class:`~companion.errors.ConfigError` whose message names the file, the key
+(dotted path) and what is allowed. A config that does not validate never reaches the vehicle.
+
+The ``camera``, ``evidence`` and ``controller`` sections belong to their modules
+(``companion.camera``, ``companion.evidence``, ``companion.controller``); the service composes them
+here. The other sections are the service's own and are documented field by field below and in
+``config/companion.yaml``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from companion.errors import ConfigError
+from companion.sections import CameraConfig, ControllerConfig, EvidenceConfig
+
+__all__ = [
+    "BehaviourConfig",
+    "ControlSocketConfig",
+    "EscalationAction",
+    "EvidenceLossConfig",
+    "FailsafeAuditConfig",
+    "FreshnessConfig",
+    "LinkConfig",
+    "LoopConfig",
+    "RecorderConfig",
+    "SafetyConfig",
+    "ServiceConfig",
+    "SuppressionConfig",
+    "format_validation_error",
+    "load_config",
+    "parse_config",
+]
+
+_FROZEN = ConfigDict(frozen=True, extra="forbid")
+
+_ADDRESS_RE = re.compile(
+    r"^(udpin://[^:/\s]+:\d{1,5}|udpout://[^:/\s]+:\d{1,5}|tcpout://[^:/\s]+:\d{1,5}"
+    r"|tcpin://[^:/\s]+:\d{1,5}|serial://[^:\s]+(:\d+)?)$"
+)
+
+
+class FailsafeAuditConfig(BaseModel):
+    """What the autopilot's own failsafe parameters must say before the service arms.
+
+    PX4: ``COM_OF_LOSS_T`` (offboard loss timeout, s) at most ``px4_max_offboard_loss_s``;
+    ``COM_OBL_RC_ACT`` (action on offboard loss) one of ``px4_allowed_offboard_loss_actions``;
+    ``COM_RC_OVERRIDE`` bit 1 (sticks override offboard) set when ``px4_require_stick_override``.
+    ArduPilot: ``GUID_TIMEOUT`` (s) at most ``ardupilot_max_guided_timeout_s``; when
+    ``ardupilot_require_fence``, ``FENCE_ENABLE`` = 1 and ``FENCE_RADIUS`` at least the service's
+    geofence radius (the autopilot's fence is the outer backstop of ours).
+    """
+
+    model_config = _FROZEN
+
+    enabled: bool = True
+    px4_max_offboard_loss_s: float = Field(2.0, gt=0.0, le=10.0)
+    px4_allowed_offboard_loss_actions: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+    px4_require_stick_override: bool = False
+    ardupilot_max_guided_timeout_s: float = Field(3.0, gt=0.0, le=10.0)
+    ardupilot_require_fence: bool = False
+
+
+class LinkConfig(BaseModel):
+    """The MAVSDK link to the autopilot."""
+
+    model_config = _FROZEN
+
+    address: str = "udpin://127.0.0.1:14540"
+    connect_timeout_s: float = Field(10.0, gt=0.0, le=300.0)
+    health_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
+    command_timeout_s: float = Field(5.0, gt=0.0, le=60.0)
+    arm_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
+    takeoff_altitude_m: float = Field(5.0, ge=1.0, le=120.0)
+    takeoff_timeout_s: float = Field(30.0, gt=0.0, le=300.0)
+    offboard_prestream_s: float = Field(1.5, gt=1.0, le=5.0)
+    mode_confirm_timeout_s: float = Field(3.0, gt=0.0, le=30.0)
+    telemetry_rate_hz: float = Field(20.0, ge=1.0, le=100.0)
+    telemetry_slow_rate_hz: float = Field(2.0, ge=0.2, le=20.0)
+    require_home: bool = True
+    audit: FailsafeAuditConfig = FailsafeAuditConfig()
+
+    @field_validator("address")
+    @classmethod
+    def _check_address(cls, value: str) -> str:
+        if value.startswith("udp://"):
+            raise ValueError(
+                f"{value!r}: 'udp://' means an OUTGOING connection in MAVSDK; to listen for a "
+                "vehicle use udpin://HOST:PORT, e.g. udpin://127.0.0.1:14540"
+            )
+        if value.startswith("udpin://:"):
+            raise ValueError(f"{value!r}: the host must not be empty, e.g. udpin://0.0.0.0:14540")
+        if not _ADDRESS_RE.match(value):
+            raise ValueError(
+                f"{value!r} is not a link address; allowed: udpin://HOST:PORT, udpout://HOST:PORT, "
+                "tcpout://HOST:PORT, serial:///dev/DEVICE:BAUD"
+            )
+        return value
+
+
+class LoopConfig(BaseModel):
+    """The control loop: a fixed setpoint rate, independent of the camera."""
+
+    model_config = _FROZEN
+
+    setpoint_rate_hz: float = Field(20.0, ge=2.0, le=100.0)
+
+
+class EscalationAction(enum.StrEnum):
+    """What follows a hold that lasted too long."""
+
+    LAND = "land"
+    RETURN = "return"
+
+
+class FreshnessConfig(BaseModel):
+    """The end-to-end freshness deadline (frame capture to setpoint) and its escalation.
+
+    A setpoint whose frame is older than ``deadline_s`` (or whose telemetry is older than
+    ``telemetry_deadline_s``) becomes zero velocity at once; after ``hold_after_s`` of staleness the
+    service leaves offboard into hold; ``escalate_after_s`` after that it commands ``escalate_to``.
+    """
+
+    model_config = _FROZEN
+
+    deadline_s: float = Field(0.3, gt=0.0, le=5.0)
+    telemetry_deadline_s: float = Field(1.0, gt=0.0, le=10.0)
+    hold_after_s: float = Field(1.0, ge=0.0, le=30.0)
+    escalate_after_s: float = Field(10.0, ge=0.0, le=600.0)
+    escalate_to: EscalationAction = EscalationAction.LAND
+
+
+class SafetyConfig(BaseModel):
+    """The safety envelope: limits on every setpoint, enforced from telemetry."""
+
+    model_config = _FROZEN
+
+    max_speed_m_s: float = Field(3.0, gt=0.0, le=20.0)
+    max_vertical_speed_m_s: float = Field(1.0, gt=0.0, le=5.0)
+    max_yaw_rate_deg_s: float = Field(45.0, gt=0.0, le=360.0)
+    altitude_floor_m: float = Field(2.0, ge=0.0, le=500.0)
+    altitude_ceiling_m: float = Field(30.0, gt=0.0, le=500.0)
+    geofence_radius_m: float = Field(50.0, gt=0.0, le=10000.0)
+    recovery_speed_m_s: float = Field(0.5, gt=0.0, le=5.0)
+
+    @model_validator(mode="after")
+    def _floor_below_ceiling(self) -> SafetyConfig:
+        if self.altitude_floor_m >= self.altitude_ceiling_m:
+            raise ValueError(
+                f"altitude_floor_m ({self.altitude_floor_m}) must be below altitude_ceiling_m "
+                f"({self.altitude_ceiling_m})"
+            )
+        return self
+
+
+class EvidenceLossConfig(BaseModel):
+    """What happens when the view holds no target evidence.
+
+    For up to ``memory_s`` the controller's own output is used (the neural state decays slowly,
+    so a short dropout keeps the chosen direction); after that the service commands ``action``:
+    ``hover`` (zero velocity) or ``search`` (turn in place at ``search_yaw_rate_deg_s``).
+    """
+
+    model_config = _FROZEN
+
+    memory_s: float = Field(1.0, ge=0.0, le=30.0)
+    action: Literal["hover", "search"] = "hover"
+    search_yaw_rate_deg_s: float = Field(15.0, ge=0.0, le=90.0)
+
+
+class SuppressionConfig(BaseModel):
+    """How a reached target is hidden from the controller for a while (yaw sectors).
+
+    When a target is reached, the world bearing of the direction the vehicle was flying is stored.
+    For ``duration_s`` the evidence columns whose world bearing lies within
+    ``half_width_deg`` of a stored bearing are zeroed before the controller sees them.
+    ``hfov_deg`` is the camera's horizontal field of view (pinhole).
+    """
+
+    model_config = _FROZEN
+
+    duration_s: float = Field(30.0, ge=0.0, le=3600.0)
+    half_width_deg: float = Field(30.0, gt=0.0, le=180.0)
+    hfov_deg: float = Field(90.0, gt=1.0, lt=179.0)
+
+
+class BehaviourConfig(BaseModel):
+    """Target reached, local avoidance and sequential navigation.
+
+    A target counts as reached when ``target_share`` (fraction of the view that is target) is at
+    least ``reached_share``. The vehicle then stops for ``stop_s``, turns away by
+    ``turn_away_deg`` at ``turn_rate_deg_s`` and, per ``on_reached``: ``next`` seeks the next
+    target with the reached one suppressed, ``hold`` stops the mission and holds, ``land`` lands.
+    """
+
+    model_config = _FROZEN
+
+    reached_share: float = Field(0.35, gt=0.0, le=1.0)
+    stop_s: float = Field(1.0, ge=0.0, le=30.0)
+    turn_away_deg: float = Field(90.0, ge=0.0, le=180.0)
+    turn_rate_deg_s: float = Field(30.0, gt=0.0, le=180.0)
+    on_reached: Literal["next", "hold", "land"] = "next"
+    suppression: SuppressionConfig = SuppressionConfig()
+    evidence_loss: EvidenceLossConfig = EvidenceLossConfig()
+
+
+class RecorderConfig(BaseModel):
+    """The flight recorder (MCAP)."""
+
+    model_config = _FROZEN
+
+    enabled: bool = True
+    directory: Path = Path("logs")
+    image_every_n_frames: int = Field(5, ge=1, le=1000)
+
+
+class ControlSocketConfig(BaseModel):
+    """The local control socket that the CLI's flight commands use."""
+
+    model_config = _FROZEN
+
+    path: Path = Path("/run/companion/control.sock")
+    mode: int = Field(0o660, ge=0, le=0o777)
+    enabled: bool = True
+
+    @field_validator("mode", mode="before")
+    @classmethod
+    def _parse_mode(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            try:
+                return int(value, 8)
+            except ValueError as exc:
+                raise ValueError(f"{value!r} is not an octal permission like '0660'") from exc
+        return value
+
+    @field_validator("mode")
+    @classmethod
+    def _no_world_access(cls, value: int) -> int:
+        if value & 0o007:
+            raise ValueError(
+                f"{oct(value)} lets every local user drive the vehicle; allowed: user and group "
+                "bits only, e.g. 0660 or 0600"
+            )
+        return value
+
+
+class ServiceConfig(BaseModel):
+    """The whole service configuration (one YAML file)."""
+
+    model_config = _FROZEN
+
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    evidence: EvidenceConfig = Field(default_factory=EvidenceConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    link: LinkConfig = LinkConfig()
+    loop: LoopConfig = LoopConfig()
+    freshness: FreshnessConfig = FreshnessConfig()
+    safety: SafetyConfig = SafetyConfig()
+    behaviour: BehaviourConfig = BehaviourConfig()
+    recorder: RecorderConfig = RecorderConfig()
+    control_socket: ControlSocketConfig = ControlSocketConfig()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> ServiceConfig:
+        period_s = 1.0 / self.loop.setpoint_rate_hz
+        if self.freshness.deadline_s < period_s:
+            raise ValueError(
+                f"freshness.deadline_s ({self.freshness.deadline_s}) is shorter than one setpoint "
+                f"period ({period_s:.3f} s at loop.setpoint_rate_hz={self.loop.setpoint_rate_hz})"
+            )
+        if self.link.takeoff_altitude_m <= self.safety.altitude_floor_m:
+            raise ValueError(
+                f"link.takeoff_altitude_m ({self.link.takeoff_altitude_m}) must be above "
+                f"safety.altitude_floor_m ({self.safety.altitude_floor_m})"
+            )
+        if self.link.takeoff_altitude_m >= self.safety.altitude_ceiling_m:
+            raise ValueError(
+                f"link.takeoff_altitude_m ({self.link.takeoff_altitude_m}) must be below "
+                f"safety.altitude_ceiling_m ({self.safety.altitude_ceiling_m})"
+            )
+        return self
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and error messages
+# --------------------------------------------------------------------------------------------
+
+
+def _describe_constraint(err: dict[str, Any]) -> str:
+    ctx = err.get("ctx") or {}
+    kind = err.get("type", "")
+    bounds = {
+        "greater_than": "> {gt}",
+        "greater_than_equal": ">= {ge}",
+        "less_than": "< {lt}",
+        "less_than_equal": "<= {le}",
+    }
+    if kind in bounds:
+        return "allowed: " + bounds[kind].format(**ctx)
+    if kind == "literal_error" or kind == "enum":
+        return f"allowed: {ctx.get('expected', '')}"
+    return ""
+
+
+def _field_range(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
+    """The full allowed range of the field at ``loc`` (both bounds), or "" when unknown."""
+    current: Any = model
+    info = None
+    for part in loc:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return ""
+        info = current.model_fields.get(str(part))
+        if info is None:
+            return ""
+        current = info.annotation
+    if info is None:
+        return ""
+    lower = upper = None
+    for meta in info.metadata:
+        for name, sign in (("gt", ">"), ("ge", ">=")):
+            if getattr(meta, name, None) is not None:
+                lower = f"{sign} {getattr(meta, name)}"
+        for name, sign in (("lt", "<"), ("le", "<=")):
+            if getattr(meta, name, None) is not None:
+                upper = f"{sign} {getattr(meta, name)}"
+    if lower and upper:
+        return f"allowed: {lower} and {upper}"
+    return f"allowed: {lower or upper}" if (lower or upper) else ""
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    current: Any = model
+    for part in loc:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return []
+        info = current.model_fields.get(str(part))
+        if info is None:
+            return []
+        current = info.annotation
+    if isinstance(current, type) and issubclass(current, BaseModel):
+        return sorted(current.model_fields)
+    return []
+
+
+def format_validation_error(source: str, exc: ValidationError) -> str:
+    """Turn pydantic's error into lines naming the file, the dotted key and what is allowed."""
+    lines = [f"{source}: invalid configuration ({exc.error_count()} problem(s)):"]
+    for err in exc.errors():
+        loc = tuple(p for p in err["loc"] if not isinstance(p, int) or True)
+        key = ".".join(str(p) for p in loc) or "(top level)"
+        kind = err["type"]
+        if kind == "extra_forbidden":
+            allowed = _allowed_keys(ServiceConfig, loc[:-1])
+            hint = f"allowed keys here: {', '.join(allowed)}" if allowed else ""
+            lines.append(f"  {key}: unknown key; {hint}".rstrip("; "))
+            continue
+        message = err["msg"]
+        if message.startswith("Value error, "):
+            message = message[len("Value error, ") :]
+        hint = _field_range(ServiceConfig, loc) or _describe_constraint(err)
+        given = err.get("input")
+        shown = "" if isinstance(given, dict) else f" (got {given!r})"
+        lines.append(f"  {key}: {message}{shown}" + (f"; {hint}" if hint else ""))
+    return "\n".join(lines)
+
+
+def parse_config(data: Any, source: str = "<config>") -> ServiceConfig:
+    """Validate an already-parsed mapping; ``source`` names it in error messages."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{source}: the top level must be a mapping of sections (camera, link, ...), "
+            f"got {type(data).__name__}"
+        )
+    try:
+        config = ServiceConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(source, exc)) from None
+    _check_finite(config, source)
+    return config
+
+
+def _check_finite(model: BaseModel, source: str, prefix: str = "") -> None:
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        key = f"{prefix}{name}"
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{source}: {key}: must be a finite number (got {value})")
+        if isinstance(value, BaseModel):
+            _check_finite(value, source, key + ".")
+
+
+def load_config(path: str | Path) -> ServiceConfig:
+    """Read and validate the YAML file at ``path``.
+
+    Raises :class:`ConfigError` naming the file (and line for YAML syntax errors, the dotted key
+    and the allowed values for validation errors).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected a YAML file") from None
+    except PermissionError:
+        raise ConfigError(f"{path}: permission denied reading the configuration file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        where = ""
+        mark = getattr(exc, "problem_mark", None)
+        if mark is not None:
+            where = f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
+    return parse_config(data, str(path))

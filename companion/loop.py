@@ -1,0 +1,436 @@
+"""The control loop: a fixed setpoint rate, independent of the camera.
+
+Every tick (default 20 Hz): read the newest telemetry; apply the pilot-always-wins rule; if a new
+frame arrived, run evidence -> suppression mask -> controller -> behaviour on it (a corrupt frame
+is counted and dropped: it never reaches the setpoint stream); judge freshness end to end (capture
+time of the frame behind the command vs now); pass the command through the safety envelope; send
+it. :meth:`ControlLoop.tick` takes the time explicitly, so tests drive it with a fake clock;
+:meth:`ControlLoop.run` is the real-time scheduler around it.
+
+Actions that take seconds (hold, land, return) are not awaited in the tick: the loop hands them to
+``request_action`` (the service runs them) and stops commanding at once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import enum
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.behaviour import Behaviour, BehaviourEvent, BehaviourState, MissionRequest
+from companion.config import ServiceConfig
+from companion.errors import EvidenceError, InputError, VehicleError
+from companion.safety import (
+    Escalation,
+    FreshnessMonitor,
+    GuardState,
+    LimitReason,
+    ModeGuard,
+    SafetyEnvelope,
+)
+from companion.sections import Controller, EvidenceStage, camera_hfov_deg
+from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
+from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
+
+
+class Recorder(Protocol):
+    def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None: ...
+
+    def log_array(self, channel: str, t_s: float, array: np.ndarray) -> None: ...
+
+    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray) -> None: ...
+
+
+class NullRecorder:
+    """A recorder that records nothing."""
+
+    def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None:
+        pass
+
+    def log_array(self, channel: str, t_s: float, array: np.ndarray) -> None:
+        pass
+
+    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray) -> None:
+        pass
+
+
+class LoopMode(enum.Enum):
+    """Whether the loop commands the vehicle."""
+
+    IDLE = "idle"  # not commanding (on the ground, stopped, overridden, escalated)
+    PRESTREAM = "prestream"  # streaming zero setpoints before the switch to offboard
+    ACTIVE = "active"  # commanding
+
+
+class Action(enum.Enum):
+    """Slow actions the loop asks the service to perform."""
+
+    HOLD = "hold"
+    LAND = "land"
+    RETURN = "return"
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStatus:
+    """What the loop knows, for ``status`` and the flight log."""
+
+    t_s: float = 0.0
+    mode: LoopMode = LoopMode.IDLE
+    guard: GuardState = GuardState.IDLE
+    escalation: Escalation = Escalation.FRESH
+    stale_reason: str | None = None
+    behaviour: BehaviourState = BehaviourState.SEEKING
+    frame_seq: int | None = None
+    frame_age_s: float = math.inf
+    telemetry_age_s: float = math.inf
+    loop_latency_s: float = 0.0
+    capture_to_setpoint_s: float = math.inf
+    phase: DecisionPhase = DecisionPhase.NO_EVIDENCE
+    eigenvalue_real: float = math.nan
+    direction_body: tuple[float, float, float] | None = None
+    target_share: float = 0.0
+    command: VelocityCommand = field(default_factory=VelocityCommand.zero)
+    limits: tuple[str, ...] = ()
+    corrupt_frames: int = 0
+    frames_processed: int = 0
+    setpoints_sent: int = 0
+    targets_reached: int = 0
+    overrun_ticks: int = 0
+    last_event: str | None = None
+
+
+def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
+    if not isinstance(evidence, np.ndarray) or evidence.ndim != 2 or evidence.size == 0:
+        raise EvidenceError(f"frame {frame.seq}: evidence is not an H x W array")
+    if not np.all(np.isfinite(evidence)) or evidence.min() < 0.0:
+        raise EvidenceError(f"frame {frame.seq}: evidence has non-finite or negative values")
+    return evidence
+
+
+class ControlLoop:
+    """One owner of the setpoint stream (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        *,
+        link: VehicleLink,
+        evidence: EvidenceStage,
+        controller: Controller,
+        latest_frame: Callable[[], Frame | None],
+        request_action: Callable[[Action], None],
+        recorder: Recorder | None = None,
+        on_tick: Callable[[bool], None] | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._cfg = config
+        self._link = link
+        self._evidence = evidence
+        self._controller = controller
+        self._latest_frame = latest_frame
+        self._request_action = request_action
+        self._recorder: Recorder = recorder if recorder is not None else NullRecorder()
+        self._on_tick = on_tick
+        self._clock = clock
+        self.envelope = SafetyEnvelope(config.safety, config.freshness.telemetry_deadline_s)
+        self.freshness = FreshnessMonitor(config.freshness)
+        self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
+        self.behaviour = Behaviour(
+            config.behaviour, camera_hfov_deg(config.camera, config.behaviour.suppression.hfov_deg)
+        )
+        self.mode = LoopMode.IDLE
+        self._last_seq: int | None = None
+        self._last_capture_s: float | None = None
+        self._good_capture_s: float | None = None  # capture time of the frame behind the command
+        self._desired = VelocityCommand.zero()
+        self._output: ControllerOutput | None = None
+        self._corrupt = 0
+        self._processed = 0
+        self._sent = 0
+        self._overruns = 0
+        self._last_event: str | None = None
+        self._latencies_s: collections.deque[float] = collections.deque(maxlen=12000)
+        self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
+        self._escalated_to = Escalation.FRESH
+        self.status = LoopStatus()
+        self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
+        self.changed = asyncio.Event()
+
+    # --- commands from the service ---------------------------------------------------------
+
+    def begin_prestream(self, now_s: float) -> None:
+        """Start streaming zero setpoints (the autopilot needs them before offboard)."""
+        self._controller.reset()
+        self._evidence.reset()
+        self.behaviour.reset(now_s)
+        self.freshness.reset()
+        self._escalated_to = Escalation.FRESH
+        self._good_capture_s = None
+        self._desired = VelocityCommand.zero()
+        self.mode = LoopMode.PRESTREAM
+        self._event(now_s, "prestream")
+
+    def engage(self, now_s: float) -> None:
+        """Offboard was requested: command once the heartbeat confirms the mode."""
+        self.guard.request(now_s)
+        self.mode = LoopMode.ACTIVE
+        self._event(now_s, "offboard_requested")
+
+    def disengage(self, now_s: float, why: str) -> None:
+        """Stop commanding at once (the caller then leaves offboard or lets the pilot have it)."""
+        self.guard.release()
+        self.mode = LoopMode.IDLE
+        self._event(now_s, why)
+
+    def cancel_escalation(self, now_s: float, why: str = "escalation_cancelled") -> None:
+        """Forget a pending hold -> land/return escalation (an operator or the pilot acted)."""
+        pending = self._escalated_to, self.freshness.stage
+        if any(stage is not Escalation.FRESH for stage in pending):
+            self._event(now_s, why)
+        self._escalated_to = Escalation.FRESH
+        self.freshness.reset()
+
+    # --- the tick ------------------------------------------------------------------------------
+
+    def _event(self, now_s: float, name: str, **fields: Any) -> None:
+        self._last_event = name
+        self.events.append((now_s, name))
+        self._recorder.log("events", now_s, {"event": name, **fields})
+
+    async def tick(self, now_s: float | None = None) -> None:
+        t0 = time.perf_counter()
+        now = self._clock() if now_s is None else now_s
+        tel = self._link.telemetry()
+        healthy = True
+
+        # 1. Pilot always wins: judged from the heartbeat's flight mode.
+        if self.mode is LoopMode.ACTIVE:
+            state = self.guard.observe(tel.flight_mode, now)
+            if state is GuardState.OVERRIDDEN:
+                self.mode = LoopMode.IDLE
+                self._event(now, "pilot_override", mode=tel.flight_mode.value)
+                # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
+                healthy = await self._send(VelocityCommand.zero())
+            elif state is GuardState.FAILED:
+                self.mode = LoopMode.IDLE
+                self._event(now, "offboard_not_confirmed", mode=tel.flight_mode.value)
+                healthy = await self._send(VelocityCommand.zero())
+                self._request_action(Action.HOLD)
+
+        # 2. The newest frame, if it is new.
+        self._process_frame(tel, now)
+
+        # 3. The setpoint.
+        command = VelocityCommand.zero()
+        limits: frozenset[LimitReason] = frozenset()
+        stage = self.freshness.stage
+        if self.mode is LoopMode.PRESTREAM:
+            healthy = await self._send(command) and healthy
+        elif self.mode is LoopMode.ACTIVE:
+            stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
+            if stage is Escalation.FRESH and self.guard.may_command:
+                command = self._desired
+            limited = self.envelope.limit(command, tel, now)
+            command, limits = limited.command, limited.reasons
+            if stage >= Escalation.HOLD:
+                self._escalate(stage, now)
+            else:
+                healthy = await self._send(command) and healthy
+                if self._good_capture_s is not None:
+                    self._e2e_s.append(self._clock() - self._good_capture_s)
+        elif self._escalated_to is Escalation.HOLD:
+            # Escalated earlier (hold): keep the clock running toward land / return, unless the
+            # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
+            if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD):
+                self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
+                stage = self.freshness.stage
+            else:
+                stage = self.freshness.update(now, None, math.inf)
+                if stage > self._escalated_to:
+                    self._escalate(stage, now)
+
+        latency_s = time.perf_counter() - t0
+        self._latencies_s.append(latency_s)
+        self._record_tick(now, tel, command, limits, stage, latency_s)
+        if self._on_tick is not None:
+            self._on_tick(healthy)
+        self.changed.set()
+        self.changed.clear()
+
+    def _escalate(self, stage: Escalation, now: float) -> None:
+        if stage <= self._escalated_to:
+            return
+        self._escalated_to = stage
+        reason = self.freshness.reason.value if self.freshness.reason else None
+        if self.mode is LoopMode.ACTIVE:
+            self.guard.release()
+            self.mode = LoopMode.IDLE
+        action = {
+            Escalation.HOLD: Action.HOLD,
+            Escalation.LAND: Action.LAND,
+            Escalation.RETURN: Action.RETURN,
+        }[stage]
+        self._event(now, f"escalate_{action.value}", reason=reason)
+        self._request_action(action)
+
+    async def _send(self, command: VelocityCommand) -> bool:
+        try:
+            async with asyncio.timeout(self._cfg.link.command_timeout_s):
+                await self._link.set_velocity_body(command)
+        except (VehicleError, TimeoutError) as exc:
+            self._event(self._clock(), "setpoint_failed", error=str(exc))
+            return False
+        self._sent += 1
+        return True
+
+    def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:
+        frame = self._latest_frame()
+        if frame is None or frame.seq == self._last_seq:
+            return
+        self._last_seq = frame.seq
+        try:
+            evidence = _check_evidence(self._evidence.process(frame), frame)
+            evidence = self.behaviour.mask_evidence(evidence, tel.yaw_deg, now)
+            if self._last_capture_s is None:
+                dt_s = 1.0 / self._cfg.loop.setpoint_rate_hz
+            else:
+                dt_s = min(max(frame.t_capture_s - self._last_capture_s, 1e-3), 0.5)
+            output = self._controller.update(evidence, dt_s)
+        except (EvidenceError, InputError) as exc:
+            self._corrupt += 1
+            self._event(now, "corrupt_frame", seq=frame.seq, error=str(exc))
+            return
+        self._last_capture_s = frame.t_capture_s
+        self._processed += 1
+        decision = self.behaviour.step(output, tel.yaw_deg, now)
+        if decision.reset_controller:
+            self._controller.reset()
+        self._output = output
+        self._desired = decision.command
+        self._good_capture_s = frame.t_capture_s
+        if output.committed_now:
+            self._event(now, "committed", eigenvalue=float(np.real(output.eigenvalue)))
+        for event in decision.events:
+            self._event(now, event.value, targets_reached=self.behaviour.targets_reached)
+        if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
+            self.guard.release()
+            self.mode = LoopMode.IDLE
+            self._request_action(
+                Action.HOLD if decision.request is MissionRequest.HOLD else Action.LAND
+            )
+        self._recorder.log(
+            "controller",
+            now,
+            {
+                "seq": frame.seq,
+                "t_capture_s": frame.t_capture_s,
+                "phase": output.phase.value,
+                "eigenvalue_real": float(np.real(output.eigenvalue)),
+                "eigenvalue_imag": float(np.imag(output.eigenvalue)),
+                "direction_body": list(output.direction_body) if output.direction_body else None,
+                "target_share": float(output.target_share),
+                "behaviour": decision.state.value,
+            },
+        )
+        every = self._cfg.recorder.image_every_n_frames
+        if self._processed % every == 1 or every == 1:
+            self._recorder.log_array("evidence", now, evidence.astype(np.float32, copy=False))
+            self._recorder.log_image("frame", frame.t_capture_s, frame.image_bgr)
+        if BehaviourEvent.MISSION_COMPLETE in decision.events:
+            self._event(now, "mission_complete_request", request=decision.request.value)
+
+    def _record_tick(
+        self,
+        now: float,
+        tel: TelemetrySnapshot,
+        command: VelocityCommand,
+        limits: frozenset[LimitReason],
+        stage: Escalation,
+        latency_s: float,
+    ) -> None:
+        out = self._output
+        frame_age = now - self._good_capture_s if self._good_capture_s is not None else math.inf
+        self.status = LoopStatus(
+            t_s=now,
+            mode=self.mode,
+            guard=self.guard.state,
+            escalation=stage,
+            stale_reason=self.freshness.reason.value if self.freshness.reason else None,
+            behaviour=self.behaviour.state,
+            frame_seq=self._last_seq,
+            frame_age_s=frame_age,
+            telemetry_age_s=tel.position_age_s(now),
+            loop_latency_s=latency_s,
+            capture_to_setpoint_s=self._e2e_s[-1] if self._e2e_s else math.inf,
+            phase=out.phase if out else DecisionPhase.NO_EVIDENCE,
+            eigenvalue_real=float(np.real(out.eigenvalue)) if out else math.nan,
+            direction_body=out.direction_body if out else None,
+            target_share=float(out.target_share) if out else 0.0,
+            command=command,
+            limits=tuple(sorted(r.value for r in limits)),
+            corrupt_frames=self._corrupt,
+            frames_processed=self._processed,
+            setpoints_sent=self._sent,
+            targets_reached=self.behaviour.targets_reached,
+            overrun_ticks=self._overruns,
+            last_event=self._last_event,
+        )
+        if self.mode is not LoopMode.IDLE:
+            self._recorder.log(
+                "command",
+                now,
+                {
+                    "forward_m_s": command.forward_m_s,
+                    "right_m_s": command.right_m_s,
+                    "down_m_s": command.down_m_s,
+                    "yawspeed_deg_s": command.yawspeed_deg_s,
+                    "escalation": stage.name.lower(),
+                    "limits": list(self.status.limits),
+                    "frame_age_s": frame_age if math.isfinite(frame_age) else None,
+                    "loop_latency_s": latency_s,
+                },
+            )
+
+    # --- latency statistics and the scheduler -------------------------------------------------
+
+    def latency_stats_ms(self) -> dict[str, float | None]:
+        """Median / p99 / mean loop latency and capture-to-setpoint latency, milliseconds."""
+
+        def stats(values: collections.deque[float]) -> tuple[float | None, ...]:
+            if not values:
+                return (None, None, None)
+            arr = np.asarray(values) * 1e3
+            return (float(np.median(arr)), float(np.percentile(arr, 99)), float(arr.mean()))
+
+        p50, p99, mean = stats(self._latencies_s)
+        e50, e99, emean = stats(self._e2e_s)
+        return {
+            "loop_p50": p50,
+            "loop_p99": p99,
+            "loop_mean": mean,
+            "capture_to_setpoint_p50": e50,
+            "capture_to_setpoint_p99": e99,
+            "capture_to_setpoint_mean": emean,
+        }
+
+    async def run(self) -> None:
+        """Tick at ``loop.setpoint_rate_hz`` until cancelled (overruns skip, never bunch up)."""
+        loop = asyncio.get_running_loop()
+        period_s = 1.0 / self._cfg.loop.setpoint_rate_hz
+        next_t = loop.time()
+        while True:
+            await self.tick()
+            next_t += period_s
+            delay = next_t - loop.time()
+            if delay < 0.0:
+                self._overruns += 1
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(delay)

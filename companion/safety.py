@@ -1,0 +1,376 @@
+"""The safety rules: the ONE place where limits are enforced.
+
+- :class:`SafetyEnvelope` limits every setpoint from the newest telemetry: horizontal speed,
+  vertical speed and yaw rate; altitude floor and ceiling (height above home); geofence radius
+  from home; stale or missing telemetry gives zero velocity.
+- :class:`FreshnessMonitor` owns the end-to-end freshness deadline (frame capture to setpoint):
+  stale means zero velocity at once, then hold, then land or return.
+- :class:`ModeGuard` is the pilot-always-wins rule: once the heartbeat shows the vehicle left
+  OFFBOARD/GUIDED, the service stops commanding until a new explicit start.
+- :func:`audit_failsafes` checks the autopilot's own failsafe parameters before arming.
+
+All functions are pure or small state machines driven by explicit times (seconds), so tests
+drive them with a fake clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from companion.config import (
+    EscalationAction,
+    FailsafeAuditConfig,
+    FreshnessConfig,
+    SafetyConfig,
+)
+from companion.errors import SafetyError
+from companion.types import VelocityCommand
+from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
+
+#: Time constant (s) of the braking bands near the altitude limits and the geofence: the allowed
+#: speed toward a limit is the remaining distance divided by this.
+BRAKING_TIME_S = 1.0
+
+
+class LimitReason(enum.Enum):
+    """Why the envelope changed a setpoint."""
+
+    INVALID_COMMAND = "invalid_command"
+    TELEMETRY_STALE = "telemetry_stale"
+    SPEED = "speed"
+    VERTICAL_SPEED = "vertical_speed"
+    YAW_RATE = "yaw_rate"
+    ALTITUDE_FLOOR = "altitude_floor"
+    ALTITUDE_CEILING = "altitude_ceiling"
+    GEOFENCE = "geofence"
+
+
+@dataclass(frozen=True, slots=True)
+class Limited:
+    """A setpoint after the envelope, and the rules that changed it."""
+
+    command: VelocityCommand
+    reasons: frozenset[LimitReason]
+
+
+def body_to_ned(forward_m_s: float, right_m_s: float, yaw_deg: float) -> tuple[float, float]:
+    """Rotate a horizontal body (FRD) velocity into NED (north, east) by the heading."""
+    yaw = math.radians(yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return forward_m_s * c - right_m_s * s, forward_m_s * s + right_m_s * c
+
+
+def ned_to_body(north_m_s: float, east_m_s: float, yaw_deg: float) -> tuple[float, float]:
+    """Inverse of :func:`body_to_ned`."""
+    yaw = math.radians(yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return north_m_s * c + east_m_s * s, -north_m_s * s + east_m_s * c
+
+
+class SafetyEnvelope:
+    """Limits setpoints from telemetry (see the module docstring)."""
+
+    def __init__(self, safety: SafetyConfig, telemetry_deadline_s: float) -> None:
+        self._cfg = safety
+        self._telemetry_deadline_s = telemetry_deadline_s
+
+    def limit(self, command: VelocityCommand, tel: TelemetrySnapshot, now_s: float) -> Limited:
+        cfg = self._cfg
+        values = (command.forward_m_s, command.right_m_s, command.down_m_s, command.yawspeed_deg_s)
+        if not all(math.isfinite(v) for v in values):
+            return Limited(VelocityCommand.zero(), frozenset({LimitReason.INVALID_COMMAND}))
+        needed = (tel.relative_altitude_m, tel.north_m, tel.east_m, tel.yaw_deg)
+        if (
+            not tel.connected
+            or not all(math.isfinite(v) for v in needed)
+            or tel.position_age_s(now_s) > self._telemetry_deadline_s
+        ):
+            return Limited(VelocityCommand.zero(), frozenset({LimitReason.TELEMETRY_STALE}))
+
+        reasons: set[LimitReason] = set()
+        forward, right, down, yaw_rate = values
+
+        # Altitude floor and ceiling (height above home, up positive; "down" is FRD).
+        alt = tel.relative_altitude_m
+        if alt < cfg.altitude_floor_m:
+            down = -cfg.recovery_speed_m_s
+            reasons.add(LimitReason.ALTITUDE_FLOOR)
+        elif down > 0.0:
+            allowed_down = (alt - cfg.altitude_floor_m) / BRAKING_TIME_S
+            if down > allowed_down:
+                down = allowed_down
+                reasons.add(LimitReason.ALTITUDE_FLOOR)
+        if alt > cfg.altitude_ceiling_m:
+            down = cfg.recovery_speed_m_s
+            reasons.add(LimitReason.ALTITUDE_CEILING)
+        elif down < 0.0:
+            allowed_up = (cfg.altitude_ceiling_m - alt) / BRAKING_TIME_S
+            if -down > allowed_up:
+                down = -allowed_up
+                reasons.add(LimitReason.ALTITUDE_CEILING)
+
+        # Geofence: a horizontal radius around home.
+        distance = math.hypot(tel.north_m, tel.east_m)
+        if distance > 0.0:
+            un, ue = tel.north_m / distance, tel.east_m / distance
+            vn, ve = body_to_ned(forward, right, tel.yaw_deg)
+            outward = vn * un + ve * ue
+            allowed_out = (cfg.geofence_radius_m - distance) / BRAKING_TIME_S
+            if distance > cfg.geofence_radius_m:
+                vn, ve = vn - outward * un, ve - outward * ue  # no motion along the radius...
+                vn, ve = vn - cfg.recovery_speed_m_s * un, ve - cfg.recovery_speed_m_s * ue
+                reasons.add(LimitReason.GEOFENCE)  # ...except back inside
+            elif outward > allowed_out:
+                vn, ve = vn - (outward - allowed_out) * un, ve - (outward - allowed_out) * ue
+                reasons.add(LimitReason.GEOFENCE)
+            forward, right = ned_to_body(vn, ve, tel.yaw_deg)
+
+        # Rate limits last, so they always hold.
+        speed = math.hypot(forward, right)
+        if speed > cfg.max_speed_m_s:
+            scale = cfg.max_speed_m_s / speed
+            forward, right = forward * scale, right * scale
+            reasons.add(LimitReason.SPEED)
+        if abs(down) > cfg.max_vertical_speed_m_s:
+            down = math.copysign(cfg.max_vertical_speed_m_s, down)
+            reasons.add(LimitReason.VERTICAL_SPEED)
+        if abs(yaw_rate) > cfg.max_yaw_rate_deg_s:
+            yaw_rate = math.copysign(cfg.max_yaw_rate_deg_s, yaw_rate)
+            reasons.add(LimitReason.YAW_RATE)
+        return Limited(VelocityCommand(forward, right, down, yaw_rate), frozenset(reasons))
+
+
+# --------------------------------------------------------------------------------------------
+# Freshness deadline and escalation
+# --------------------------------------------------------------------------------------------
+
+
+class Escalation(enum.IntEnum):
+    """Escalation stages, in order; a higher stage never goes back without a reset."""
+
+    FRESH = 0
+    ZERO_VELOCITY = 1
+    HOLD = 2
+    LAND = 3
+    RETURN = 4
+
+
+class StaleReason(enum.Enum):
+    """Why a setpoint was not fresh."""
+
+    NO_FRAME = "no_frame"
+    FRAME_STALE = "frame_stale"
+    TELEMETRY_STALE = "telemetry_stale"
+
+
+class FreshnessMonitor:
+    """The end-to-end freshness deadline with its escalation.
+
+    ``update(now_s, frame_capture_s, telemetry_age_s)``: the setpoint about to be sent is fresh when
+    its frame was captured at most ``deadline_s`` ago and the telemetry is at most
+    ``telemetry_deadline_s`` old. While stale: ``ZERO_VELOCITY`` at once, ``HOLD`` after
+    ``hold_after_s``, then ``LAND``/``RETURN`` ``escalate_after_s`` later. ZERO_VELOCITY recovers
+    by itself when freshness returns; HOLD and beyond are latched until :meth:`reset` (a new
+    explicit start).
+    """
+
+    def __init__(self, cfg: FreshnessConfig) -> None:
+        self._cfg = cfg
+        self._stale_since_s: float | None = None
+        self._stage = Escalation.FRESH
+        self.reason: StaleReason | None = None
+
+    @property
+    def stage(self) -> Escalation:
+        return self._stage
+
+    def reset(self) -> None:
+        self._stale_since_s = None
+        self._stage = Escalation.FRESH
+        self.reason = None
+
+    def update(
+        self, now_s: float, frame_capture_s: float | None, telemetry_age_s: float
+    ) -> Escalation:
+        cfg = self._cfg
+        reason: StaleReason | None = None
+        if frame_capture_s is None:
+            reason = StaleReason.NO_FRAME
+        elif now_s - frame_capture_s > cfg.deadline_s:
+            reason = StaleReason.FRAME_STALE
+        elif telemetry_age_s > cfg.telemetry_deadline_s:
+            reason = StaleReason.TELEMETRY_STALE
+        if reason is None and self._stage <= Escalation.ZERO_VELOCITY:
+            self._stale_since_s = None
+            self._stage = Escalation.FRESH
+            self.reason = None
+            return self._stage
+        if reason is not None:
+            self.reason = reason
+            if self._stale_since_s is None:
+                self._stale_since_s = now_s
+        if self._stale_since_s is None:  # latched stage, fresh again: keep the stage
+            return self._stage
+        stale_for_s = now_s - self._stale_since_s
+        stage = Escalation.ZERO_VELOCITY
+        if stale_for_s >= cfg.hold_after_s:
+            stage = Escalation.HOLD
+        if stale_for_s >= cfg.hold_after_s + cfg.escalate_after_s:
+            stage = (
+                Escalation.LAND if cfg.escalate_to is EscalationAction.LAND else Escalation.RETURN
+            )
+        self._stage = max(self._stage, stage)
+        return self._stage
+
+
+# --------------------------------------------------------------------------------------------
+# Pilot always wins
+# --------------------------------------------------------------------------------------------
+
+
+class GuardState(enum.Enum):
+    IDLE = "idle"  # not commanding
+    AWAITING_MODE = "awaiting_mode"  # offboard requested, heartbeat not yet OFFBOARD
+    ENGAGED = "engaged"  # heartbeat shows OFFBOARD/GUIDED: we may command
+    OVERRIDDEN = "overridden"  # the vehicle left OFFBOARD/GUIDED: we stopped; needs a new start
+    FAILED = "failed"  # the mode never became OFFBOARD/GUIDED within the deadline
+
+
+class ModeGuard:
+    """Judges from the heartbeat's flight mode whether the service may command.
+
+    :meth:`request` when the service asks for offboard; :meth:`observe` on every tick. Once
+    ENGAGED, any other mode makes it OVERRIDDEN, which only :meth:`request` (a new explicit start)
+    leaves. :meth:`release` when the service itself leaves offboard (stop, hold, land).
+    """
+
+    def __init__(self, confirm_timeout_s: float) -> None:
+        self._confirm_timeout_s = confirm_timeout_s
+        self._state = GuardState.IDLE
+        self._requested_s = 0.0
+        self.override_mode: FlightMode | None = None
+
+    @property
+    def state(self) -> GuardState:
+        return self._state
+
+    def request(self, now_s: float) -> None:
+        self._state = GuardState.AWAITING_MODE
+        self._requested_s = now_s
+        self.override_mode = None
+
+    def release(self) -> None:
+        if self._state in (GuardState.AWAITING_MODE, GuardState.ENGAGED):
+            self._state = GuardState.IDLE
+
+    def observe(self, mode: FlightMode, now_s: float) -> GuardState:
+        if self._state is GuardState.AWAITING_MODE:
+            if mode is FlightMode.OFFBOARD:
+                self._state = GuardState.ENGAGED
+            elif now_s - self._requested_s > self._confirm_timeout_s:
+                self._state = GuardState.FAILED
+        elif self._state is GuardState.ENGAGED and mode is not FlightMode.OFFBOARD:
+            self._state = GuardState.OVERRIDDEN
+            self.override_mode = mode
+        return self._state
+
+    @property
+    def may_command(self) -> bool:
+        return self._state is GuardState.ENGAGED
+
+
+# --------------------------------------------------------------------------------------------
+# Failsafe parameter audit
+# --------------------------------------------------------------------------------------------
+
+PX4_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_OVERRIDE")
+ARDUPILOT_PARAMS = ("GUID_TIMEOUT", "FENCE_ENABLE", "FENCE_RADIUS")
+
+
+def audit_params(autopilot: Autopilot) -> tuple[str, ...]:
+    """The parameters :func:`audit_failsafes` needs for ``autopilot``."""
+    if autopilot is Autopilot.PX4:
+        return PX4_PARAMS
+    if autopilot is Autopilot.ARDUPILOT:
+        return ARDUPILOT_PARAMS
+    return ()
+
+
+def audit_failsafes(
+    autopilot: Autopilot,
+    params: dict[str, float | None],
+    cfg: FailsafeAuditConfig,
+    geofence_radius_m: float,
+) -> list[str]:
+    """Problems with the autopilot's failsafe parameters (empty list: audit passed)."""
+    problems: list[str] = []
+
+    def need(name: str) -> float | None:
+        value = params.get(name)
+        if value is None:
+            problems.append(f"{name}: could not be read from the autopilot")
+        return value
+
+    if autopilot is Autopilot.PX4:
+        loss_t = need("COM_OF_LOSS_T")
+        if loss_t is not None and not 0.0 < loss_t <= cfg.px4_max_offboard_loss_s:
+            problems.append(
+                f"COM_OF_LOSS_T = {loss_t:g} s; allowed: > 0 and <= {cfg.px4_max_offboard_loss_s:g}"
+                " (link.audit.px4_max_offboard_loss_s)"
+            )
+        action = need("COM_OBL_RC_ACT")
+        if action is not None and int(action) not in cfg.px4_allowed_offboard_loss_actions:
+            problems.append(
+                f"COM_OBL_RC_ACT = {int(action)}; allowed: "
+                f"{list(cfg.px4_allowed_offboard_loss_actions)} "
+                "(link.audit.px4_allowed_offboard_loss_actions)"
+            )
+        override = need("COM_RC_OVERRIDE")
+        if override is not None and cfg.px4_require_stick_override and not int(override) & 2:
+            problems.append(
+                f"COM_RC_OVERRIDE = {int(override)}; bit 1 (sticks override offboard) must be set "
+                "(link.audit.px4_require_stick_override)"
+            )
+    elif autopilot is Autopilot.ARDUPILOT:
+        timeout = need("GUID_TIMEOUT")
+        if timeout is not None and not 0.0 < timeout <= cfg.ardupilot_max_guided_timeout_s:
+            problems.append(
+                f"GUID_TIMEOUT = {timeout:g} s; allowed: > 0 and <= "
+                f"{cfg.ardupilot_max_guided_timeout_s:g} "
+                "(link.audit.ardupilot_max_guided_timeout_s)"
+            )
+        if cfg.ardupilot_require_fence:
+            enable = need("FENCE_ENABLE")
+            radius = need("FENCE_RADIUS")
+            if enable is not None and int(enable) != 1:
+                problems.append(
+                    f"FENCE_ENABLE = {int(enable)}; must be 1 (link.audit.ardupilot_require_fence)"
+                )
+            if radius is not None and radius < geofence_radius_m:
+                problems.append(
+                    f"FENCE_RADIUS = {radius:g} m is inside the service's geofence "
+                    f"({geofence_radius_m:g} m, safety.geofence_radius_m); allowed: >= "
+                    f"{geofence_radius_m:g}"
+                )
+    else:
+        problems.append(f"autopilot type {autopilot.value!r}: cannot audit failsafes")
+    return problems
+
+
+def check_failsafes(
+    autopilot: Autopilot,
+    params: dict[str, float | None],
+    cfg: FailsafeAuditConfig,
+    geofence_radius_m: float,
+) -> None:
+    """Raise :class:`SafetyError` listing every problem when the audit fails."""
+    if not cfg.enabled:
+        return
+    problems = audit_failsafes(autopilot, params, cfg, geofence_radius_m)
+    if problems:
+        raise SafetyError(
+            "refusing to arm: the autopilot's failsafe parameters failed the audit:\n  "
+            + "\n  ".join(problems)
+        )

@@ -1,0 +1,553 @@
+"""The companion service: one owner of the vehicle link, with explicit phases.
+
+Phases (as uvicorn's server): **startup** (build the evidence stage and controller, open the
+recorder, connect the link with a deadline, open the camera, open the control socket, tell systemd
+READY=1), **main loop** (a TaskGroup of: the control loop at the fixed setpoint rate, the camera
+reader filling a newest-frame slot, the slow-action runner, the health task), **shutdown**
+(triggered by SIGTERM/SIGINT or :meth:`CompanionService.request_exit`): stop commanding, zero
+velocity, leave offboard (hold), close the control socket and the camera, flush and close the
+flight log, close the MAVSDK connection. The old signal handlers are restored afterwards.
+
+Use in process (tests, ``companion demo``)::
+
+    async with run_service(config) as svc:
+        await svc.arm()
+        await svc.takeoff()
+        await svc.start()
+        ...
+        await svc.land()
+
+or from the command line: ``companion run --config FILE``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import enum
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from companion.config import ServiceConfig
+from companion.control_socket import ControlServer
+from companion.errors import (
+    CameraError,
+    CameraStalledError,
+    CompanionError,
+    EndOfStream,
+    SafetyError,
+    VehicleError,
+    VehicleRejectedError,
+    VehicleTimeoutError,
+)
+from companion.loop import Action, ControlLoop, LoopMode, NullRecorder, Recorder
+from companion.safety import GuardState, audit_params, check_failsafes
+from companion.sdnotify import SystemdNotifier
+from companion.sections import CameraSource, Controller, EvidenceStage
+from companion.types import Frame, VelocityCommand
+from companion.vehicle.base import VehicleLink
+
+log = logging.getLogger(__name__)
+
+HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Phase(enum.Enum):
+    CREATED = "created"
+    STARTING = "starting"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+class CompanionService:
+    """The service; components are built from ``config`` unless injected (tests inject fakes)."""
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        *,
+        link: VehicleLink | None = None,
+        camera: CameraSource | None = None,
+        evidence: EvidenceStage | None = None,
+        controller: Controller | None = None,
+        recorder: Recorder | None = None,
+        notifier: SystemdNotifier | None = None,
+        control_socket: bool | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.config = config
+        self._link = link
+        self._camera = camera
+        self._evidence = evidence
+        self._controller = controller
+        self._recorder = recorder
+        self._notifier = notifier if notifier is not None else SystemdNotifier(None)
+        self._socket_enabled = (
+            config.control_socket.enabled if control_socket is None else control_socket
+        )
+        self._clock = clock
+        self.phase = Phase.CREATED
+        self.loop: ControlLoop | None = None
+        self.log_path: Path | None = None
+        self._server: ControlServer | None = None
+        self._frame: Frame | None = None
+        self._actions: asyncio.Queue[Action] = asyncio.Queue()
+        self._command_lock = asyncio.Lock()
+        self._exit = asyncio.Event()
+        self._started = asyncio.Event()
+        self._owns_recorder = False
+        self._camera_error: str | None = None
+        self.exit_signal: int | None = None
+
+    # --- lifecycle -----------------------------------------------------------------------------
+
+    def request_exit(self) -> None:
+        """Ask the service to shut down (what SIGTERM does)."""
+        self._exit.set()
+
+    async def wait_started(self) -> None:
+        await self._started.wait()
+
+    async def serve(self, *, install_signal_handlers: bool = True) -> None:
+        """Run all three phases. Startup errors propagate (and nothing was armed)."""
+        with self._capture_signals() if install_signal_handlers else contextlib.nullcontext():
+            try:
+                await self.startup()
+                await self.main_loop()
+            finally:
+                await self.shutdown()
+
+    @contextlib.contextmanager
+    def _capture_signals(self) -> Iterator[None]:
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        loop = asyncio.get_running_loop()
+
+        def handle(sig: int, _frame: object) -> None:
+            self.exit_signal = sig
+            loop.call_soon_threadsafe(self._exit.set)
+
+        original = {sig: signal.signal(sig, handle) for sig in HANDLED_SIGNALS}
+        try:
+            yield
+        finally:
+            for sig, handler in original.items():
+                signal.signal(sig, handler)
+
+    async def startup(self) -> None:
+        self.phase = Phase.STARTING
+        cfg = self.config
+        from companion import sections
+
+        if self._evidence is None:
+            self._evidence = sections.build_evidence(cfg.evidence)
+        if self._controller is None:
+            self._controller = sections.build_controller(cfg.controller)
+        if self._recorder is None:
+            self._recorder = self._open_recorder()
+        if self._link is None:
+            from companion.vehicle import open_link
+
+            self._link = open_link(cfg.link)
+        if self._camera is None:
+            self._camera = sections.build_camera(cfg.camera)
+        self.loop = ControlLoop(
+            cfg,
+            link=self._link,
+            evidence=self._evidence,
+            controller=self._controller,
+            latest_frame=lambda: self._frame,
+            request_action=self._actions.put_nowait,
+            recorder=self._recorder,
+            on_tick=self._on_tick,
+            clock=self._clock,
+        )
+        await self._link.connect()
+        await self._camera.open()
+        if self._socket_enabled:
+            self._server = ControlServer(
+                cfg.control_socket.path, self._handle_command, cfg.control_socket.mode
+            )
+            await self._server.start()
+        self.phase = Phase.RUNNING
+        self._started.set()
+        self._notifier.ready("connected; idle")
+        log.info("service running (link %s)", cfg.link.address)
+
+    def _open_recorder(self) -> Recorder:
+        cfg = self.config.recorder
+        if not cfg.enabled:
+            return NullRecorder()
+        from companion.recorder import FlightRecorder  # type: ignore[import-not-found]
+
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        cfg.directory.mkdir(parents=True, exist_ok=True)
+        self.log_path = cfg.directory / f"flight-{stamp}.mcap"
+        self._owns_recorder = True
+        return FlightRecorder.open(self.log_path)  # type: ignore[no-any-return]
+
+    async def main_loop(self) -> None:
+        assert self.loop is not None
+        async with asyncio.TaskGroup() as group:
+            tasks = [
+                group.create_task(self.loop.run(), name="control-loop"),
+                group.create_task(self._camera_task(), name="camera"),
+                group.create_task(self._action_task(), name="actions"),
+                group.create_task(self._health_task(), name="health"),
+            ]
+            exit_wait = group.create_task(self._exit.wait(), name="exit")
+            await exit_wait
+            for task in tasks:
+                task.cancel()
+
+    async def shutdown(self) -> None:
+        """Zero velocity, leave offboard (hold), close socket and camera, flush log, close link."""
+        if self.phase in (Phase.STOPPING, Phase.STOPPED):
+            return
+        was_running = self.phase is Phase.RUNNING
+        self.phase = Phase.STOPPING
+        self._notifier.stopping()
+        timeout_s = self.config.link.command_timeout_s
+        loop, link = self.loop, self._link
+        if was_running and loop is not None and link is not None:
+            commanding = loop.mode is not LoopMode.IDLE
+            loop.disengage(self._clock(), "shutdown")
+            if commanding:
+                with contextlib.suppress(VehicleError, TimeoutError):
+                    async with asyncio.timeout(timeout_s):
+                        await link.set_velocity_body(VelocityCommand.zero())
+                with contextlib.suppress(VehicleError, TimeoutError):
+                    async with asyncio.timeout(timeout_s):
+                        await link.hold()
+                self._log_event("shutdown_hold")
+        if self._server is not None:
+            await self._server.close()
+        if self._camera is not None:
+            with contextlib.suppress(CameraError, OSError):
+                await self._camera.close()
+        if self._recorder is not None and self._owns_recorder:
+            with contextlib.suppress(Exception):
+                self._recorder.close()  # type: ignore[attr-defined]
+        if link is not None:
+            with contextlib.suppress(VehicleError, TimeoutError):
+                await link.close()
+        self._notifier.close()
+        self.phase = Phase.STOPPED
+        log.info("service stopped")
+
+    # --- tasks -------------------------------------------------------------------------------
+
+    def _on_tick(self, healthy: bool) -> None:
+        if healthy:
+            self._notifier.watchdog()
+
+    def _log_event(self, name: str, **fields: Any) -> None:
+        if self._recorder is not None:
+            self._recorder.log("events", self._clock(), {"event": name, **fields})
+
+    async def _camera_task(self) -> None:
+        assert self._camera is not None
+        backoff_s = 0.2
+        while True:
+            try:
+                self._frame = await self._camera.recv()
+                self._camera_error = None
+                backoff_s = 0.2
+            except EndOfStream:
+                self._camera_error = "end of stream"
+                self._log_event("camera_end_of_stream")
+                return
+            except CameraStalledError as exc:
+                # The source reconnects itself; we wait with a bounded back-off. The loop's
+                # freshness deadline meanwhile makes the vehicle stop and hold.
+                self._camera_error = str(exc)
+                self._log_event("camera_stalled", error=str(exc))
+                await asyncio.sleep(backoff_s)
+                backoff_s = min(backoff_s * 2.0, 5.0)
+
+    async def _action_task(self) -> None:
+        assert self._link is not None
+        while True:
+            action = await self._actions.get()
+            operation = {
+                Action.HOLD: self._link.hold,
+                Action.LAND: self._link.land,
+                Action.RETURN: self._link.return_to_launch,
+            }[action]
+            try:
+                async with self._command_lock, asyncio.timeout(self.config.link.command_timeout_s):
+                    await operation()
+                self._log_event(f"action_{action.value}_done")
+            except (VehicleError, TimeoutError) as exc:
+                self._log_event(f"action_{action.value}_failed", error=str(exc))
+                log.error("%s failed: %s", action.value, exc)
+
+    async def _health_task(self) -> None:
+        assert self._link is not None and self.loop is not None
+        while True:
+            tel = self._link.telemetry()
+            now = self._clock()
+            self._log_event_tel(now)
+            s = self.loop.status
+            self._notifier.status(
+                f"link={'up' if tel.connected else 'down'} mode={tel.flight_mode.value} "
+                f"loop={s.mode.value} behaviour={s.behaviour.value}"
+            )
+            await asyncio.sleep(0.2)
+
+    def _log_event_tel(self, now: float) -> None:
+        assert self._link is not None
+        if self._recorder is None:
+            return
+        tel = self._link.telemetry()
+        self._recorder.log(
+            "telemetry",
+            now,
+            {
+                "connected": tel.connected,
+                "armed": tel.armed,
+                "in_air": tel.in_air,
+                "flight_mode": tel.flight_mode.value,
+                "relative_altitude_m": _finite(tel.relative_altitude_m),
+                "north_m": _finite(tel.north_m),
+                "east_m": _finite(tel.east_m),
+                "yaw_deg": _finite(tel.yaw_deg),
+                "battery_remaining": _finite(tel.battery_remaining),
+            },
+        )
+
+    # --- commands (in process, or over the control socket) -------------------------------------
+
+    def _require_running(self, what: str) -> tuple[VehicleLink, ControlLoop]:
+        if self.phase is not Phase.RUNNING or self._link is None or self.loop is None:
+            raise SafetyError(f"{what}: the service is {self.phase.value}, not running")
+        return self._link, self.loop
+
+    async def arm(self) -> dict[str, Any]:
+        """Wait for health, audit the failsafe parameters, arm. SafetyError if the audit fails."""
+        link, loop = self._require_running("arm")
+        cfg = self.config.link
+        async with self._command_lock:
+            tel = link.telemetry()
+            if tel.armed:
+                return {"armed": True, "note": "already armed"}
+            async with asyncio.timeout(cfg.health_timeout_s + 1.0):
+                await link.wait_healthy()
+            autopilot = link.telemetry().autopilot
+            if cfg.audit.enabled:
+                params = await link.read_params(audit_params(autopilot))
+                check_failsafes(autopilot, params, cfg.audit, self.config.safety.geofence_radius_m)
+            loop.cancel_escalation(self._clock())
+            async with asyncio.timeout(cfg.arm_timeout_s + 1.0):
+                await link.arm()
+            self._log_event("armed", autopilot=autopilot.value)
+            return {"armed": True, "autopilot": autopilot.value}
+
+    async def takeoff(self, altitude_m: float | None = None) -> dict[str, Any]:
+        link, loop = self._require_running("takeoff")
+        safety = self.config.safety
+        altitude_m = self.config.link.takeoff_altitude_m if altitude_m is None else altitude_m
+        if not safety.altitude_floor_m < altitude_m < safety.altitude_ceiling_m:
+            raise SafetyError(
+                f"takeoff: altitude {altitude_m:g} m; allowed: between safety.altitude_floor_m "
+                f"({safety.altitude_floor_m:g}) and safety.altitude_ceiling_m "
+                f"({safety.altitude_ceiling_m:g})"
+            )
+        async with self._command_lock:
+            if not link.telemetry().armed:
+                raise SafetyError("takeoff: the vehicle is not armed (run `companion arm` first)")
+            loop.cancel_escalation(self._clock())
+            async with asyncio.timeout(self.config.link.takeoff_timeout_s + 1.0):
+                await link.takeoff(altitude_m)
+            self._log_event("takeoff", altitude_m=altitude_m)
+            return {"altitude_m": altitude_m}
+
+    async def start(self) -> dict[str, Any]:
+        """Pre-stream setpoints, switch to offboard/guided, and start commanding."""
+        link, loop = self._require_running("start")
+        cfg = self.config
+        async with self._command_lock:
+            tel = link.telemetry()
+            now = self._clock()
+            if not tel.armed or not tel.in_air:
+                raise SafetyError("start: the vehicle must be armed and airborne (take off first)")
+            if loop.mode is LoopMode.ACTIVE and loop.guard.may_command:
+                return {"mode": "active", "note": "already started"}
+            frame = self._frame
+            if frame is None or now - frame.t_capture_s > cfg.freshness.deadline_s:
+                age = "no frame yet" if frame is None else f"{now - frame.t_capture_s:.2f} s old"
+                raise SafetyError(
+                    f"start: the camera is not delivering fresh frames ({age}; "
+                    f"freshness.deadline_s = {cfg.freshness.deadline_s:g})"
+                    + (f"; camera: {self._camera_error}" if self._camera_error else "")
+                )
+            if tel.position_age_s(now) > cfg.freshness.telemetry_deadline_s:
+                raise SafetyError("start: telemetry is stale; check the link")
+            loop.cancel_escalation(now)
+            loop.begin_prestream(now)
+            try:
+                await asyncio.sleep(cfg.link.offboard_prestream_s)
+                async with asyncio.timeout(cfg.link.command_timeout_s + 1.0):
+                    await link.start_offboard()
+            except BaseException:
+                loop.disengage(self._clock(), "start_failed")
+                raise
+            loop.engage(self._clock())
+            deadline = cfg.link.mode_confirm_timeout_s + 2.0 / cfg.loop.setpoint_rate_hz
+            try:
+                async with asyncio.timeout(deadline):
+                    while loop.guard.state is GuardState.AWAITING_MODE:
+                        await loop.changed.wait()
+            except TimeoutError:
+                pass
+            if loop.guard.state is not GuardState.ENGAGED:
+                loop.disengage(self._clock(), "start_failed")
+                raise VehicleRejectedError(
+                    "start",
+                    f"the heartbeat never showed OFFBOARD/GUIDED within "
+                    f"{cfg.link.mode_confirm_timeout_s:g} s (mode: "
+                    f"{link.telemetry().flight_mode.value})",
+                )
+            self._log_event("started")
+            return {"mode": "active"}
+
+    async def stop(self) -> dict[str, Any]:
+        """Stop commanding, zero velocity, hold."""
+        link, loop = self._require_running("stop")
+        async with self._command_lock:
+            commanding = loop.mode is not LoopMode.IDLE
+            loop.disengage(self._clock(), "stop")
+            loop.cancel_escalation(self._clock())
+            if commanding:
+                async with asyncio.timeout(self.config.link.command_timeout_s):
+                    await link.set_velocity_body(VelocityCommand.zero())
+                async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+                    await link.hold()
+            return {"mode": "idle", "held": commanding}
+
+    async def land(self) -> dict[str, Any]:
+        link, loop = self._require_running("land")
+        async with self._command_lock:
+            loop.disengage(self._clock(), "land")
+            loop.cancel_escalation(self._clock())
+            async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+                await link.land()
+            return {"landing": True}
+
+    async def return_to_launch(self) -> dict[str, Any]:
+        link, loop = self._require_running("return")
+        async with self._command_lock:
+            loop.disengage(self._clock(), "return")
+            loop.cancel_escalation(self._clock())
+            async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+                await link.return_to_launch()
+            return {"returning": True}
+
+    def status(self) -> dict[str, Any]:
+        """A JSON-friendly snapshot: link, mode, armed, altitude, frame age, loop latency, ..."""
+        tel = self._link.telemetry() if self._link is not None else None
+        s = self.loop.status if self.loop is not None else None
+        out: dict[str, Any] = {"phase": self.phase.value, "log_path": str(self.log_path or "")}
+        if tel is not None:
+            out["link"] = {
+                "connected": tel.connected,
+                "autopilot": tel.autopilot.value,
+                "flight_mode": tel.flight_mode.value,
+                "armed": tel.armed,
+                "in_air": tel.in_air,
+                "relative_altitude_m": _finite(tel.relative_altitude_m),
+                "north_m": _finite(tel.north_m),
+                "east_m": _finite(tel.east_m),
+                "yaw_deg": _finite(tel.yaw_deg),
+                "battery_remaining": _finite(tel.battery_remaining),
+            }
+        if s is not None and self.loop is not None:
+            cmd = dataclasses.asdict(s.command)
+            out["loop"] = {
+                "mode": s.mode.value,
+                "guard": s.guard.value,
+                "escalation": s.escalation.name.lower(),
+                "stale_reason": s.stale_reason,
+                "behaviour": s.behaviour.value,
+                "frame_seq": s.frame_seq,
+                "frame_age_s": _finite(s.frame_age_s),
+                "telemetry_age_s": _finite(s.telemetry_age_s),
+                "loop_latency_ms": s.loop_latency_s * 1e3,
+                "capture_to_setpoint_ms": _finite(s.capture_to_setpoint_s * 1e3),
+                "phase": s.phase.value,
+                "eigenvalue": _finite(s.eigenvalue_real),
+                "direction_body": list(s.direction_body) if s.direction_body else None,
+                "target_share": s.target_share,
+                "command": cmd,
+                "limits": list(s.limits),
+                "corrupt_frames": s.corrupt_frames,
+                "frames_processed": s.frames_processed,
+                "setpoints_sent": s.setpoints_sent,
+                "targets_reached": s.targets_reached,
+                "overrun_ticks": s.overrun_ticks,
+                "last_event": s.last_event,
+                "latency_ms": self.loop.latency_stats_ms(),
+                "camera_error": self._camera_error,
+            }
+        return out
+
+    async def _handle_command(self, cmd: str, args: dict[str, Any]) -> dict[str, Any]:
+        if cmd == "status":
+            return self.status()
+        if cmd == "takeoff":
+            altitude = args.get("altitude_m")
+            return await self.takeoff(None if altitude is None else float(altitude))
+        handlers = {
+            "arm": self.arm,
+            "start": self.start,
+            "stop": self.stop,
+            "land": self.land,
+            "return": self.return_to_launch,
+        }
+        try:
+            return await handlers[cmd]()
+        except TimeoutError:
+            raise VehicleTimeoutError(cmd, "no answer from the autopilot in time") from None
+
+
+@contextlib.asynccontextmanager
+async def run_service(config: ServiceConfig, **components: Any) -> AsyncIterator[CompanionService]:
+    """Run the service in this event loop for the ``async with`` block (as uvicorn's run_server).
+
+    Startup errors propagate from the ``async with``; leaving the block shuts down (zero velocity,
+    hold, flush, close). Keyword arguments inject components (``link=``, ``camera=``, ...).
+    """
+    svc = CompanionService(config, **components)
+    serving = asyncio.create_task(svc.serve(install_signal_handlers=False), name="service")
+    started = asyncio.create_task(svc.wait_started())
+    await asyncio.wait({serving, started}, return_when=asyncio.FIRST_COMPLETED)
+    if serving.done():
+        started.cancel()
+        serving.result()  # raises the startup error
+        raise CompanionError("the service stopped during startup")
+    try:
+        yield svc
+    finally:
+        svc.request_exit()
+        await serving
+
+
+async def serve_config(config: ServiceConfig) -> CompanionService:
+    """What ``companion run`` does: the whole service with signal handling and systemd notify."""
+    svc = CompanionService(config, notifier=SystemdNotifier.from_environment())
+    await svc.serve(install_signal_handlers=True)
+    return svc

@@ -1,0 +1,420 @@
+"""The vehicle link over MAVSDK 4.x (the in-process native binding). The ONLY module that imports
+``mavsdk``.
+
+What it does, per AUTOPILOT_NOTES.md: connect with a deadline (``first_autopilot(timeout_s)``);
+request telemetry rates (ArduPilot sends little until asked); watch telemetry through MAVSDK's
+subscriptions into one newest :class:`TelemetrySnapshot` (each part time-stamped on arrival);
+judge the flight mode from the heartbeat (``subscribe_flight_mode``), never from
+``offboard.is_active()`` (which flickers); read failsafe parameters; arm (ArduPilot: GUIDED
+first, and arming retried while the EKF settles); take off and wait until airborne; stream body
+velocity + yaw rate; start offboard (PX4 OFFBOARD, ArduPilot GUIDED); hold; land; return.
+
+Every call has a deadline and maps failures to the typed errors: ``VehicleTimeoutError`` (missed
+deadline or the autopilot's TIMEOUT), ``VehicleLinkLostError`` (no system / connection error),
+``VehicleRejectedError`` (denied; ``.result`` is MAVSDK's result name, e.g. ``COMMAND_DENIED``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import replace
+from typing import Any, TypeVar
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.autopilot import Autopilot as MavAutopilot
+from mavsdk.plugins.offboard import Offboard, OffboardError
+
+from companion.config import LinkConfig
+from companion.errors import (
+    VehicleError,
+    VehicleLinkLostError,
+    VehicleRejectedError,
+    VehicleTimeoutError,
+)
+from companion.types import VelocityCommand
+from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+EARTH_RADIUS_M = 6_378_137.0
+_LINK_LOST_RESULTS = {"NO_SYSTEM", "CONNECTION_ERROR"}
+_TIMEOUT_RESULTS = {"TIMEOUT"}
+_ARM_RETRY_RESULTS = {"COMMAND_DENIED", "BUSY", "TIMEOUT", "FAILED", "TEMPORARILY_REJECTED"}
+
+
+def _result_name(exc: BaseException) -> str | None:
+    result = getattr(exc, "result", None)
+    return getattr(result, "name", None) if result is not None else None
+
+
+def _autopilot(value: object) -> Autopilot:
+    if value == MavAutopilot.PX4:
+        return Autopilot.PX4
+    if value == MavAutopilot.ARDUPILOT:
+        return Autopilot.ARDUPILOT
+    return Autopilot.UNKNOWN
+
+
+def _flight_mode(value: object) -> FlightMode:
+    name = getattr(value, "name", "UNKNOWN")
+    try:
+        return FlightMode[name]
+    except KeyError:
+        return FlightMode.OTHER
+
+
+def ned_offset_m(
+    lat_deg: float, lon_deg: float, home_lat: float, home_lon: float
+) -> tuple[float, float]:
+    """North/east metres of (lat, lon) from home (equirectangular; fine within kilometres)."""
+    north = math.radians(lat_deg - home_lat) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - home_lon) * EARTH_RADIUS_M * math.cos(math.radians(home_lat))
+    return north, east
+
+
+class MavsdkLink:
+    """:class:`~companion.vehicle.base.VehicleLink` over MAVSDK 4.x."""
+
+    def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.time) -> None:
+        self._cfg = config
+        self._clock = clock
+        self._mavsdk: Mavsdk | None = None
+        self._system: Any = None
+        self._action: ActionAsync | None = None
+        self._offboard: OffboardAsync | None = None
+        self._offboard_sync: Offboard | None = None
+        self._telemetry: TelemetryAsync | None = None
+        self._param: ParamAsync | None = None
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._tel = TelemetrySnapshot()
+        self._home: tuple[float, float] | None = None
+        self._health: Any = None
+        self._texts: list[str] = []
+        self._changed = asyncio.Event()
+        self._closed = False
+
+    # --- plumbing ------------------------------------------------------------------------------
+
+    async def _call(self, operation: str, make: Callable[[], Awaitable[T]], timeout_s: float) -> T:
+        if self._mavsdk is None or self._closed:
+            raise VehicleLinkLostError(operation, "not connected")
+        try:
+            async with asyncio.timeout(timeout_s):
+                return await make()
+        except TimeoutError:
+            raise VehicleTimeoutError(operation, f"no answer within {timeout_s:g} s") from None
+        except MavsdkError as exc:
+            raise self._typed(operation, exc) from None
+
+    @staticmethod
+    def _typed(operation: str, exc: BaseException) -> VehicleError:
+        name = _result_name(exc)
+        message = str(exc) or type(exc).__name__
+        if name in _TIMEOUT_RESULTS:
+            return VehicleTimeoutError(operation, message, name)
+        if name in _LINK_LOST_RESULTS:
+            return VehicleLinkLostError(operation, message, name)
+        return VehicleRejectedError(operation, message, name)
+
+    def _update(self, **fields: Any) -> None:
+        self._tel = replace(self._tel, **fields)
+        self._changed.set()
+        self._changed.clear()
+
+    def _watch(
+        self, name: str, stream: Callable[[], AsyncIterator[Any]], on: Callable[[Any], None]
+    ) -> None:
+        async def run() -> None:
+            try:
+                async for value in stream():
+                    on(value)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # a broken subscription must not kill the service
+                log.warning("telemetry subscription %s ended: %s", name, exc)
+
+        task = asyncio.get_running_loop().create_task(run(), name=f"mavsdk-{name}")
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    # --- connect and telemetry ----------------------------------------------------------------
+
+    async def connect(self) -> None:
+        cfg = self._cfg
+        if self._mavsdk is not None:
+            return
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(cfg.address)
+        except MavsdkError as exc:
+            await self.close()
+            raise VehicleError("connect", f"cannot open {cfg.address}: {exc}") from None
+        system = await self._mavsdk.first_autopilot(timeout_s=cfg.connect_timeout_s)
+        if system is None:
+            await self.close()
+            raise VehicleTimeoutError(
+                "connect",
+                f"no autopilot heartbeat on {cfg.address} within {cfg.connect_timeout_s:g} s",
+            )
+        self._system = system
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        self._offboard_sync = Offboard(system._system)
+        self._telemetry = TelemetryAsync(system)
+        self._param = ParamAsync(system)
+        now = self._clock()
+        self._update(
+            connected=True,
+            autopilot=_autopilot(await system.autopilot_type()),
+            t_connection_s=now,
+        )
+        await self._request_rates()
+        self._start_watchers()
+
+    async def _request_rates(self) -> None:
+        tel = self._telemetry
+        assert tel is not None
+        fast, slow = self._cfg.telemetry_rate_hz, self._cfg.telemetry_slow_rate_hz
+        for name, rate in (
+            ("position", fast),
+            ("attitude_euler", fast),
+            ("velocity_ned", fast),
+            ("in_air", slow),
+            ("landed_state", slow),
+            ("battery", slow),
+            ("home", slow),
+            ("health", slow),
+        ):
+            setter = getattr(tel, f"set_rate_{name}")
+            try:
+                await self._call(f"telemetry.set_rate_{name}", lambda s=setter, r=rate: s(r), 3.0)
+            except VehicleError as exc:  # PX4 sends most of these anyway; note and go on
+                log.info("could not set %s rate: %s", name, exc)
+
+    def _start_watchers(self) -> None:
+        tel, system = self._telemetry, self._system
+        assert tel is not None
+        clock = self._clock
+
+        def on_connected(ok: bool) -> None:
+            self._update(connected=bool(ok), t_connection_s=clock())
+
+        def on_mode(mode: Any) -> None:
+            self._update(flight_mode=_flight_mode(mode), t_mode_s=clock())
+
+        def on_position(pos: Any) -> None:
+            fields: dict[str, Any] = {
+                "relative_altitude_m": float(pos.relative_altitude_m),
+                "t_position_s": clock(),
+            }
+            if self._home is not None:
+                north, east = ned_offset_m(pos.latitude_deg, pos.longitude_deg, *self._home)
+                fields.update(north_m=north, east_m=east)
+            self._update(**fields)
+
+        def on_home(home: Any) -> None:
+            if math.isfinite(home.latitude_deg) and math.isfinite(home.longitude_deg):
+                self._home = (float(home.latitude_deg), float(home.longitude_deg))
+                self._update(home_set=True)
+
+        def on_attitude(att: Any) -> None:
+            self._update(yaw_deg=float(att.yaw_deg) % 360.0, t_attitude_s=clock())
+
+        def on_health(health: Any) -> None:
+            self._health = health
+            ok = bool(health.is_global_position_ok and health.is_local_position_ok)
+            self._update(health_ok=ok, armable=bool(health.is_armable))
+
+        def on_battery(bat: Any) -> None:
+            self._update(battery_remaining=float(bat.remaining_percent) / 100.0)
+
+        def on_text(text: Any) -> None:
+            self._texts = (self._texts + [str(text.text)])[-10:]
+            self._update(status_texts=tuple(self._texts))
+
+        self._watch("connection", system.is_connected_state, on_connected)
+        self._watch("flight_mode", tel.subscribe_flight_mode, on_mode)
+        self._watch("armed", tel.subscribe_armed, lambda v: self._update(armed=bool(v)))
+        self._watch("in_air", tel.subscribe_in_air, lambda v: self._update(in_air=bool(v)))
+        self._watch("home", tel.subscribe_home, on_home)
+        self._watch("position", tel.subscribe_position, on_position)
+        self._watch("attitude", tel.subscribe_attitude_euler, on_attitude)
+        self._watch("health", tel.subscribe_health, on_health)
+        self._watch("battery", tel.subscribe_battery, on_battery)
+        self._watch("status_text", tel.subscribe_status_text, on_text)
+
+    def telemetry(self) -> TelemetrySnapshot:
+        return self._tel
+
+    async def _wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        try:
+            async with asyncio.timeout(timeout_s):
+                while not predicate():
+                    await self._changed.wait()
+        except TimeoutError:
+            return predicate()
+        return True
+
+    async def wait_healthy(self) -> None:
+        cfg = self._cfg
+
+        def missing() -> list[str]:
+            h = self._health
+            out = []
+            if h is None:
+                return ["health telemetry (none received; stream rates?)"]
+            if not h.is_global_position_ok:
+                out.append("global position")
+            if not h.is_local_position_ok:
+                out.append("local position")
+            if cfg.require_home and (not h.is_home_position_ok or self._home is None):
+                out.append("home position")
+            if not h.is_armable:
+                out.append("pre-arm checks (is_armable)")
+            return out
+
+        if not await self._wait_for(lambda: not missing(), cfg.health_timeout_s):
+            raise VehicleTimeoutError(
+                "wait_healthy",
+                f"not healthy after {cfg.health_timeout_s:g} s; missing: {', '.join(missing())}",
+            )
+
+    async def read_params(self, names: tuple[str, ...]) -> dict[str, float | None]:
+        param = self._param
+        assert param is not None
+        out: dict[str, float | None] = {}
+        timeout_s = self._cfg.command_timeout_s
+        for name in names:
+            value: float | None = None
+            for getter in (param.get_param_float, param.get_param_int):
+                try:
+                    value = float(
+                        await self._call(f"param {name}", lambda g=getter, n=name: g(n), timeout_s)
+                    )
+                    break
+                except VehicleRejectedError as exc:
+                    if exc.result in ("WRONG_TYPE", "TYPE_MISMATCH"):
+                        continue
+                    break  # DOES_NOT_EXIST and friends: report as missing
+            out[name] = value
+        return out
+
+    # --- commands ------------------------------------------------------------------------------
+
+    async def _select_guided(self) -> None:
+        """ArduPilot: select GUIDED (MAVSDK maps offboard.start to GUIDED there)."""
+        assert self._offboard is not None
+        if self._tel.flight_mode is FlightMode.OFFBOARD:
+            return
+        await self.set_velocity_body(VelocityCommand.zero())
+        offboard = self._offboard
+        await self._call("offboard.start (GUIDED)", offboard.start, self._cfg.command_timeout_s)
+
+    async def arm(self) -> None:
+        action = self._action
+        assert action is not None
+        cfg = self._cfg
+        deadline = time.monotonic() + cfg.arm_timeout_s
+        while True:
+            try:
+                if self._tel.autopilot is Autopilot.ARDUPILOT:
+                    await self._select_guided()
+                await self._call("arm", action.arm, cfg.command_timeout_s)
+                return
+            except (VehicleRejectedError, VehicleTimeoutError) as exc:
+                # ArduPilot accepts arming some seconds after its pre-arm bit turns healthy.
+                if exc.result not in _ARM_RETRY_RESULTS or time.monotonic() + 2.0 > deadline:
+                    raise
+                log.info("arming refused (%s); retrying", exc.result)
+                await asyncio.sleep(2.0)
+
+    async def takeoff(self, altitude_m: float) -> None:
+        action = self._action
+        assert action is not None
+        cfg = self._cfg
+        await self._call(
+            "set_takeoff_altitude",
+            lambda: action.set_takeoff_altitude(float(altitude_m)),
+            cfg.command_timeout_s,
+        )
+        if self._tel.autopilot is Autopilot.ARDUPILOT:
+            await self._select_guided()
+        await self._call("takeoff", action.takeoff, cfg.command_timeout_s)
+        reached = await self._wait_for(
+            lambda: self._tel.in_air and self._tel.relative_altitude_m >= 0.9 * altitude_m,
+            cfg.takeoff_timeout_s,
+        )
+        if not reached:
+            raise VehicleTimeoutError(
+                "takeoff",
+                f"not at {altitude_m:g} m within {cfg.takeoff_timeout_s:g} s "
+                f"(altitude {self._tel.relative_altitude_m:.1f} m, in_air {self._tel.in_air})",
+            )
+
+    async def set_velocity_body(self, command: VelocityCommand) -> None:
+        # The native call only stores and sends one message: no thread hop needed.
+        offboard = self._offboard_sync
+        if offboard is None or self._closed:
+            raise VehicleLinkLostError("set_velocity_body", "not connected")
+        try:
+            offboard.set_velocity_body(
+                VelocityBodyYawspeed(
+                    float(command.forward_m_s),
+                    float(command.right_m_s),
+                    float(command.down_m_s),
+                    float(command.yawspeed_deg_s),
+                )
+            )
+        except OffboardError as exc:
+            raise self._typed("set_velocity_body", exc) from None
+
+    async def start_offboard(self) -> None:
+        offboard = self._offboard
+        assert offboard is not None
+        await self._call("offboard.start", offboard.start, self._cfg.command_timeout_s)
+
+    async def hold(self) -> None:
+        offboard, action = self._offboard, self._action
+        assert offboard is not None and action is not None
+        try:
+            # PX4: HOLD; ArduCopter: BRAKE.
+            await self._call("offboard.stop", offboard.stop, self._cfg.command_timeout_s)
+        except VehicleRejectedError:
+            await self._call("hold", action.hold, self._cfg.command_timeout_s)
+
+    async def land(self) -> None:
+        action = self._action
+        assert action is not None
+        await self._call("land", action.land, self._cfg.command_timeout_s)
+
+    async def return_to_launch(self) -> None:
+        action = self._action
+        assert action is not None
+        await self._call("return_to_launch", action.return_to_launch, self._cfg.command_timeout_s)
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for task in list(self._tasks):
+            task.cancel()
+        for task in list(self._tasks):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._offboard_sync = None
+        mavsdk, self._mavsdk = self._mavsdk, None
+        if mavsdk is not None:
+            mavsdk.destroy()
+        self._update(connected=False)
