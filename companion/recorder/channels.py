@@ -84,7 +84,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "companion.ControlStep",
         _obj(
             "companion.ControlStep",
-            seq={"type": "integer"}, dt_s=_NUM, phase={"type": "string"},
+            seq={"type": "integer"}, t_capture_s=_NUM, dt_s=_NUM, phase={"type": "string"},
             eigenvalue_re=_NUM, eigenvalue_im=_NUM,
             direction_body={"type": ["array", "null"], "items": _NUM},
             target_share=_NUM, committed_now={"type": "boolean"},
@@ -130,16 +130,18 @@ def schema_for(channel: str) -> tuple[str, dict[str, Any]]:
     return SCHEMAS.get(channel, GENERIC_SCHEMA)
 
 
-def control_step_message(seq: int, dt_s: float, out: ControllerOutput) -> dict[str, Any]:
-    """The ``/control/step`` message of one controller update on frame ``seq``.
+def control_step_message(seq: int, t_capture_s: float, dt_s: float, out: ControllerOutput
+                         ) -> dict[str, Any]:
+    """The ``/control/step`` message of one controller update on frame ``seq`` (captured at
+    ``t_capture_s``) with step ``dt_s``.
 
-    Replay re-runs exactly these updates (frame ``seq``, step ``dt_s``), so log one per
-    ``controller.update`` call.
+    Replay re-runs exactly these updates, so log one per ``controller.update`` call.
     """
     cmd = out.command
     eig = complex(out.eigenvalue)
     return {
         "seq": int(seq),
+        "t_capture_s": float(t_capture_s),
         "dt_s": float(dt_s),
         "phase": out.phase.value,
         "eigenvalue_re": eig.real,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import cv2
@@ -13,6 +14,13 @@ from companion.recorder import FlightRecorder, RecorderConfig, channels
 from tests.io.scenes import H_PX, W_PX, scene_frame
 
 N_VIDEO_FRAMES = 12
+
+# OpenBLAS threads spinning on this shared 2-core machine make a 36x144 @ 144x256 product
+# ~50x slower (12 ms instead of 0.2 ms); the controller's downsampling is such a product.
+with contextlib.suppress(ImportError):
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def numbered_image(seq: int) -> np.ndarray:
