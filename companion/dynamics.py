@@ -29,6 +29,7 @@ naming what was wrong and what is allowed. All arrays are float64.
 
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
@@ -304,6 +305,11 @@ class NeuralPopulation:
         self._y = np.empty(d, dtype=dt_)
         self._t = np.empty(k, dtype=dt_)
         self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
+        # sparse path buffers (views [:m] of these are used for m neurons with evidence)
+        self._Pua = np.empty((d, k), dtype=dt_)
+        self._wa = np.empty(k, dtype=dt_)
+        self._ta = np.empty(k, dtype=dt_)
+        self._ua = np.empty(k, dtype=dt_)
         self._view = self._n.view()
         self._view.flags.writeable = False
 
@@ -341,11 +347,20 @@ class NeuralPopulation:
             np.maximum(self._n, 0.0, out=self._n)
             self._n /= self._n.sum()
 
+    #: use the sparse path when at most this fraction of the neurons has non-zero evidence
+    SPARSE_FRACTION = 0.5
+
     def advance(self, u: np.ndarray, substeps: int | None = None) -> np.ndarray:
         """Integrate ``substeps`` (default: the constructor's) Euler+normalise steps under ``u``.
 
         ``u``: evidence, shape (k,) or any 2-D grid with k cells in row-major order (e.g.
         (rows, cols)), finite and >= 0. Returns the new state (read-only view).
+
+        When at most :attr:`SPARSE_FRACTION` of the neurons have evidence (and there is no
+        noise), the sub-steps run over those neurons only: a neuron with ``u_i = 0`` has
+        ``(W n)_i = 0`` and ``S = a/2`` exactly, so all of them receive the same increment,
+        which is carried as one number and applied once per call. Exact algebra, O(m) per
+        sub-step for m neurons with evidence, O(k) once per call.
         """
         m = self.substeps if substeps is None else self._check_substeps(substeps)
         u_arr = np.asarray(u)
@@ -353,42 +368,93 @@ class NeuralPopulation:
             u_arr = u_arr.reshape(self.k)
         u_arr, _ = _evidence(u_arr, self.k)
         self._u[:] = u_arr
+        gain = self.a * self.dt / (1.0 - self.dt) if self.dt < 1.0 else self.a
+        with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
+            if self._noise is None:
+                active = np.flatnonzero(self._u)
+                if active.size <= self.SPARSE_FRACTION * self.k:
+                    self._advance_sparse(active, m, gain)
+                    return self._view
+            self._advance_dense(m, gain)
+        return self._view
+
+    def _advance_dense(self, m: int, gain: float) -> None:
         Pu, w, t, y = self._Pu, self._w, self._t, self._y
         np.multiply(self._P, self._u, out=Pu)  # P U, once per frame
         w[:] = self._n
         sigma = 1.0  # w = sigma * n_true
-        neg_alpha, dt = -self.alpha, self.dt
-        # (1-dt) n + dt S  ~  n + (dt/(1-dt)) S  (same direction; normalisation removes scale)
-        gain = self.a * dt / (1.0 - dt) if dt < 1.0 else self.a
-        with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
-            for _ in range(m):
-                np.dot(Pu, w, out=y)
-                y *= neg_alpha / sigma
-                np.dot(y, Pu, out=t)  # -alpha W n_true
-                np.exp(t, out=t)
-                t += 1.0
-                np.divide(gain * sigma, t, out=t)  # sigma * (dt/(1-dt)) S
-                if dt < 1.0:
-                    w += t
-                else:
-                    w, t = t, w
-                if self._noise is not None:
-                    sigma = float(w.sum())
-                    self._rng.standard_normal(out=self._noise)  # type: ignore[union-attr]
-                    self._noise *= self.noise_sigma * sigma
-                    w += self._noise
-                    np.maximum(w, 0.0, out=w)
+        neg_alpha, full_step = -self.alpha, self.dt >= 1.0
+        for _ in range(m):
+            np.dot(Pu, w, out=y)
+            y *= neg_alpha / sigma
+            np.dot(y, Pu, out=t)  # -alpha W n_true
+            np.exp(t, out=t)
+            t += 1.0
+            np.divide(gain * sigma, t, out=t)  # sigma * dt/(1-dt) * S
+            if full_step:
+                w, t = t, w
+            else:
+                w += t
+            if self._noise is not None:
                 sigma = float(w.sum())
-                if not sigma > 0.0:  # every neuron clipped to zero by noise: restart uniform
-                    w.fill(1.0 / self.k)
-                    sigma = 1.0
-                elif sigma > 1e30:
-                    w /= sigma
-                    sigma = 1.0
+                self._rng.standard_normal(out=self._noise)  # type: ignore[union-attr]
+                self._noise *= self.noise_sigma * sigma
+                w += self._noise
+                np.maximum(w, 0.0, out=w)
+            sigma = float(w.sum())
+            if not sigma > 0.0:  # every neuron clipped to zero by noise: restart uniform
+                w.fill(1.0 / self.k)
+                sigma = 1.0
+            elif sigma > 1e30:
+                w /= sigma
+                sigma = 1.0
         np.divide(w, sigma, out=self._n)
         if w is not self._w:  # dt == 1 swapped the buffers an odd number of times
             self._w, self._t = w, t
-        return self._view
+
+    def _advance_sparse(self, active: np.ndarray, m: int, gain: float) -> None:
+        n_act = active.size
+        n_rest = self.k - n_act
+        Pua, wa, ta, ua, y = (
+            self._Pua[:, :n_act],
+            self._wa[:n_act],
+            self._ta[:n_act],
+            self._ua[:n_act],
+            self._y,
+        )
+        np.take(self._P, active, axis=1, out=Pua)
+        np.take(self._u, active, out=ua)
+        Pua *= ua
+        np.take(self._n, active, out=wa)
+        # inactive neurons: w_i = keep * n_i + off (same keep and off for all of them)
+        keep, off, sigma = 1.0, 0.0, 1.0
+        neg_alpha, full_step = -self.alpha, self.dt >= 1.0
+        for _ in range(m):
+            np.dot(Pua, wa, out=y)
+            y *= neg_alpha / sigma
+            np.dot(y, Pua, out=ta)
+            np.exp(ta, out=ta)
+            ta += 1.0
+            np.divide(gain * sigma, ta, out=ta)
+            inc = 0.5 * gain * sigma  # the same for every inactive neuron: S(0) = a/2
+            if full_step:
+                wa[:] = ta
+                keep, off = 0.0, inc
+                sigma = float(ta.sum()) + n_rest * inc
+            else:
+                wa += ta
+                off += inc
+                sigma += float(ta.sum()) + n_rest * inc
+            if sigma > 1e30:
+                wa /= sigma
+                keep, off, sigma = keep / sigma, off / sigma, 1.0
+        n = self._n
+        if keep != 1.0:
+            n *= keep
+        n += off
+        n /= sigma
+        wa /= sigma
+        n[active] = wa
 
     def vector_field(self) -> np.ndarray:
         """:func:`vector_field` at the current state under the last evidence."""
@@ -405,9 +471,8 @@ class NeuralPopulation:
 
 def _pick_dominant(eigs: np.ndarray) -> complex:
     """Largest real part; among a complex pair, the one with positive imaginary part."""
-    eigs = np.asarray(eigs, dtype=np.complex128)
-    order = np.lexsort((-eigs.imag, -eigs.real))
-    return complex(eigs[order[0]])
+    vals = np.asarray(eigs, dtype=np.complex128).tolist()
+    return complex(max(vals, key=lambda z: (z.real, z.imag)))
 
 
 def dominant_tangent_eigenvalue(
@@ -427,26 +492,123 @@ def dominant_tangent_eigenvalue(
     For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
     ``-inf`` is returned (nothing to decide).
     """
-    P = _directions(P)
+    if not (type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2):
+        P = _directions(P)
     d, k = P.shape
-    u, _ = _evidence(u, k)
-    n = _state(n, k, simplex=True)
+    u = np.asarray(u, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
     a = _positive("a", a)
     alpha = _positive("alpha", alpha)
-    if k == 1:
-        return complex(-math.inf, 0.0)
-    if k <= d:
+    if u.shape != (k,) or n.shape != (k,) or k <= d:
+        u, _ = _evidence(u, k)
+        n = _state(n, k, simplex=True)
+        if k == 1:
+            return complex(-math.inf, 0.0)
         return _pick_dominant(tangent_eigenvalues_dense(n, u, P, a, alpha))
-    z = _coupled_input(n, u, P)
-    s = sigmoid(z, a, alpha)
-    ds = sigmoid_derivative(z, a, alpha)
-    beta = 1.0 + float(s.sum() - n.sum())
-    us = u * ds
-    M = (P * (u * us)) @ P.T - np.outer(P @ (u * n), P @ us)
-    eigs = np.linalg.eigvals(M) - beta
+    # cheap checks; NaN/inf anywhere make M non-finite, then the full checks name the culprit
+    if not (u.min() >= 0.0 and n.min() >= -_SIMPLEX_ATOL and abs(n.sum() - 1.0) <= _SIMPLEX_ATOL):
+        _evidence(u, k)
+        _state(n, k, simplex=True)
+    with np.errstate(invalid="ignore", over="ignore"):
+        eigs, beta = _tangent_core(n, u, P, a, alpha)
+    if not (np.all(np.isfinite(eigs)) and math.isfinite(beta)):
+        _directions(P)
+        _evidence(u, k)
+        _state(n, k, simplex=True)
+        raise InputError("non-finite Jacobian; inputs must be finite")
     if k - 1 > d:
-        eigs = np.append(eigs, -beta)
+        return _pick_dominant(np.append(eigs, -beta))
     return _pick_dominant(eigs)
+
+
+def _tangent_core(
+    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
+) -> tuple[np.ndarray, float]:
+    """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
+
+    With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
+    ``beta = 1 + 1^T S - 1^T n = a 1^T r`` on the simplex.
+    """
+    x = u * n
+    y = P @ x  # P U n
+    t = np.dot(y * -alpha, P, out=x)
+    t *= u  # -alpha z
+    with np.errstate(over="ignore"):
+        np.exp(t, out=t)
+    t += 1.0
+    r = np.reciprocal(t, out=t)
+    beta = a * float(r.sum()) + 1.0 - float(n.sum())
+    v = r * r
+    np.subtract(r, v, out=v)  # r (1 - r) = S' / (a alpha)
+    v *= u
+    Pv = P @ v  # P U S' / (a alpha)
+    v *= u
+    M = (P * v) @ P.T - np.outer(y, Pv)
+    M *= a * alpha
+    if not np.all(np.isfinite(M)):
+        return np.full(M.shape[0], np.nan + 0j), beta
+    return _small_eigvals(M) - beta, beta
+
+
+def _small_eigvals(M: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a real d x d matrix; closed form for d <= 3 (numpy's eigvals costs tens of
+    microseconds of overhead at this size), polished by Newton steps on the characteristic
+    polynomial; ``numpy.linalg.eigvals`` for larger d."""
+    d = M.shape[0]
+    if d == 1:
+        return np.array([complex(M[0, 0])])
+    if d == 2:
+        tr = M[0, 0] + M[1, 1]
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        disc = cmath.sqrt(0.25 * tr * tr - det)
+        return np.array([0.5 * tr + disc, 0.5 * tr - disc])
+    if d != 3:
+        return np.linalg.eigvals(M).astype(np.complex128)
+    m = M.tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
+    c2 = (
+        m[0][0] * m[1][1]
+        - m[0][1] * m[1][0]
+        + m[0][0] * m[2][2]
+        - m[0][2] * m[2][0]
+        + m[1][1] * m[2][2]
+        - m[1][2] * m[2][1]
+    )
+    det = (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+    # lambda^3 - tr lambda^2 + c2 lambda - det = 0; shift lambda = x + tr/3
+    sh = tr / 3.0
+    A = c2 - tr * tr / 3.0
+    B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
+    disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
+    if disc > 0.0:  # one real root and a complex pair
+        sq = math.sqrt(disc)
+        p1 = math.copysign(abs(-0.5 * B + sq) ** (1.0 / 3.0), -0.5 * B + sq)
+        p2 = math.copysign(abs(-0.5 * B - sq) ** (1.0 / 3.0), -0.5 * B - sq)
+        x1 = p1 + p2
+        re, im = -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
+        roots = [complex(x1), complex(re, im), complex(re, -im)]
+    elif A < 0.0:  # three real roots
+        rad = 2.0 * math.sqrt(-A / 3.0)
+        arg = max(-1.0, min(1.0, 3.0 * B / (A * rad)))
+        phi = math.acos(arg) / 3.0
+        roots = [complex(rad * math.cos(phi - 2.0 * math.pi * j / 3.0)) for j in range(3)]
+    else:  # triple root
+        roots = [complex(-math.copysign(abs(B) ** (1.0 / 3.0), B))] * 3
+    out = []
+    for x in roots:
+        lam = x + sh
+        for _ in range(2):  # Newton polish
+            f = ((lam - tr) * lam + c2) * lam - det
+            df = (3.0 * lam - 2.0 * tr) * lam + c2
+            if df == 0:
+                break
+            lam -= f / df
+        out.append(lam)
+    return np.array(out, dtype=np.complex128)
 
 
 def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:

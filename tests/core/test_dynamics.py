@@ -228,3 +228,18 @@ def test_bad_parameters_are_clear_errors() -> None:
         NeuralPopulation(P, 1.0, 2.0, 0.1, substeps=0)
     with pytest.raises(InputError, match=r"\(d, k\)"):
         step(n, u, P.ravel(), 1.0, 2.0, 0.1)
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.5, 1.0])
+@pytest.mark.parametrize("share", [0.0, 0.1, 0.45, 0.9, 1.0])
+def test_sparse_and_dense_paths_both_equal_repeated_step(dt, share) -> None:
+    rng = np.random.default_rng(int(share * 100) + int(dt * 10))
+    P = pinhole_rays(20, 6, 110.0)
+    k = P.shape[1]
+    pop = NeuralPopulation(P, 6.0 / k, 5.0, dt, substeps=6)
+    n = np.full(k, 1.0 / k)
+    for _ in range(4):
+        u = rng.exponential(2.0, k) * (rng.random(k) < share)
+        for _ in range(6):
+            n = step(n, u, P, 6.0 / k, 5.0, dt)
+        np.testing.assert_allclose(pop.advance(u), n, rtol=1e-10, atol=1e-15)

@@ -193,3 +193,26 @@ def test_coarse_eigenvalue_matches_finite_differences_and_changes_sign_across_th
     fd = (g(0.5 + h) - g(0.5 - h)) / (2 * h)
     J = coarse_tangent_jacobian(n, P_bar, C, a, alpha)
     assert J.shape == (1, 1) and J[0, 0] == pytest.approx(fd, rel=1e-6)
+
+
+def test_closed_form_small_eigenvalues_match_numpy() -> None:
+    from companion.dynamics import _small_eigvals
+
+    rng = np.random.default_rng(9)
+    cases = [
+        rng.standard_normal((d, d)) * 10.0 ** rng.uniform(-3, 3)
+        for d in (1, 2, 3)
+        for _ in range(300)
+    ]
+    cases += [
+        np.diag([1.0, 1.0, 2.0]),
+        np.eye(3) * 4.0,
+        np.zeros((3, 3)),
+        np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 0.5]]),
+    ]
+    cases += [rng.standard_normal((4, 4))]
+    for M in cases:
+        ours = np.sort_complex(_small_eigvals(M))
+        ref = np.sort_complex(np.linalg.eigvals(M).astype(complex))
+        scale = 1.0 + np.abs(ref).max()
+        np.testing.assert_allclose(ours, ref, atol=1e-7 * scale)
