@@ -1,0 +1,19 @@
+"""The benchmark runner discovers bench_* modules (the benchmarks themselves are not tests)."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.__main__ import discover, main
+
+
+def test_runner_discovers_dynamics_and_lists_it(capsys) -> None:
+    assert discover()["dynamics"] == "benchmarks.bench_dynamics"
+    assert main(["dynamics", "--list"]) == 0
+    assert "dynamics" in capsys.readouterr().out
+
+
+def test_runner_rejects_unknown_names() -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["no_such_benchmark"])
+    assert info.value.code == 2
