@@ -167,13 +167,16 @@ class OpenCVSource(ThreadedSource):
         fps = cfg.fps_hz or cap.get(cv2.CAP_PROP_FPS) or DEFAULT_FILE_FPS_HZ
         period_s = 1.0 / fps
         t_next = time.monotonic()
+        read_since_rewind = False
         while not self._stop.is_set():
             ok, image = cap.read()
             if not ok:
-                if cfg.loop and self._seq >= 0:
+                if cfg.loop and read_since_rewind:  # (a file that cannot rewind just ends)
                     cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                    read_since_rewind = False
                     continue
                 return
+            read_since_rewind = True
             if cfg.pace == "fast":
                 if not emit_wait(self._next_frame(image)):
                     return

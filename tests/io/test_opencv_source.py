@@ -10,7 +10,7 @@ from companion.camera import ReconnectConfig, open_camera, parse_camera_config
 from companion.camera.fakes import MjpegServerOptions, serve_mjpeg
 from companion.camera.opencv import gstreamer_available, opencv_backend_status
 from companion.errors import CameraOpenError
-from tests.io.conftest import numbered_image
+from tests.io.conftest import N_VIDEO_FRAMES, numbered_image
 
 
 async def test_ffmpeg_url_source_reads_an_mjpeg_stream():
@@ -63,3 +63,24 @@ def test_reconnect_back_off_is_exponential_and_bounded():
 def test_bad_camera_config_names_the_key(data, text):
     with pytest.raises(ValidationError, match=text):
         parse_camera_config(data)
+
+
+async def test_file_loop_restarts_at_the_end(video_file):
+    cfg = parse_camera_config({"kind": "file", "path": str(video_file), "pace": "fast",
+                               "loop": True})
+    async with open_camera(cfg) as source:
+        frames = [await source.recv() for _ in range(N_VIDEO_FRAMES + 3)]
+    assert [f.seq for f in frames] == list(range(N_VIDEO_FRAMES + 3))  # no EndOfStream
+
+
+async def test_ffmpeg_url_source_reconnects_after_the_stream_drops():
+    opts = MjpegServerOptions(fps_hz=60, close_after=4)
+    async with serve_mjpeg(numbered_image, opts) as server:
+        cfg = parse_camera_config({
+            "kind": "url", "url": server.url, "stall_timeout_s": 10,
+            "reconnect": {"initial_delay_s": 0.05, "max_delay_s": 0.1},
+        })
+        async with open_camera(cfg) as source:
+            seqs = [(await source.recv()).seq for _ in range(8)]
+            assert source.stats().reconnects >= 1
+    assert seqs == sorted(set(seqs))
