@@ -7,6 +7,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.camera import MjpegCameraConfig, open_camera, parse_camera_config
 from companion.camera.fakes import MjpegServerOptions, serve_mjpeg
@@ -135,3 +137,36 @@ async def test_multipart_reader_handles_bare_boundaries_and_the_closing_delimite
 def test_config_rejects_non_http_urls():
     with pytest.raises(ValueError, match="http"):
         parse_camera_config({"kind": "mjpeg", "url": "rtsp://x/y"})
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    bodies=st.lists(st.binary(min_size=1, max_size=200), min_size=1, max_size=5),
+    cuts=st.lists(st.integers(1, 50), min_size=1, max_size=30),
+    with_length=st.booleans(),
+)
+async def test_multipart_reader_recovers_parts_whatever_the_tcp_segmentation(
+    bodies, cuts, with_length
+):
+    boundary = b"frame"
+    if not with_length:  # without Content-Length a body must not contain the delimiter
+        bodies = [b.replace(b"\r\n--frame", b"") or b"x" for b in bodies]
+    stream = b""
+    for i, body in enumerate(bodies):
+        head = f"--frame\r\nContent-Type: image/jpeg\r\nX-Frame-Seq: {i}\r\n"
+        if with_length:
+            head += f"Content-Length: {len(body)}\r\n"
+        stream += head.encode() + b"\r\n" + body + b"\r\n"
+    stream += b"--frame--\r\n"
+    reader = asyncio.StreamReader()
+    pos, k = 0, 0
+    while pos < len(stream):
+        step = cuts[k % len(cuts)]
+        reader.feed_data(stream[pos : pos + step])
+        pos, k = pos + step, k + 1
+    reader.feed_eof()
+    parts = MultipartReader(reader, boundary)
+    got = []
+    while (part := await parts.next_part()) is not None:
+        got.append((int(part[0]["x-frame-seq"]), part[1]))
+    assert got == list(enumerate(bodies))

@@ -84,3 +84,20 @@ async def test_ffmpeg_url_source_reconnects_after_the_stream_drops():
             seqs = [(await source.recv()).seq for _ in range(8)]
             assert source.stats().reconnects >= 1
     assert seqs == sorted(set(seqs))
+
+
+@pytest.mark.parametrize(
+    ("data", "cls"),
+    [
+        ({"kind": "device"}, "OpenCVSource"),
+        ({"kind": "gstreamer", "pipeline": "videotestsrc ! appsink"}, "OpenCVSource"),
+        ({"kind": "url", "url": "rtsp://127.0.0.1/x"}, "OpenCVSource"),
+        ({"kind": "file", "path": "x.mp4"}, "OpenCVSource"),
+        ({"kind": "mjpeg"}, "MjpegHttpSource"),
+        ({"kind": "replay", "path": "logs/x"}, "ReplaySource"),
+    ],
+)
+def test_open_camera_builds_the_source_of_each_kind_without_connecting(data, cls):
+    source = open_camera(parse_camera_config(data))
+    assert type(source).__name__ == cls
+    assert source.latest() is None and source.stats().frames_received == 0
