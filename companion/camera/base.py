@@ -164,3 +164,7 @@ class LatestSlot:
 
 def not_open_error(name: str) -> CameraError:
     return CameraError(f"camera {name}: recv() called before open() or after close()")
+
+
+def closed_error(name: str) -> CameraError:
+    return CameraError(f"camera {name}: closed")

@@ -21,7 +21,7 @@ from urllib.parse import urlsplit
 import cv2
 import numpy as np
 
-from companion.camera.base import CameraStats, not_open_error
+from companion.camera.base import CameraStats, closed_error, not_open_error
 from companion.camera.config import MjpegCameraConfig
 from companion.camera.threaded import fit_size
 from companion.errors import CameraError, CameraOpenError, CameraStalledError
@@ -347,6 +347,8 @@ class MjpegHttpSource:
         if self._closed:
             return
         self._closed = True
+        self._error = closed_error(self._name)  # wakes a recv() waiting in another task
+        self._changed.set()
         task, self._pump_task = self._pump_task, None
         if task is not None:
             task.cancel()

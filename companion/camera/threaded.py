@@ -11,7 +11,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from companion.camera.base import CameraStats, LatestSlot, not_open_error
+from companion.camera.base import CameraStats, LatestSlot, closed_error, not_open_error
 from companion.errors import CameraError, CameraOpenError
 from companion.types import Frame
 
@@ -97,7 +97,7 @@ class ThreadedSource:
         except Exception as exc:  # keep the consumer informed whatever went wrong
             slot.fail(CameraError(f"camera {self._name}: capture thread failed: {exc!r}"))
         else:
-            slot.fail(self._end_error())
+            slot.fail(closed_error(self._name) if self._stop.is_set() else self._end_error())
 
     async def recv(self) -> Frame:
         if self._slot is None or self._thread is None or self._closed:
@@ -126,6 +126,8 @@ class ThreadedSource:
             return
         self._closed = True
         self._stop.set()
+        if self._slot is not None:  # wake a recv() waiting in another task
+            self._slot.fail(closed_error(self._name))
         thread, self._thread = self._thread, None
         if thread is not None:
             await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)

@@ -120,3 +120,22 @@ async def test_replay_keeps_recorded_seq_and_time_unless_restamped(make_cfg):
     async with open_camera(make_cfg("replay", restamp=True)) as source:
         c = await source.recv()
     assert abs(c.t_capture_s - time.time()) < 60.0
+
+
+@pytest.mark.parametrize("kind", KINDS)
+async def test_close_wakes_a_waiting_recv(kind, make_cfg):
+    extra = {"pace": "realtime"} if kind != "mjpeg" else {}
+    source = open_camera(make_cfg(kind, stall_timeout_s=30.0, **extra))
+    await source.open()
+    await source.recv()
+
+    async def drain():
+        while True:
+            await source.recv()
+
+    task = asyncio.create_task(drain())
+    await asyncio.sleep(0.05)
+    await source.close()
+    with pytest.raises(CameraError):
+        async with asyncio.timeout(5.0):
+            await task
