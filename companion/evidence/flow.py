@@ -37,6 +37,26 @@ def _to_pixel_affine(coef: np.ndarray, centre: np.ndarray, scale: float) -> np.n
     return np.column_stack([linear, offset])
 
 
+def _solve3(M: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+    """Solve the 3 x 3 system ``M X = B`` (B: 3 x 2) by cofactors; None if singular.
+
+    For such tiny systems this is several times faster than ``np.linalg.solve``.
+    """
+    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    c00, c01, c02 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c01 + c * c02
+    if not abs(det) > 1e-12 * max(1.0, abs(a * e * i)):
+        return None
+    inv = np.array(
+        [
+            [c00, c * h - b * i, b * f - c * e],
+            [c01, a * i - c * g, c * d - a * f],
+            [c02, b * g - a * h, a * e - b * d],
+        ]
+    ) / det
+    return inv @ B
+
+
 def fit_affine_irls(points_px: np.ndarray, flow_px: np.ndarray, iterations: int,
                     min_scale_px: float) -> np.ndarray:
     """Robust affine model of a flow field: ``flow ~= A @ [x, y, 1]``.
@@ -58,19 +78,21 @@ def fit_affine_irls(points_px: np.ndarray, flow_px: np.ndarray, iterations: int,
 
     def solve(w: np.ndarray, coef: np.ndarray) -> np.ndarray:
         Xw = X * w[:, None]
-        try:
-            return np.linalg.solve(X.T @ Xw + 1e-9 * np.eye(3), Xw.T @ flow_px)
-        except np.linalg.LinAlgError:
-            return coef
+        solved = _solve3(X.T @ Xw, Xw.T @ flow_px)
+        return coef if solved is None else solved
+
+    def residual_norm(coef: np.ndarray) -> np.ndarray:
+        d = flow_px - X @ coef
+        return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
 
     # L1 regression (IRLS with 1/|r| weights): convex, so the start does not matter
     for _ in range(L1_ITERATIONS):
-        resid = np.linalg.norm(flow_px - X @ coef, axis=1)
-        coef = solve(1.0 / np.maximum(resid, min_scale_px), coef)
+        coef = solve(1.0 / np.maximum(residual_norm(coef), min_scale_px), coef)
     # Tukey biweights: outliers get exactly zero weight
+    half = len(flow_px) // 2
     for _ in range(iterations):
-        resid = np.linalg.norm(flow_px - X @ coef, axis=1)
-        sigma = max(MAD_TO_SIGMA * float(np.median(resid)), min_scale_px)
+        resid = residual_norm(coef)
+        sigma = max(MAD_TO_SIGMA * float(np.partition(resid, half)[half]), min_scale_px)
         u = resid / (TUKEY_C * sigma)
         w = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
         if np.count_nonzero(w) < 6:

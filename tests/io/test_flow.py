@@ -68,3 +68,19 @@ def test_too_small_for_the_downscale_is_a_clear_error():
     stage = create_stage({"kind": "flow", "downscale": 4})
     with pytest.raises(EvidenceError, match="smaller downscale"):
         stage.process(Frame(0, 0.0, np.zeros((40, 40, 3), np.uint8)))
+
+
+def test_small_solver_matches_numpy_and_reports_singular_systems():
+    from companion.evidence.flow import _solve3
+
+    rng = np.random.default_rng(5)
+    M = rng.normal(size=(3, 3))
+    M = M @ M.T + np.eye(3)
+    B = rng.normal(size=(3, 2))
+    np.testing.assert_allclose(_solve3(M, B), np.linalg.solve(M, B), atol=1e-12)
+    assert _solve3(np.ones((3, 3)), B) is None
+
+
+def test_fit_rejects_mismatched_inputs():
+    with pytest.raises(ValueError, match="N x 2"):
+        fit_affine_irls(np.zeros((5, 2)), np.zeros((4, 2)), 3, 0.1)
