@@ -86,6 +86,11 @@ def register(app: typer.Typer) -> None:
             f"updates: {result.steps}, with their recorded frame: {result.steps_with_frame} "
             f"({100 * result.frame_coverage:.0f} %)"
         )
+        if result.resized_frames:
+            console.print(
+                f"[yellow]{result.resized_frames} frames were logged at another size than the "
+                "controller's evidence map and were resized for replay[/]"
+            )
         if not result.pairs:
             console.print("no commitments recorded or replayed")
         verdict = "[green]MATCH[/]" if result.match else "[red]MISMATCH[/]"

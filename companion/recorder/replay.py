@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from companion.camera.threaded import fit_size
 from companion.errors import ConfigError, LogReadError
 from companion.recorder import channels
 from companion.recorder.reader import LogRecord, decode_image, read_log
@@ -70,6 +71,7 @@ class ReplayResult:
 
     steps: int = 0
     steps_with_frame: int = 0
+    resized_frames: int = 0
     recorded: list[Commit] = field(default_factory=list)
     replayed: list[Commit] = field(default_factory=list)
     pairs: list[CommitPair] = field(default_factory=list)
@@ -247,6 +249,8 @@ def replay_log(log: str | Path, config_file: str | Path | None = None, *,
     controller = NeuralController.from_config(ControllerConfig.model_validate(controller_cfg))
     result = ReplayResult(time_tolerance_s=time_tolerance_s,
                           angle_tolerance_deg=angle_tolerance_deg)
+    size_hw = (controller.config.evidence_height, controller.config.evidence_width)
+    size_wh = (size_hw[1], size_hw[0])
     images = _Images(read_log(log, channels=IMAGE_CHANNELS))
     prev_capture_s: float | None = None
     recorded_phase = DecisionPhase.NO_EVIDENCE.value
@@ -280,8 +284,11 @@ def replay_log(log: str | Path, config_file: str | Path | None = None, *,
             dt_s = min(max(t_capture_s - prev_capture_s, DT_MIN_S), DT_MAX_S)
         prev_capture_s = t_capture_s
         if last_used is None or frame.seq != last_used.seq or frame.seq < 0:
-            evidence = stage.process(frame)
             last_used = frame
+            if frame.image_bgr.shape[:2] != size_hw:  # logged smaller than it was flown
+                result.resized_frames += 1
+                frame = Frame(frame.seq, frame.t_capture_s, fit_size(frame.image_bgr, size_wh))
+            evidence = stage.process(frame)
         assert evidence is not None
         out = controller.update(evidence, dt_s)
         phase = str(msg.get("phase", recorded_phase))

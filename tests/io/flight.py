@@ -30,11 +30,14 @@ def flight_frame(i: int) -> Frame:
     return Frame(i, T0_S + i * DT_S, image)
 
 
-def fly_and_record(path: Path, *, tamper_direction: bool = False) -> list[int]:
+def fly_and_record(path: Path, *, tamper_direction: bool = False,
+                   image_max_width_px: int = 256) -> list[int]:
     """Run the loop and record it; returns the update indices that committed."""
     stage = create_stage(EVIDENCE)
     controller = NeuralController.from_config(ControllerConfig.model_validate(CONTROLLER))
-    rec = FlightRecorder.open(path, RecorderConfig(jpeg_quality=95))
+    rec = FlightRecorder.open(
+        path, RecorderConfig(jpeg_quality=95, image_max_width_px=image_max_width_px)
+    )
     rec.log(channels.CONFIG, T0_S, config_message({"evidence": EVIDENCE, "controller": CONTROLLER}))
     committed = []
     for i in range(N_STEPS):

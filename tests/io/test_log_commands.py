@@ -104,3 +104,10 @@ def test_report_on_a_missing_log_is_a_clear_error(tmp_path):
     cli = runner.invoke(app, ["report", str(tmp_path / "nope"), "--out", str(tmp_path / "f")])
     assert cli.exit_code == 2
     assert "no such file" in cli.output
+
+
+def test_replay_resizes_frames_logged_smaller_than_flown(tmp_path):
+    fly_and_record(tmp_path / "log", image_max_width_px=128)
+    result = replay_log(tmp_path / "log")
+    assert result.resized_frames == N_STEPS
+    assert result.match  # the decision survives the 2x reduction of the logged frames
