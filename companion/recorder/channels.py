@@ -130,18 +130,17 @@ def schema_for(channel: str) -> tuple[str, dict[str, Any]]:
     return SCHEMAS.get(channel, GENERIC_SCHEMA)
 
 
-def control_step_message(seq: int, t_capture_s: float, dt_s: float, out: ControllerOutput
-                         ) -> dict[str, Any]:
-    """The ``/control/step`` message of one controller update on frame ``seq`` (captured at
-    ``t_capture_s``) with step ``dt_s``.
+def control_step_message(seq: int, dt_s: float, out: ControllerOutput,
+                         t_capture_s: float | None = None) -> dict[str, Any]:
+    """The ``/control/step`` message of one controller update on frame ``seq`` with step
+    ``dt_s`` (and the frame's capture time, when given).
 
     Replay re-runs exactly these updates, so log one per ``controller.update`` call.
     """
     cmd = out.command
     eig = complex(out.eigenvalue)
-    return {
+    msg: dict[str, Any] = {
         "seq": int(seq),
-        "t_capture_s": float(t_capture_s),
         "dt_s": float(dt_s),
         "phase": out.phase.value,
         "eigenvalue_re": eig.real,
@@ -154,6 +153,9 @@ def control_step_message(seq: int, t_capture_s: float, dt_s: float, out: Control
         "down_m_s": cmd.down_m_s,
         "yawspeed_deg_s": cmd.yawspeed_deg_s,
     }
+    if t_capture_s is not None:
+        msg["t_capture_s"] = float(t_capture_s)
+    return msg
 
 
 def telemetry_message(position_ned_m: tuple[float, float, float],

@@ -26,6 +26,10 @@ class RecorderConfig(BaseModel):
     flush_interval_s: float = Field(1.0, ge=0.05, le=60.0)
     queue_size: int = Field(512, ge=8, le=100_000)
     image_max_width_px: int = Field(256, ge=16, le=8192)
+    image_every_n: int = Field(
+        1, ge=1, le=1000,
+        description="the service logs every n-th processed frame (1: all, needed for exact replay)",
+    )
     jpeg_quality: int = Field(90, ge=10, le=100)
     compression: Literal["zstd", "lz4", "none"] = "zstd"
     chunk_size_bytes: int = Field(256 * 1024, ge=4096, le=64 * 1024 * 1024)

@@ -45,7 +45,7 @@ def fly_and_record(path: Path, *, tamper_direction: bool = False,
         out = controller.update(stage.process(frame), DT_S)
         rec.log_image(channels.IMAGE, frame.t_capture_s, frame.image_bgr, seq=frame.seq,
                       t_capture_s=frame.t_capture_s)
-        msg = control_step_message(frame.seq, frame.t_capture_s, DT_S, out)
+        msg = control_step_message(frame.seq, DT_S, out, t_capture_s=frame.t_capture_s)
         if out.committed_now:
             committed.append(i)
             if tamper_direction and msg["direction_body"] is not None:

@@ -208,3 +208,16 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_flush(tmp_path):
     assert got == list(range(len(got)))  # in order, nothing lost before the end
     with open(log_segments(log)[-1], "rb") as f:  # the last segment was cut off: no footer
         assert not f.read().endswith(b"\x89MCAP0\r\n")
+
+
+def test_control_step_message_without_capture_time_replays_by_seq():
+    from companion.recorder.channels import control_step_message
+    from companion.types import ControllerOutput, DecisionPhase, VelocityCommand
+
+    out = ControllerOutput(VelocityCommand(1.0, 0.0, 0.0, 5.0), DecisionPhase.COMMITTED,
+                           complex(-0.5, 0.1), (1.0, 0.0, 0.0), 0.1, True)
+    msg = control_step_message(7, 0.05, out)
+    assert msg["seq"] == 7 and msg["dt_s"] == 0.05 and "t_capture_s" not in msg
+    assert msg["committed_now"] is True and msg["eigenvalue_im"] == pytest.approx(0.1)
+    json.dumps(msg)
+    assert control_step_message(7, 0.05, out, t_capture_s=3.5)["t_capture_s"] == 3.5
