@@ -86,13 +86,19 @@ def register(app: typer.Typer) -> None:
             f"updates: {result.steps}, with their recorded frame: {result.steps_with_frame} "
             f"({100 * result.frame_coverage:.0f} %)"
         )
+        agreement = result.eigen_agreement()
+        if agreement is not None:
+            console.print(
+                f"|Re(lambda) replayed - recorded|: median {agreement[0]:.3g}, "
+                f"max {agreement[1]:.3g} (1/model time)"
+            )
         if result.resized_frames:
             console.print(
                 f"[yellow]{result.resized_frames} frames were logged at another size than the "
                 "controller's evidence map and were resized for replay[/]"
             )
         if not result.pairs:
-            console.print("no commitments recorded or replayed")
+            console.print("no commitments recorded or replayed: nothing to compare")
         verdict = "[green]MATCH[/]" if result.match else "[red]MISMATCH[/]"
         console.print(
             f"{verdict} (tolerances {time_tolerance_s:g} s, {angle_tolerance_deg:g} deg)"

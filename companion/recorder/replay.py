@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from pydantic import ValidationError
 
 from companion.camera.threaded import fit_size
 from companion.errors import ConfigError, LogReadError
@@ -85,6 +86,17 @@ class ReplayResult:
         """Every recorded commitment has a replayed one in tolerance, and no extra ones."""
         return all(p.ok for p in self.pairs)
 
+    def eigen_agreement(self) -> tuple[float, float] | None:
+        """(median, max) of |Re(lambda) replayed - recorded| over the updates that recorded an
+        eigenvalue; None if none did."""
+        rec = np.asarray(self.eigen_recorded, dtype=float)
+        rep = np.asarray(self.eigen_replayed, dtype=float)
+        ok = np.isfinite(rec) & np.isfinite(rep)
+        if not ok.any():
+            return None
+        diff = np.abs(rep[ok] - rec[ok])
+        return float(np.median(diff)), float(diff.max())
+
     @property
     def frame_coverage(self) -> float:
         return self.steps_with_frame / self.steps if self.steps else 0.0
@@ -123,6 +135,16 @@ def load_run_sections(log: str | Path, config_file: str | Path | None
         if not isinstance(value, Mapping):
             raise ConfigError(f"{source}: key '{key}' must be a mapping, got {value!r}")
     return dict(evidence), dict(controller)
+
+
+def _describe(section: str, source: str, exc: ValidationError) -> str:
+    lines = [
+        f"  {section}.{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in exc.errors()
+    ]
+    return (
+        f"{source}: the {section} section does not validate (a log from another version of the "
+        "software? pass a matching --config FILE):\n" + "\n".join(lines)
+    )
 
 
 def _vec3(value: Any) -> tuple[float, float, float] | None:
@@ -245,8 +267,16 @@ def replay_log(log: str | Path, config_file: str | Path | None = None, *,
     from companion.types import DecisionPhase
 
     evidence_cfg, controller_cfg = load_run_sections(log, config_file)
-    stage = create_stage(evidence_cfg)
-    controller = NeuralController.from_config(ControllerConfig.model_validate(controller_cfg))
+    source = str(config_file) if config_file is not None else f"{log} ({channels.CONFIG})"
+    try:
+        stage = create_stage(evidence_cfg)
+    except ValidationError as exc:
+        raise ConfigError(_describe("evidence", source, exc)) from None
+    try:
+        controller_config = ControllerConfig.model_validate(controller_cfg)
+    except ValidationError as exc:
+        raise ConfigError(_describe("controller", source, exc)) from None
+    controller = NeuralController.from_config(controller_config)
     result = ReplayResult(time_tolerance_s=time_tolerance_s,
                           angle_tolerance_deg=angle_tolerance_deg)
     size_hw = (controller.config.evidence_height, controller.config.evidence_width)

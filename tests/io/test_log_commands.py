@@ -31,6 +31,8 @@ def test_replay_reproduces_the_recorded_decisions(flight):
     assert result.steps == result.steps_with_frame == N_STEPS
     assert len(result.recorded) == len(result.replayed) >= 1
     assert all(p.ok and p.angle_deg is not None and p.angle_deg < 5 for p in result.pairs)
+    agreement = result.eigen_agreement()
+    assert agreement is not None and agreement[0] < 0.05
 
 
 def test_replay_detects_a_different_direction(tmp_path):
@@ -111,3 +113,11 @@ def test_replay_resizes_frames_logged_smaller_than_flown(tmp_path):
     result = replay_log(tmp_path / "log")
     assert result.resized_frames == N_STEPS
     assert result.match  # the decision survives the 2x reduction of the logged frames
+
+
+def test_replay_names_the_bad_key_of_an_incompatible_config(tmp_path, flight):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"evidence": EVIDENCE, "controller": {"no_such_key": 1}}))
+    cli = runner.invoke(app, ["replay", str(flight), "--config", str(cfg)])
+    assert cli.exit_code == 2
+    assert "controller.no_such_key" in cli.output
