@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import threading
 from dataclasses import dataclass
 
@@ -23,6 +24,7 @@ __all__ = ["BOUNDARY", "JpegFrame", "MjpegServer", "encode_jpeg"]
 
 BOUNDARY = "frame"
 _REQUEST_TIMEOUT_S = 5.0
+_SEND_BUFFER_BYTES = 64 * 1024
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,7 @@ class MjpegServer:
         self._writers: set[asyncio.StreamWriter] = set()
         self.port: int | None = None
         self.frames_published = 0
+        self._closing = False
 
     @property
     def url(self) -> str:
@@ -108,12 +111,17 @@ class MjpegServer:
         if server is None:
             return
         server.close()
+        self._closing = True
+        self._wake_all()
         for writer in list(self._writers):
             writer.close()
-        for task in list(self._clients):
-            task.cancel()
         if self._clients:
-            await asyncio.gather(*self._clients, return_exceptions=True)
+            _, pending = await asyncio.wait(list(self._clients), timeout=2.0)
+            for task in pending:  # a client stuck beyond the closed socket: last resort
+                task.cancel()
+            if pending:
+                await asyncio.gather(*pending, return_exceptions=True)
+        self._closing = False
         with contextlib.suppress(Exception):
             await asyncio.wait_for(server.wait_closed(), 2.0)
 
@@ -156,6 +164,11 @@ class MjpegServer:
         assert task is not None
         self._clients.add(task)
         self._writers.add(writer)
+        sock = writer.get_extra_info("socket")
+        if sock is not None:  # little kernel buffering: a slow client gets fresh frames
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _SEND_BUFFER_BYTES)
+        writer.transport.set_write_buffer_limits(high=_SEND_BUFFER_BYTES)
         try:
             await self._serve(reader, writer)
         except (ConnectionError, asyncio.IncompleteReadError, TimeoutError):
@@ -241,7 +254,7 @@ class MjpegServer:
 
     async def _send_parts(self, writer: asyncio.StreamWriter, wakeup: asyncio.Event) -> None:
         last: JpegFrame | None = None
-        while True:
+        while not self._closing:
             frame = self.latest
             if frame is None or frame is last:
                 wakeup.clear()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import time
 from dataclasses import dataclass
 
@@ -37,8 +38,13 @@ class MjpegReader:
         self.status_line = status_line
 
     @classmethod
-    async def open(cls, host: str, port: int, path: str = "/stream.mjpg") -> MjpegReader:
-        reader, writer = await asyncio.open_connection(host, port)
+    async def open(
+        cls, host: str, port: int, path: str = "/stream.mjpg", sock: socket.socket | None = None
+    ) -> MjpegReader:
+        if sock is not None:
+            reader, writer = await asyncio.open_connection(sock=sock)
+        else:
+            reader, writer = await asyncio.open_connection(host, port)
         writer.write(f"GET {path} HTTP/1.1\r\nHost: {host}\r\n\r\n".encode())
         await writer.drain()
         head = await reader.readuntil(b"\r\n\r\n")
