@@ -261,9 +261,8 @@ def _hit_box(
     t = np.where(inside, t_exit, t_enter)
     hit = (t_exit >= np.maximum(t_enter, 0.0)) & (t > 0)
     t = np.where(hit, t, np.inf)
-    axis = np.where(inside, t_far.argmin(axis=-1), t_near.argmax(axis=-1))
-    normal = np.zeros(d.shape)
-    sign = -np.sign(np.take_along_axis(d, axis[..., None], axis=-1))[..., 0]
-    sign = np.where(inside, -sign, sign)
-    np.put_along_axis(normal, axis[..., None], sign[..., None], axis=-1)
+    # the face hit: the slab that set t_enter (or t_exit from inside); normal against the ray
+    face = np.where(inside[..., None], t_far == t_exit[..., None], t_near == t_enter[..., None])
+    normal = np.where(face, -np.sign(d), 0.0)
+    normal = np.where(inside[..., None], -normal, normal)
     return hit, t, normal

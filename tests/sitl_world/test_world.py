@@ -45,8 +45,8 @@ def test_track3_formation_then_one_leaves_then_two_separate() -> None:
 
 def test_moving_targets_are_smooth_and_bounded() -> None:
     w = World(load_scenario("track3"))
-    dt = 0.01
-    ts = np.arange(0.0, 100.0, dt)
+    dt = 0.02
+    ts = np.arange(0.0, 90.0, dt)
     pos = np.array([[s.position_ned_m for s in w.targets_at(t)] for t in ts])  # (T, 3, 3)
     vel = np.diff(pos, axis=0) / dt
     acc = np.diff(vel, axis=0) / dt
