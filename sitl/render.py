@@ -31,6 +31,7 @@ __all__ = ["PoseLike", "Renderer", "body_to_ned", "camera_to_ned", "focal_length
 _SUN_TO_NED = np.array([-0.35, 0.45, -0.82])
 _SUN_TO_NED = _SUN_TO_NED / np.linalg.norm(_SUN_TO_NED)
 _AMBIENT, _DIFFUSE = 0.6, 0.4
+_MIN_CAMERA_HEIGHT_M = 0.05
 
 
 class PoseLike(Protocol):
@@ -138,10 +139,11 @@ class Renderer:
         rays = r_nc.astype(np.float32) @ self._rays_cam_t  # (3, H*W) NED unit rays
         dn, de, dd = rays[0], rays[1], rays[2]
 
-        # ground plane down = 0, seen from above (pd < 0): distance along each ray
-        height_m = -pd
-        ground = dd > 1e-6 if height_m > 1e-6 else np.zeros(dd.shape, bool)
-        t = np.where(ground, np.float32(max(height_m, 0.0)) / np.maximum(dd, 1e-6), 0.0)
+        # ground plane down = 0, seen from above: distance along each ray. A camera on (or
+        # below) the ground sees it from _MIN_CAMERA_HEIGHT_M, as from a landing gear.
+        height_m = max(-pd, _MIN_CAMERA_HEIGHT_M)
+        ground = dd > 1e-6
+        t = np.where(ground, np.float32(height_m) / np.maximum(dd, 1e-6), 0.0)
         t = t.astype(np.float32, copy=False)
         scale = np.float32(1.0 / self._texel_m)
         gx = _wrap((t * de + pe) * scale, self._n_ground)
@@ -157,7 +159,7 @@ class Renderer:
         blur = cv2.remap(self._atlas_blur, m1, m2, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
 
         # texture level from a pixel's ground footprint (t^2 / (f h) metres), fog with distance
-        fp = np.float32(1.0 / (self.focal_px * max(height_m, 1e-6) * self._texel_m))
+        fp = np.float32(1.0 / (self.focal_px * height_m * self._texel_m))
         w_blur = np.clip((t * t * fp - 1.0) * np.float32(1 / 3.0), 0.0, 1.0).reshape(h, w)
         fog = np.exp(t * np.float32(-1.0 / self._fog_m)).reshape(h, w)
         image = cv2.blendLinear(sharp, blur, 1.0 - w_blur, w_blur)

@@ -206,3 +206,14 @@ def test_shipped_scenarios_show_their_targets_at_start() -> None:
         )
         assert in_view >= 2, name
         assert n_blobs - 1 == in_view, name
+
+
+def test_camera_on_the_ground_sees_ground_below_the_horizon() -> None:
+    s = _scenario([{"id": "g", "radius_m": 0.5, "color_rgb": GREEN, "position_ned_m": [6, 0, -1]}])
+    r = Renderer(s.camera, World(s))
+    landed = r.render(0.0, Pose((0.0, 0.0, 0.0), 0.0))
+    flying = r.render(0.0, Pose((0.0, 0.0, -2.0), 0.0))
+    # the bottom rows are ground texture (not sky) in both cases
+    assert np.abs(_gray(landed)[-10:].mean() - _gray(flying)[-10:].mean()) < 40
+    assert _gray(landed)[-10:].mean() < _gray(landed)[:10].mean() - 30  # ground darker than sky
+    assert _mask(landed, GREEN).any()
