@@ -1,8 +1,9 @@
 """Render-cost benchmark: ``python -m sitl.render_bench [--frames N] [SCENARIO ...]``.
 
 Renders N frames per scenario along a moving, turning, tilting pose (targets in and out of
-view) and prints the median and 99th percentile of the per-frame wall time, plus the JPEG
-encoding cost. Timings on a shared machine are noisy: quote the command with the numbers.
+view) and prints the median and 99th percentile of the per-frame wall time and process CPU
+time (which excludes time the process was preempted), plus the JPEG encoding cost. Timings on a
+shared machine are noisy: quote the command with the numbers.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ def measure(name: str, frames: int) -> dict[str, float]:
     """Per-frame render and JPEG-encode times (ms) for scenario ``name``."""
     s = load_scenario(name)
     renderer = Renderer(s.camera, World(s))
-    render_ms, jpeg_ms = [], []
+    render_ms, cpu_ms, jpeg_ms = [], [], []
     for i in range(frames + 20):
         t = i / s.camera.rate_hz
         pose = Pose(
@@ -33,15 +34,20 @@ def measure(name: str, frames: int) -> dict[str, float]:
             4.0 * np.sin(0.25 * t),
         )
         t0 = time.perf_counter()
+        c0 = time.process_time()
         img = renderer.render(t, pose)
+        c1 = time.process_time()
         t1 = time.perf_counter()
         encode_jpeg(img, s.camera.jpeg_quality)
         t2 = time.perf_counter()
         if i >= 20:  # warm-up excluded
             render_ms.append((t1 - t0) * 1e3)
+            cpu_ms.append((c1 - c0) * 1e3)
             jpeg_ms.append((t2 - t1) * 1e3)
-    r, j = np.array(render_ms), np.array(jpeg_ms)
+    r, c, j = np.array(render_ms), np.array(cpu_ms), np.array(jpeg_ms)
     return {
+        "cpu_median_ms": float(np.median(c)),
+        "cpu_p99_ms": float(np.percentile(c, 99)),
         "render_median_ms": float(np.median(r)),
         "render_p99_ms": float(np.percentile(r, 99)),
         "jpeg_median_ms": float(np.median(j)),
@@ -55,13 +61,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=1000)
     args = ap.parse_args(argv)
     print(
-        f"{'scenario':10s} {'render median':>14s} {'render p99':>11s} {'jpeg median':>12s} "
-        f"{'jpeg p99':>9s}  ({args.frames} frames, ms)"
+        f"{'scenario':10s} {'render median':>14s} {'render p99':>11s} {'cpu median':>11s} "
+        f"{'cpu p99':>8s} {'jpeg median':>12s} {'jpeg p99':>9s}  ({args.frames} frames, ms)"
     )
     for name in args.scenarios:
         m = measure(name, args.frames)
         print(
             f"{name:10s} {m['render_median_ms']:14.2f} {m['render_p99_ms']:11.2f} "
+            f"{m['cpu_median_ms']:11.2f} {m['cpu_p99_ms']:8.2f} "
             f"{m['jpeg_median_ms']:12.2f} {m['jpeg_p99_ms']:9.2f}"
         )
 
