@@ -15,9 +15,9 @@ camera fault (from the scenario's schedule or at run time):
 - ``camera_latency``: frames are delivered ``latency_s`` after capture, with their true capture
   time, in order.
 
-A fault injected before its ``at_s`` waits for it; one injected later starts at once; either way
-it lasts ``duration_s`` of scenario time. Rendering runs on the event loop (a few ms per frame
-at 256 x 144).
+The capture time is stamped when the pose is sampled, just before rendering. A fault injected
+before its ``at_s`` waits for it; one injected later starts at once; either way
+it lasts ``duration_s`` of scenario time.
 """
 
 from __future__ import annotations
@@ -56,6 +56,19 @@ class FrameRenderer(Protocol):
 
 class FramePublisher(Protocol):
     def publish_jpeg(self, frame: JpegFrame) -> None: ...
+
+
+@dataclass(frozen=True)
+class _Shot:
+    """A frame decided on the event loop, to be rendered (possibly in a worker thread)."""
+
+    seq: int
+    t_s: float
+    t_capture_s: float
+    pose: Pose
+    faults: tuple[_ActiveFault, ...]
+    damage: tuple[tuple[str, float], ...]  # (corruption mode, rows_fraction)
+    truncate_to: float | None
 
 
 @dataclass(frozen=True)
@@ -107,6 +120,9 @@ class CameraLoop:
     ``pose_source()`` returns the current vehicle pose; ``clock()`` the current scenario time in
     seconds (what the world and the fault schedule run on); ``wall_clock()`` the capture time
     stamped on each frame (``time.time`` by default, as the stream convention requires).
+    ``render_in_thread``: render and encode in a worker thread (numpy and OpenCV release the
+    GIL), so the event loop (MAVLink, vehicle dynamics) keeps its timing while a frame renders;
+    pose, clock and faults are still sampled on the event loop.
     """
 
     def __init__(
@@ -119,6 +135,7 @@ class CameraLoop:
         *,
         rng: np.random.Generator | None = None,
         wall_clock: Callable[[], float] = time.time,
+        render_in_thread: bool = True,
     ) -> None:
         self.camera = camera
         self._renderer = renderer
@@ -126,6 +143,7 @@ class CameraLoop:
         self._pose_source = pose_source
         self._clock = clock
         self._wall_clock = wall_clock
+        self._render_in_thread = render_in_thread
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._faults: list[_ActiveFault] = []
         self._delayed: collections.deque[tuple[float, JpegFrame]] = collections.deque()
@@ -168,7 +186,13 @@ class CameraLoop:
         while True:
             now = loop.time()
             if now >= next_tick:
-                self.tick(now)
+                shot = self._plan(now)
+                if shot is not None:
+                    if self._render_in_thread:
+                        frame = await asyncio.to_thread(self._develop, shot)
+                    else:
+                        frame = self._develop(shot)
+                    self._finish(now, shot, frame)
                 next_tick += period_s
                 if next_tick <= now:  # fell behind: skip ticks, do not bunch them
                     next_tick = now + period_s
@@ -179,8 +203,15 @@ class CameraLoop:
             await asyncio.sleep(max(0.0, wake - loop.time()))
 
     def tick(self, now_mono_s: float) -> None:
-        """One frame period: capture (or not, under faults) and queue the frame for delivery.
-        ``now_mono_s`` is the monotonic time that latency is counted from."""
+        """One frame period, synchronously: capture (or not, under faults) and queue the frame
+        for delivery. ``now_mono_s`` is the monotonic time that latency is counted from."""
+        shot = self._plan(now_mono_s)
+        if shot is not None:
+            self._finish(now_mono_s, shot, self._develop(shot))
+
+    def _plan(self, now_mono_s: float) -> _Shot | None:
+        """Decide what this tick produces: nothing (stall, drop), a stuck repeat (queued here),
+        or a new frame to render (returned). Runs on the event loop: samples pose and clock."""
         t_s = self._clock()
         faults = self._active(t_s)
         freeze = next((f for f in faults if f.kind == "camera_freeze"), None)
@@ -192,12 +223,11 @@ class CameraLoop:
                     self.seq += 1
                 seq = old.seq if freeze.params.repeat_seq else self.seq
                 self._enqueue(now_mono_s, faults, JpegFrame(seq, old.t_capture_s, old.jpeg))
-            return
+            return None
 
         self.seq += 1
         t_capture = self._wall_clock()
-        image = self._renderer.render(t_s, self._pose_source())
-
+        pose = self._pose_source()
         for f in faults:
             if f.kind == "frame_drop":
                 assert isinstance(f.params, FrameDropParams)
@@ -206,8 +236,9 @@ class CameraLoop:
                     f.params.probability > 0 and self._rng.random() < f.params.probability
                 ):
                     self.frames_dropped += 1
-                    return
+                    return None
 
+        damage: list[tuple[str, float]] = []
         truncate_to: float | None = None
         for f in faults:
             if f.kind == "corrupt_frames":
@@ -219,14 +250,22 @@ class CameraLoop:
                 if mode == "truncate_jpeg":
                     truncate_to = f.params.truncate_keep_fraction
                 else:
-                    image = corrupt_image(image, mode, f.params.rows_fraction, self._rng)
+                    damage.append((mode, f.params.rows_fraction))
+        return _Shot(self.seq, t_s, t_capture, pose, tuple(faults), tuple(damage), truncate_to)
 
+    def _develop(self, shot: _Shot) -> JpegFrame:
+        """Render, damage and encode one frame (safe to run in a worker thread)."""
+        image = self._renderer.render(shot.t_s, shot.pose)
+        for mode, rows_fraction in shot.damage:
+            image = corrupt_image(image, mode, rows_fraction, self._rng)
         jpeg = encode_jpeg(image, self.camera.jpeg_quality)
-        if truncate_to is not None:
-            jpeg = jpeg[: max(1, int(len(jpeg) * truncate_to))]
-        frame = JpegFrame(self.seq, t_capture, jpeg)
+        if shot.truncate_to is not None:
+            jpeg = jpeg[: max(1, int(len(jpeg) * shot.truncate_to))]
+        return JpegFrame(shot.seq, shot.t_capture_s, jpeg)
+
+    def _finish(self, now_mono_s: float, shot: _Shot, frame: JpegFrame) -> None:
         self._last_frame = frame
-        self._enqueue(now_mono_s, faults, frame)
+        self._enqueue(now_mono_s, list(shot.faults), frame)
 
     def _enqueue(self, now_mono_s: float, faults: list[_ActiveFault], frame: JpegFrame) -> None:
         latency = 0.0
