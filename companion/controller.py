@@ -110,9 +110,7 @@ class ControllerConfig(BaseModel):
         "optical axis (1 = the paper's literal geometry). 1..10, and kappa * (largest ray angle "
         "off axis) <= 180 deg.",
     )
-    dt: float = Field(
-        0.25, gt=0.0, le=1.0, description="Euler step (model time units), (0, 1]."
-    )
+    dt: float = Field(0.25, gt=0.0, le=1.0, description="Euler step (model time units), (0, 1].")
     substeps: int = Field(3, ge=1, le=100, description="Neural sub-steps per frame, 1..100.")
     noise_sigma: float = Field(
         0.0,

@@ -18,7 +18,8 @@ so the trace shows a spike. The detector turns that into events:
 
 ``rate_ref`` makes the thresholds dimensionless; the controller passes ``a * k`` (= ``c``), the
 scale of every rate in the model. Hysteresis: once committed, a new indecision needs the
-eigenvalue to rise above ``+on`` again with at least two options.
+eigenvalue to have gone below ``-off`` and then to rise above ``+on`` again, and the phase
+returns to UNDECIDED only after ``reopen_updates`` consecutive updates with two or more options.
 
 The detector is O(1) per update and has no dependence on the dynamics module.
 """
@@ -48,6 +49,13 @@ class DecisionConfig(BaseModel):
         le=1.0,
         description="Indecision when Re(lambda)/rate_ref rises above this (>= 0; 0 = the exact "
         "loss of stability of the undecided state). Range 0..1.",
+    )
+    reopen_updates: int = Field(
+        3,
+        ge=1,
+        le=1000,
+        description="After a commitment, the phase returns to UNDECIDED only when two or more "
+        "options stay active for this many consecutive updates (against flicker). 1..1000.",
     )
     off: float = Field(
         0.002,
@@ -106,6 +114,7 @@ class DecisionDetector:
         self._x_prev = math.nan
         self._onset: float | None = None  # time of the pending indecision
         self._armed = True  # a new indecision needs the eigenvalue below -off since the last one
+        self._multi_count = 0  # consecutive updates with >= 2 options
 
     @property
     def phase(self) -> DecisionPhase:
@@ -143,11 +152,19 @@ class DecisionDetector:
             x = self._x_prev if math.isfinite(self._x_prev) else -1.0
         events: list[DecisionEvent] = []
         on, off = self.config.on, self.config.off
+        self._multi_count = self._multi_count + 1 if n_options >= 2 else 0
+        reopen = self._multi_count >= self.config.reopen_updates
 
         if n_options == 0:
             self._phase = DecisionPhase.NO_EVIDENCE
             self._onset = None
-        elif self._onset is None and self._armed and n_options >= 2 and x > on:
+        elif (
+            self._onset is None
+            and self._armed
+            and n_options >= 2
+            and x > on
+            and (self._phase != DecisionPhase.COMMITTED or reopen)
+        ):
             # the undecided state lost stability: interpolate the crossing of `on`
             t_on = t
             if self._t_prev is not None and math.isfinite(self._x_prev) and self._x_prev <= on:
@@ -163,7 +180,7 @@ class DecisionDetector:
             events.append(self._commit(t, "vision", direction_body))
         elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.NO_EVIDENCE:
             self._phase = DecisionPhase.UNDECIDED
-        elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.COMMITTED:
+        elif self._onset is None and reopen and self._phase == DecisionPhase.COMMITTED:
             # a new option became active alongside the chosen one: undecided again
             self._phase = DecisionPhase.UNDECIDED
         if x < -off:

@@ -82,6 +82,7 @@ def _build() -> dict[str, Scenario]:
             ours_controller(),
             sequential=True,
             max_time_s=60.0,
+            search_yaw_rate_deg_s=30.0,
             description="six disks of different sizes, visited in sequence (a reached target "
             "is removed)",
         ),
@@ -104,6 +105,7 @@ def _build() -> dict[str, Scenario]:
             paper_literal_controller(threshold_mode="background"),
             sequential=True,
             max_time_s=60.0,
+            search_yaw_rate_deg_s=30.0,
             description="the multi world with literal parameters and the background threshold",
         ),
     }

@@ -23,6 +23,7 @@ import numpy as np
 from companion.controller import ControllerConfig, NeuralController
 from companion.decision import Commitment, Indecision
 from companion.errors import InputError
+from companion.types import ControllerOutput, DecisionPhase, VelocityCommand
 
 __all__ = [
     "Disk",
@@ -58,8 +59,10 @@ class Scenario:
     the vehicle is within ``radius + margin`` of its centre. ``sequential``: after a reach the
     target is removed and the run continues (until all are reached or ``max_time_s``).
     ``position_noise_m_sqrt_s``: random-walk position noise. ``stall_speed_m_s`` /
-    ``stall_time_s``: a run whose commanded speed stays below the first for the second without a
-    reach is stalled (ended). ``controller``: the controller configuration (its evidence map is
+    ``stall_time_s``: a run whose commanded speed stays below the first for the second while
+    evidence is in view, without a reach, is stalled (ended). ``search_yaw_rate_deg_s`` > 0: a
+    world-side search behaviour (not the controller's): with nothing in view the vehicle turns
+    in place at this rate. ``controller``: the controller configuration (its evidence map is
     ``1 x cols`` here).
     """
 
@@ -79,6 +82,7 @@ class Scenario:
     position_noise_m_sqrt_s: float = 0.0
     stall_speed_m_s: float = 0.02
     stall_time_s: float = 2.0
+    search_yaw_rate_deg_s: float = 0.0
     description: str = ""
 
 
@@ -211,15 +215,54 @@ def _in_view(pos: np.ndarray, yaw: float, disks: np.ndarray, half_fov_rad: float
     return np.abs(rel) <= half_fov_rad
 
 
-def run_trial(scenario: Scenario, seed: int, record: bool = False) -> TrialResult:
-    """One seeded closed-loop run. ``record=True`` keeps a :class:`Trace` for figures."""
+class InputDrivenController:
+    """The paper's comparison (Fig. 4a, grey): motion along the raw evidence, ``v ~ P u``.
+
+    Same interface as the parts of :class:`NeuralController` that :func:`run_trial` uses; the
+    speed and yaw PD are the neural controller's (from the same config).
+    """
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self._inner = NeuralController.from_config(config)
+        self.config = config
+        self.last_events: tuple[object, ...] = ()
+        self._state = np.zeros(self._inner.k)
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._state
+
+    def reset(self) -> None:
+        self._inner.reset()
+
+    def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput:
+        out = self._inner.update(evidence_hw, dt_s)  # for its checks, yaw PD state and phase
+        u = self._inner._u_pop.reshape(-1)
+        total = float(u.sum())
+        self._state = u / total if total > 0 else np.zeros_like(u)
+        pu = self._inner.P_body @ u
+        norm = float(np.linalg.norm(pu))
+        if norm <= 0.0:
+            return out
+        d = pu / norm
+        speed = self.config.speed_m_s * min(norm / total, 1.0)
+        cmd = self._inner._command((float(d[0]), float(d[1]), float(d[2])), speed, dt_s)
+        return ControllerOutput(cmd, out.phase, out.eigenvalue, out.direction_body, 0.0)
+
+
+def run_trial(
+    scenario: Scenario, seed: int, record: bool = False, input_driven: bool = False
+) -> TrialResult:
+    """One seeded closed-loop run. ``record=True`` keeps a :class:`Trace` for figures;
+    ``input_driven=True`` replaces the neural controller by :class:`InputDrivenController`."""
     rng = np.random.default_rng(seed)
     cc = scenario.controller
     if cc.evidence_height != 1 or cc.rows != 1:
         raise InputError("the 2-D world needs a controller with evidence_height = rows = 1")
     if cc.noise_sigma > 0.0:
         cc = cc.model_copy(update={"noise_seed": int(rng.integers(2**63))})
-    ctrl = NeuralController.from_config(cc)
+    ctrl: NeuralController | InputDrivenController
+    ctrl = InputDrivenController(cc) if input_driven else NeuralController.from_config(cc)
     edges = pinhole_column_edges_rad(cc.evidence_width, cc.hfov_deg)
     half_fov = math.radians(cc.hfov_deg) / 2.0
     all_disks = np.array([[d.north_m, d.east_m, d.radius_m] for d in scenario.targets])
@@ -228,8 +271,10 @@ def run_trial(scenario: Scenario, seed: int, record: bool = False) -> TrialResul
     pos = np.array(scenario.start_ne_m, dtype=np.float64)
     yaw = scenario.start_yaw_deg + scenario.heading_jitter_deg * float(rng.standard_normal())
     yaw_r = math.radians(yaw)
-    pos += scenario.start_jitter_m * float(rng.standard_normal()) * np.array(
-        [-math.sin(yaw_r), math.cos(yaw_r)]
+    pos += (
+        scenario.start_jitter_m
+        * float(rng.standard_normal())
+        * np.array([-math.sin(yaw_r), math.cos(yaw_r)])
     )
     vel = np.zeros(2)
     yaw_rate = 0.0
@@ -268,6 +313,9 @@ def run_trial(scenario: Scenario, seed: int, record: bool = False) -> TrialResul
         sep_prev = sep
 
         cmd = out.command
+        searching = out.phase == DecisionPhase.NO_EVIDENCE and scenario.search_yaw_rate_deg_s > 0
+        if searching:
+            cmd = VelocityCommand(0.0, 0.0, 0.0, scenario.search_yaw_rate_deg_s)
         c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
         v_cmd = np.array(
             [cmd.forward_m_s * c - cmd.right_m_s * s, cmd.forward_m_s * s + cmd.right_m_s * c]
@@ -308,7 +356,8 @@ def run_trial(scenario: Scenario, seed: int, record: bool = False) -> TrialResul
             slow_for = 0.0
             continue
         speed_cmd = math.hypot(cmd.forward_m_s, cmd.right_m_s)
-        slow_for = slow_for + dt if speed_cmd < scenario.stall_speed_m_s else 0.0
+        stuck = speed_cmd < scenario.stall_speed_m_s and not searching
+        slow_for = slow_for + dt if stuck else 0.0
         if slow_for >= scenario.stall_time_s:
             res.stalled = True
             break
