@@ -2,7 +2,8 @@
 
 Per frame (``NeuralController.update``):
 
-1. **Downsample** the ``H x W`` evidence map to the ``rows x cols`` population by area averaging.
+1. **Downsample** the ``H x W`` evidence map to the ``rows x cols`` population by area averaging
+   (OpenCV ``INTER_AREA``, identical to :class:`companion.geometry.AreaDownsampler`).
 2. **Gain.** ``u = g * u_pop``. ``gain_mode="adaptive"`` (default) sets
    ``g^2 = alpha_eff / (alpha * u_max * sum_i u_i n_i)`` from the state before the frame, so the
    two-option reduction always has the effective slope ``alpha_eff`` whatever the target size
@@ -110,6 +111,15 @@ class ControllerConfig(BaseModel):
         "optical axis (1 = the paper's literal geometry). 1..10, and kappa * (largest ray angle "
         "off axis) <= 180 deg.",
     )
+    kappa_vertical: float | None = Field(
+        3.0,
+        ge=1.0,
+        le=10.0,
+        description="Virtual widening along the image's vertical (None = kappa: isotropic). "
+        "Vertically separated pairs decide at theta*(alpha_eff)/kappa_vertical (41.5 deg at "
+        "the default 3, inside the default camera's 58.7 deg vertical FOV; kappa 2 would give "
+        "62.2 deg, outside it). 1..10.",
+    )
     dt: float = Field(0.25, gt=0.0, le=1.0, description="Euler step (model time units), (0, 1].")
     substeps: int = Field(3, ge=1, le=100, description="Neural sub-steps per frame, 1..100.")
     noise_sigma: float = Field(
@@ -183,12 +193,13 @@ class ControllerConfig(BaseModel):
                 f"population {self.rows}x{self.cols} must not exceed the evidence map "
                 f"{self.evidence_height}x{self.evidence_width}"
             )
-        psi_max = _max_off_axis_deg(self)
-        if self.kappa * psi_max > 180.0 + 1e-9:
-            raise ValueError(
-                f"kappa={self.kappa:g} widens the outermost ray ({psi_max:.1f} deg off axis) past "
-                f"180 deg; allowed kappa <= {180.0 / psi_max:.3f} for this camera"
-            )
+        from companion.fov import virtual_rays
+
+        P, axis = _rays(self)
+        try:
+            virtual_rays(P, self.kappa, axis, self.kappa_vertical)
+        except InputError as exc:
+            raise ValueError(f"{exc} (for this camera)") from exc
         return self
 
 
@@ -202,30 +213,23 @@ def _rays(cfg: ControllerConfig) -> tuple[np.ndarray, np.ndarray]:
     return P, R @ np.array([0.0, 0.0, 1.0])
 
 
-def _max_off_axis_deg(cfg: ControllerConfig) -> float:
-    P, axis = _rays(cfg)
-    return math.degrees(float(np.max(np.arccos(np.clip(axis @ P, -1.0, 1.0)))))
-
-
 class NeuralController:
     """Stateful controller; construct with :meth:`from_config`. Not thread-safe."""
 
     def __init__(self, config: ControllerConfig) -> None:
         from companion.dynamics import NeuralPopulation
         from companion.fov import virtual_rays
-        from companion.geometry import AreaDownsampler
 
         self.config = cfg = config
         self.k = cfg.rows * cfg.cols
         self.a = cfg.c / self.k
         self.P_body, self.axis_body = _rays(cfg)
-        self.P_virtual = virtual_rays(self.P_body, cfg.kappa, self.axis_body)
+        self.P_virtual = virtual_rays(self.P_body, cfg.kappa, self.axis_body, cfg.kappa_vertical)
         rng = np.random.default_rng(cfg.noise_seed) if cfg.noise_sigma > 0.0 else None
         self._pop = NeuralPopulation(
             self.P_virtual, self.a, cfg.alpha, cfg.dt, cfg.substeps, cfg.noise_sigma, rng
         )
-        self._down = AreaDownsampler((cfg.evidence_height, cfg.evidence_width), cfg.rows, cfg.cols)
-        self._u_pop = np.empty((cfg.rows, cfg.cols))
+        self._u_pop = np.zeros((cfg.rows, cfg.cols))
         self._u_eff = np.empty(self.k)
         self._centre = (cfg.rows // 2) * cfg.cols + cfg.cols // 2
         self._detector = DecisionDetector(cfg.decision)
@@ -271,6 +275,20 @@ class NeuralController:
             raise InputError(f"evidence map contains {what}; evidence must be finite and >= 0")
         return e
 
+    def _downsample(self, e: np.ndarray) -> np.ndarray:
+        """Area average to (rows, cols): OpenCV INTER_AREA, which equals
+        :class:`companion.geometry.AreaDownsampler` (tested to 1e-7) and needs no BLAS."""
+        import cv2
+
+        cfg = self.config
+        if e.dtype != np.float64 and e.dtype != np.float32:
+            e = e.astype(np.float32)
+        if e.shape == (cfg.rows, cfg.cols):
+            self._u_pop[...] = e
+        else:
+            self._u_pop[...] = cv2.resize(e, (cfg.cols, cfg.rows), interpolation=cv2.INTER_AREA)
+        return self._u_pop
+
     def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput:
         """One frame: ``evidence_hw`` (H, W) >= 0 finite, ``dt_s`` > 0 seconds since the last."""
         cfg = self.config
@@ -279,7 +297,7 @@ class NeuralController:
             raise InputError(f"dt_s must be a positive finite number of seconds, got {dt_s!r}")
         e = self._check_evidence(evidence_hw)
         self._t_s += dt
-        u_pop = self._down(e, out=self._u_pop).reshape(self.k)
+        u_pop = self._downsample(e).reshape(self.k)
         u_max = float(u_pop.max())
         n_prev = self._pop.state
         has_evidence = u_max > cfg.evidence_floor

@@ -107,35 +107,57 @@ def _check_rays(P_cam: np.ndarray, axis_body: np.ndarray | None) -> tuple[np.nda
 
 
 def virtual_rays(
-    P_cam: np.ndarray, kappa: float, axis_body: np.ndarray | None = None
+    P_cam: np.ndarray,
+    kappa: float,
+    axis_body: np.ndarray | None = None,
+    kappa_vertical: float | None = None,
+    right_body: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Widened virtual rays: each ray's angle ``psi`` from the optical axis becomes ``kappa psi``.
+    """Widened virtual rays: each ray's angle ``psi`` from the optical axis becomes
+    ``kappa(beta) * psi``, keeping its image-plane direction ``beta``.
 
-    ``P_cam``: (3, k) unit rays (any frame; FRD body here). ``axis_body``: (3,) optical axis in the
-    same frame (default body forward ``(1, 0, 0)``; pass ``R_body_cam @ (0, 0, 1)`` for a tilted
-    mount). The image-plane direction of every ray (its azimuth about the axis) is kept, so the
-    widening is the same in every direction (radial, rotation-symmetric about the axis): in the
-    horizontal plane a ray at azimuth ``theta`` maps to ``kappa theta``, and two rays symmetric
-    about the axis ``theta`` apart become ``kappa theta`` apart. The kernel ``pv_i . pv_j`` is
-    still a Gram matrix of 3-vectors (rank <= 3).
+    ``P_cam``: (3, k) unit rays (FRD body here). ``axis_body``: (3,) optical axis in the same
+    frame (default body forward ``(1, 0, 0)``; pass ``R_body_cam @ (0, 0, 1)`` for a tilted
+    mount). ``kappa``: widening along the image's horizontal; ``kappa_vertical``: along its
+    vertical (None = ``kappa``: isotropic radial widening); in between
+    ``kappa(beta) = sqrt((kappa cos beta)^2 + (kappa_vertical sin beta)^2)``, with ``beta`` the
+    angle of the ray's image-plane direction from image-right (``right_body``, default body
+    right ``(0, 1, 0)``, made orthogonal to the axis). So two rays symmetric about the axis and
+    ``theta`` apart horizontally become ``kappa theta`` apart (vertically: ``kappa_vertical
+    theta``). The kernel ``pv_i . pv_j`` is still a Gram matrix of 3-vectors (rank <= 3).
 
-    Returns (3, k) float64 unit rays. Raises InputError if ``kappa < 1`` or if a widened ray would
-    pass the antipode (``kappa psi > 180 deg``, see :func:`max_kappa`).
+    Returns (3, k) float64 unit rays. Raises InputError if a factor is < 1 or a widened ray
+    would pass the antipode (``kappa(beta) psi > 180 deg``, see :func:`max_kappa`).
     """
-    k = _check_kappa(kappa)
+    kh = _check_kappa(kappa)
+    kv = kh if kappa_vertical is None else _check_kappa(kappa_vertical)
     P, a = _check_rays(P_cam, axis_body)
     cos_psi = np.clip(a @ P, -1.0, 1.0)  # (k,)
     perp = P - a[:, None] * cos_psi[None, :]  # (3, k), norm sin(psi)
     sin_psi = np.linalg.norm(perp, axis=0)
     psi = np.arctan2(sin_psi, cos_psi)
-    if k * float(np.max(psi)) > math.pi + 1e-9:
+    if kv == kh:
+        factor = np.full_like(psi, kh)
+    else:
+        r = np.array([0.0, 1.0, 0.0]) if right_body is None else np.asarray(right_body, float)
+        r = r - (r @ a) * a
+        if not np.linalg.norm(r) > 1e-9:
+            raise InputError("right_body must not be parallel to the optical axis")
+        r /= np.linalg.norm(r)
+        down = np.cross(a, r)
+        beta = np.arctan2(down @ perp, r @ perp)
+        factor = np.hypot(kh * np.cos(beta), kv * np.sin(beta))
+    widened = factor * psi
+    worst = int(np.argmax(widened))
+    if float(widened[worst]) > math.pi + 1e-9:
         raise InputError(
-            f"kappa={kappa:g} widens the outermost ray ({math.degrees(float(np.max(psi))):.1f} deg "
-            f"off axis) past 180 deg; allowed kappa <= {math.pi / float(np.max(psi)):.3f} here"
+            f"widening (kappa={kappa:g}, kappa_vertical={kappa_vertical!r}) takes the ray "
+            f"{math.degrees(float(psi[worst])):.1f} deg off axis past 180 deg; allowed: "
+            f"widening factor <= {math.pi / float(psi[worst]):.3f} in that direction"
         )
     with np.errstate(invalid="ignore", divide="ignore"):
         unit_perp = np.where(sin_psi > 1e-12, perp / np.where(sin_psi > 1e-12, sin_psi, 1.0), 0.0)
-    out = a[:, None] * np.cos(k * psi)[None, :] + unit_perp * np.sin(k * psi)[None, :]
+    out = a[:, None] * np.cos(widened)[None, :] + unit_perp * np.sin(widened)[None, :]
     out /= np.linalg.norm(out, axis=0, keepdims=True)
     return np.ascontiguousarray(out)
 
