@@ -267,8 +267,10 @@ class NeuralController:
         shape = (cfg.evidence_height, cfg.evidence_width)
         if e.shape != shape:
             raise InputError(f"evidence map must have shape {shape} (H, W), got {e.shape}")
+        if e.dtype == np.bool_:
+            return e.astype(np.float32)
         if not (np.issubdtype(e.dtype, np.floating) or np.issubdtype(e.dtype, np.integer)):
-            raise InputError(f"evidence map must be numeric, got dtype {e.dtype}")
+            raise InputError(f"evidence map must be numeric or bool, got dtype {e.dtype}")
         lo, hi = float(e.min()), float(e.max())
         if not (lo >= 0.0 and hi < math.inf):
             what = "NaN" if np.isnan(e).any() else "inf" if np.isinf(e).any() else "negative values"

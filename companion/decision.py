@@ -195,4 +195,5 @@ class DecisionDetector:
         ev = Commitment(t, kind, d, az, el, self._onset if kind == "bifurcation" else None)
         self._onset = None
         self._phase = DecisionPhase.COMMITTED
+        self._multi_count = 0
         return ev

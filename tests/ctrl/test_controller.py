@@ -1,0 +1,164 @@
+"""NeuralController: the command for a given evidence map, errors, and config validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from companion.controller import ControllerConfig, NeuralController
+from companion.errors import InputError
+from companion.geometry import AreaDownsampler
+from companion.types import DecisionPhase
+
+H, W = 144, 256
+DT = 1.0 / 15.0
+
+
+def blob(cx: int, cy: int, r: int = 10) -> np.ndarray:
+    yy, xx = np.mgrid[0:H, 0:W]
+    return ((xx - cx) ** 2 + (yy - cy) ** 2 <= r * r).astype(np.float32)
+
+
+def run(ctrl: NeuralController, e: np.ndarray, frames: int = 30):  # type: ignore[no-untyped-def]
+    out = None
+    for _ in range(frames):
+        out = ctrl.update(e, DT)
+    return out
+
+
+def test_zero_evidence_gives_zero_command_and_no_evidence_phase() -> None:
+    ctrl = NeuralController.from_config(ControllerConfig())
+    out = run(ctrl, np.zeros((H, W)), 5)
+    assert out.command.is_zero()
+    assert out.phase == DecisionPhase.NO_EVIDENCE
+    assert out.direction_body is None and out.target_share == 0.0
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.full((H, W), np.nan),
+        np.full((H, W), np.inf),
+        -np.ones((H, W)),
+        np.ones((H, W + 1)),
+        np.ones((H, W, 3)),
+        np.ones(H * W),
+    ],
+    ids=["nan", "inf", "negative", "wrong-shape", "colour", "flat"],
+)
+def test_bad_evidence_raises_input_error(bad: np.ndarray) -> None:
+    ctrl = NeuralController.from_config(ControllerConfig())
+    with pytest.raises(InputError):
+        ctrl.update(bad, DT)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.1, math.nan, math.inf])
+def test_bad_dt_raises_input_error(dt: float) -> None:
+    ctrl = NeuralController.from_config(ControllerConfig())
+    with pytest.raises(InputError):
+        ctrl.update(np.zeros((H, W)), dt)
+
+
+def test_centred_target_no_deadlock_with_background_threshold() -> None:
+    """The literal centre-pixel rule selects nothing for a centred target (v = 0, fact 6);
+    the adaptive background threshold flies straight at it at the set speed."""
+    e = blob(W // 2, H // 2)
+    ours = run(NeuralController.from_config(ControllerConfig(speed_m_s=2.0)), e)
+    assert ours.command.forward_m_s > 0.9 * 2.0
+    assert abs(ours.command.right_m_s) < 0.05 and abs(ours.command.yawspeed_deg_s) < 1.0
+    assert ours.phase == DecisionPhase.COMMITTED
+    literal = run(
+        NeuralController.from_config(ControllerConfig(threshold_mode="centre", speed_m_s=2.0)), e
+    )
+    assert literal.command.is_zero()
+
+
+@pytest.mark.parametrize("side", [+1, -1])
+def test_yaw_pd_sign_follows_the_target_side(side: int) -> None:
+    e = blob(W // 2 + side * 70, H // 2)
+    out = run(NeuralController.from_config(ControllerConfig()), e)
+    assert np.sign(out.command.yawspeed_deg_s) == side  # FRD: right = positive yaw rate
+    assert np.sign(out.command.right_m_s) == side
+    assert out.direction_body is not None and np.sign(out.direction_body[1]) == side
+
+
+def test_yaw_rate_limit() -> None:
+    cfg = ControllerConfig(yaw_kp=50.0, yaw_rate_limit_deg_s=20.0)
+    out = run(NeuralController.from_config(cfg), blob(W - 20, H // 2))
+    assert out.command.yawspeed_deg_s == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.0, 3.0])
+def test_speed_setting_is_respected(speed: float) -> None:
+    e = blob(W // 2 + 40, H // 2 - 20)
+    out = run(NeuralController.from_config(ControllerConfig(speed_m_s=speed)), e)
+    c = out.command
+    v = math.sqrt(c.forward_m_s**2 + c.right_m_s**2 + c.down_m_s**2)
+    assert 0.9 * speed < v <= speed + 1e-9
+
+
+def test_vertical_component_and_horizontal_mode() -> None:
+    e = blob(W // 2, 25)  # above the centre: FRD down < 0
+    assert run(NeuralController.from_config(ControllerConfig()), e).command.down_m_s < -0.1
+    flat = run(NeuralController.from_config(ControllerConfig(vertical=False)), e)
+    assert flat.command.down_m_s == 0.0 and flat.command.forward_m_s > 0.0
+
+
+def test_mount_pitch_rotates_the_command() -> None:
+    """A camera pitched down 30 deg seeing a centred target commands a descent."""
+    out = run(NeuralController.from_config(ControllerConfig(mount_pitch_deg=-30.0)), blob(128, 72))
+    c = out.command
+    assert math.degrees(math.atan2(c.down_m_s, c.forward_m_s)) == pytest.approx(30.0, abs=2.0)
+
+
+def test_two_targets_slow_down_while_undecided() -> None:
+    cfg = ControllerConfig(undecided_speed_factor=0.5)
+    e = np.maximum(blob(W // 2 - 40, H // 2), blob(W // 2 + 40, H // 2))
+    out = run(NeuralController.from_config(cfg), e)
+    assert out.phase == DecisionPhase.UNDECIDED
+    assert 0.0 < out.command.forward_m_s < 0.5 * cfg.speed_m_s + 1e-9
+    assert abs(out.command.yawspeed_deg_s) < 1.0  # the undecided direction is the bisector
+
+
+def test_reset_and_state_on_simplex() -> None:
+    ctrl = NeuralController.from_config(ControllerConfig())
+    run(ctrl, blob(60, 40), 10)
+    assert ctrl.state.sum() == pytest.approx(1.0) and ctrl.state.min() >= 0.0
+    ctrl.reset()
+    np.testing.assert_allclose(ctrl.state, 1.0 / ctrl.k)
+    assert ctrl.phase == DecisionPhase.NO_EVIDENCE
+
+
+def test_uint8_and_bool_evidence_accepted() -> None:
+    e = blob(W // 2, H // 2)
+    a = run(NeuralController.from_config(ControllerConfig()), e, 5).command
+    b = run(NeuralController.from_config(ControllerConfig()), e.astype(bool), 5).command
+    c = run(NeuralController.from_config(ControllerConfig()), e.astype(np.uint8), 5).command
+    assert a == b == c
+
+
+def test_downsampling_matches_core_area_downsampler() -> None:
+    rng = np.random.default_rng(3)
+    for hw, rc in [((144, 256), (36, 64)), ((100, 150), (36, 64)), ((145, 257), (9, 16))]:
+        cfg = ControllerConfig(evidence_height=hw[0], evidence_width=hw[1], rows=rc[0], cols=rc[1])
+        e = rng.random(hw)
+        ours = NeuralController.from_config(cfg)._downsample(e)
+        np.testing.assert_allclose(ours, AreaDownsampler(hw, *rc)(e), atol=1e-6)
+
+
+def test_config_is_frozen_strict_and_validated() -> None:
+    cfg = ControllerConfig()
+    with pytest.raises(ValidationError):
+        cfg.speed_m_s = 3.0  # type: ignore[misc]
+    with pytest.raises(ValidationError):
+        ControllerConfig(speed=1.0)  # type: ignore[call-arg]
+    with pytest.raises(ValidationError):
+        ControllerConfig(gain_min=5.0, gain_max=1.0)
+    with pytest.raises(ValidationError):
+        ControllerConfig(alpha_eff=1.5)
+    with pytest.raises(ValidationError):
+        ControllerConfig(rows=200)  # more rows than the evidence map
+    assert ControllerConfig.model_validate(cfg.model_dump()) == cfg

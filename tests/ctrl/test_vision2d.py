@@ -1,0 +1,136 @@
+"""The 2-D simulated-vision world: analytic evidence and the closed-loop statistics."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.fov import decision_separation_deg
+from companion.sim.scenarios import SCENARIOS, get_scenario
+from companion.sim.vision2d import (
+    disk_coverage,
+    pinhole_column_edges_rad,
+    run_batch,
+    run_trial,
+    summarise,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_pinhole_edges_are_symmetric_and_span_the_fov() -> None:
+    e = pinhole_column_edges_rad(64, 110.0)
+    assert e.shape == (65,)
+    assert math.degrees(e[-1]) == pytest.approx(55.0) and e[0] == pytest.approx(-e[-1])
+    np.testing.assert_allclose(e, -e[::-1], atol=1e-12)
+
+
+def test_disk_coverage_matches_the_subtended_angle() -> None:
+    edges = pinhole_column_edges_rad(256, 110.0)
+    widths = np.diff(edges)
+    disks = np.array([[5.0, 1.0, 0.6]])
+    cov = disk_coverage(np.zeros(2), 0.0, disks, edges)
+    d = math.hypot(5.0, 1.0)
+    assert float(cov[0] @ widths) == pytest.approx(2.0 * math.asin(0.6 / d), rel=1e-9)
+    centre = math.degrees(
+        float((cov[0] * widths) @ (edges[:-1] + edges[1:]) / 2 / (cov[0] @ widths))
+    )
+    assert centre == pytest.approx(math.degrees(math.atan2(1.0, 5.0)), abs=0.1)  # to the right
+
+
+def test_disk_coverage_occlusion_behind_and_yaw() -> None:
+    edges = pinhole_column_edges_rad(64, 110.0)
+    near_far = np.array([[3.0, 0.0, 0.5], [8.0, 0.0, 0.5]])  # the far disk hides behind the near
+    cov = disk_coverage(np.zeros(2), 0.0, near_far, edges)
+    assert cov[1].sum() == 0.0 and cov[0].sum() > 0.0
+    assert np.all(cov.sum(axis=0) <= 1.0 + 1e-12)
+    behind = disk_coverage(np.zeros(2), 0.0, np.array([[-5.0, 0.0, 0.5]]), edges)
+    assert behind.sum() == 0.0
+    turned = disk_coverage(np.zeros(2), 90.0, np.array([[0.0, 5.0, 0.5]]), edges)  # face east
+    np.testing.assert_allclose(
+        turned, disk_coverage(np.zeros(2), 0.0, np.array([[5.0, 0.0, 0.5]]), edges)
+    )
+
+
+def test_every_scenario_builds_and_runs() -> None:
+    for name in SCENARIOS:
+        sc = get_scenario(name)
+        r = run_trial(sc, 1)
+        assert r.duration_s > 0.0
+
+
+@pytest.mark.slow
+def test_sym2_closed_loop_200_trials_decide_in_view_at_the_predicted_separation() -> None:
+    sc = get_scenario("sym2")
+    assert sc.controller.hfov_deg == 110.0 and sc.controller.cols == 64
+    results = run_batch(sc, 200, seed=2024)
+    s = summarise(sc, results)
+    assert s["reach_rate"] >= 0.97
+    left, right = s["reached_counts"]
+    assert 0.40 <= left / 200 <= 0.60 and 0.40 <= right / 200 <= 0.60
+    assert s["stalled"] == 0
+    predicted = decision_separation_deg(sc.controller.alpha_eff, sc.controller.kappa)
+    for r in results:
+        assert r.commit_kind == "bifurcation"  # the neural bifurcation, not a target leaving
+        assert r.both_in_view_at_decision and r.both_in_view_at_commit
+        assert abs(r.separation_at_decision_deg - predicted) < 10.0
+        assert r.t_commit_s <= r.t_reach_s
+
+
+@pytest.mark.slow
+def test_asym2_prefers_the_larger_target() -> None:
+    sc = get_scenario("asym2")
+    results = run_batch(sc, 100, seed=7)
+    s = summarise(sc, results)
+    assert s["larger_chosen_rate"] >= 0.90
+    assert s["stalled"] == 0 and s["reach_rate"] >= 0.97
+
+
+@pytest.mark.slow
+def test_literal_parameters_never_decide_by_bifurcation() -> None:
+    """Without the mechanism the robot still reaches targets, but every decision is a target
+    leaving the view (why reach rate and split alone prove nothing)."""
+    sc = get_scenario("literal-bg")
+    results = run_batch(sc, 20, seed=5)
+    s = summarise(sc, results)
+    assert s["reach_rate"] == 1.0
+    assert s["bifurcation_decisions"] == 0 and s["vision_decisions"] == 20
+    assert s["both_in_view_at_commit"] == 0
+
+
+@pytest.mark.slow
+def test_multi_visits_targets_with_both_kinds_of_decision() -> None:
+    sc = get_scenario("multi")
+    r = run_trial(sc, 11, record=True)
+    assert len(r.reached_sequence) >= 4 and not r.stalled
+    kinds = {k for _, k, _, _ in r.events}
+    assert {"indecision", "bifurcation", "vision"} <= kinds
+
+
+@pytest.mark.slow
+def test_cli_json_and_figures(tmp_path: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "companion", "sim", "vision2d", "--scenario", "sym2"]
+    cmd += ["--runs", "3", "--seed", "1", "--json", "--trials", "--figures", str(tmp_path)]
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["summary"]["runs"] == 3 and len(data["trials"]) == 3
+    assert (tmp_path / "fig4_sym2.png").stat().st_size > 10_000
+    assert (tmp_path / "fig4_sym2_separation.png").exists()
+    bad = subprocess.run(
+        [sys.executable, "-m", "companion", "sim", "vision2d", "--scenario", "nope"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode != 0 and "unknown scenario" in bad.stderr
