@@ -11,6 +11,7 @@ import typer
 def register(app: typer.Typer) -> None:
     sim = typer.Typer(help="Simulated worlds for the neural controller.", no_args_is_help=True)
     app.add_typer(sim, name="sim")
+    _register_predictor(sim)
 
     @sim.command("vision2d")
     def vision2d(
@@ -117,3 +118,66 @@ def _print_summary(summary: dict[str, object]) -> None:
             val = f"{val:.4g}"
         table.add_row(key, str(val))
     Console().print(table)
+
+
+def _register_predictor(sim: typer.Typer) -> None:
+    @sim.command("predictor")
+    def predictor(
+        runs: Annotated[int, typer.Option(min=1, help="Trials per 2-D grid point.")] = 10,
+        seed: Annotated[int, typer.Option(help="Master seed.")] = 0,
+        json_out: Annotated[bool, typer.Option("--json", help="Print rows as JSON.")] = False,
+        figures: Annotated[
+            Path | None, typer.Option(help="Write fig4_predictor.png into this directory.")
+        ] = None,
+    ) -> None:
+        """Measured vs predicted decision separation over kappa, alpha_eff and target size."""
+        import dataclasses
+        import json
+
+        from companion.sim.predictor_check import closed_loop_grid, size_grid_3d
+
+        rows_2d = closed_loop_grid(runs=runs, seed=seed)
+        rows_3d = size_grid_3d()
+        rows = rows_2d + rows_3d
+        if json_out:
+            payload = [
+                {
+                    k: _num(v) if isinstance(v, float) else v
+                    for k, v in dataclasses.asdict(r).items()
+                }
+                for r in rows
+            ]
+            typer.echo(json.dumps(payload, indent=2, allow_nan=False))
+        else:
+            from rich.console import Console
+            from rich.table import Table
+
+            t = Table(title="decision separation: predicted vs measured (deg)")
+            for col in (
+                "experiment",
+                "kappa",
+                "alpha_eff",
+                "target",
+                "predicted",
+                "measured",
+                "std",
+                "in view",
+            ):
+                t.add_column(col)
+            for r in rows:
+                t.add_row(
+                    r.experiment,
+                    f"{r.kappa:g}",
+                    f"{r.alpha_eff:g}",
+                    r.target,
+                    f"{r.predicted_deg:.2f}",
+                    f"{r.measured_deg:.2f}",
+                    f"{r.measured_std_deg:.2f}",
+                    f"{r.in_view_rate:.2f}",
+                )
+            Console(width=120).print(t)
+        if figures is not None:
+            from companion.sim.figures import plot_predictor_check
+
+            p = plot_predictor_check(rows_2d, rows_3d, figures / "fig4_predictor.png")
+            typer.echo(f"wrote {p}", err=True)

@@ -9,7 +9,7 @@ import numpy as np
 
 from companion.sim.vision2d import Scenario, TrialResult
 
-__all__ = ["plot_separation_histogram", "plot_trial"]
+__all__ = ["plot_predictor_check", "plot_separation_histogram", "plot_trial"]
 
 
 def _mpl():  # type: ignore[no-untyped-def]
@@ -172,6 +172,52 @@ def plot_separation_histogram(
     ax.set_ylabel("trials")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_predictor_check(rows_2d: list, rows_3d: list, path: str | Path) -> Path:  # type: ignore[type-arg]
+    """Left: measured vs predicted decision separation (2-D closed loop, kappa x alpha_eff).
+    Right: 3-D sweep, decision separation against target size, adaptive vs fixed gain."""
+    plt = _mpl()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.3), constrained_layout=True)
+    pred = np.array([r.predicted_deg for r in rows_2d])
+    meas = np.array([r.measured_deg for r in rows_2d])
+    err = np.array([r.measured_std_deg for r in rows_2d])
+    lo, hi = float(np.nanmin(pred)) - 8, float(np.nanmax(pred)) + 8
+    ax1.fill_between(
+        [lo, hi], [lo - 10, hi - 10], [lo + 10, hi + 10], color="0.9", label="+-10 deg"
+    )
+    ax1.plot([lo, hi], [lo, hi], "k--", lw=1)
+    for ae in sorted({r.alpha_eff for r in rows_2d}):
+        sel = np.array([r.alpha_eff == ae for r in rows_2d])
+        ax1.errorbar(pred[sel], meas[sel], yerr=err[sel], fmt="o", ms=6, label=f"alpha_eff {ae:g}")
+    ax1.set_xlabel("predicted theta*(alpha_eff) / kappa (deg)")
+    ax1.set_ylabel("measured separation at lambda = 0 (deg)")
+    ax1.set_title("2-D closed loop, 64 neurons, FOV 110 deg", fontsize=10)
+    ax1.legend(fontsize=8)
+    labels = sorted({r.experiment for r in rows_3d})
+    for lab in labels:
+        sel = [r for r in rows_3d if r.experiment == lab]
+        ha = [float(r.target.split()[1]) for r in sel]
+        ax2.plot(ha, [r.measured_deg for r in sel], "o-", label=lab.replace("3d-sweep ", ""))
+    if rows_3d:
+        ax2.axhline(
+            float(np.nanmax([r.predicted_deg for r in rows_3d])),
+            color="k",
+            ls="--",
+            lw=1,
+            label="predicted",
+        )
+        ax2.axhline(90.0, color="tab:red", ls=":", lw=1, label="targets leave the 90 deg FOV")
+    ax2.set_xlabel("target angular radius (deg)")
+    ax2.set_ylabel("decision separation (deg)")
+    ax2.set_ylim(40, 95)
+    ax2.set_title("3-D, 36 x 64 neurons, 90 deg pinhole (missing = no decision)", fontsize=10)
+    ax2.legend(fontsize=8)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -385,7 +385,9 @@ def summarise(scenario: Scenario, results: list[TrialResult]) -> dict[str, objec
     seps_ok = seps[np.isfinite(seps)]
     decided = [r for r in results if r.commit_kind]
     predicted = (
-        decision_separation_deg(cc.alpha_eff, cc.kappa) if cc.gain_mode == "adaptive" else None
+        decision_separation_deg(cc.alpha_eff, cc.kappa)
+        if cc.gain_mode == "adaptive" and len(scenario.targets) == 2
+        else None
     )
 
     def _stat(x: np.ndarray) -> dict[str, float] | None:
