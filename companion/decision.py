@@ -12,6 +12,8 @@ so the trace shows a spike. The detector turns that into events:
   are active (``on >= 0``; the exact crossing time is interpolated linearly between updates);
 - :class:`Commitment` (kind ``"bifurcation"``) when, after an indecision, ``Re(lambda)/rate_ref``
   falls below ``-off`` or a single option remains;
+- an evidence dropout (no options) shorter than ``memory_s`` does not cancel a pending
+  indecision: the neural state carries the decision in progress;
 - :class:`Commitment` (kind ``"vision"``) when the number of active options drops to one without
   a preceding indecision (a target left the view or was occluded), or when evidence first shows
   a single option.
@@ -56,6 +58,13 @@ class DecisionConfig(BaseModel):
         le=1000,
         description="After a commitment, the phase returns to UNDECIDED only when two or more "
         "options stay active for this many consecutive updates (against flicker). 1..1000.",
+    )
+    memory_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=60.0,
+        description="A pending indecision survives evidence dropouts (no options) this long (s); "
+        "the neural state keeps the decision in progress. 0..60.",
     )
     off: float = Field(
         0.002,
@@ -115,6 +124,7 @@ class DecisionDetector:
         self._onset: float | None = None  # time of the pending indecision
         self._armed = True  # a new indecision needs the eigenvalue below -off since the last one
         self._multi_count = 0  # consecutive updates with >= 2 options
+        self._t_last_evidence: float | None = None
 
     @property
     def phase(self) -> DecisionPhase:
@@ -155,9 +165,15 @@ class DecisionDetector:
         self._multi_count = self._multi_count + 1 if n_options >= 2 else 0
         reopen = self._multi_count >= self.config.reopen_updates
 
+        if n_options > 0:
+            self._t_last_evidence = t
         if n_options == 0:
             self._phase = DecisionPhase.NO_EVIDENCE
-            self._onset = None
+            stale = (
+                self._t_last_evidence is None or t - self._t_last_evidence > self.config.memory_s
+            )
+            if stale:
+                self._onset = None
         elif (
             self._onset is None
             and self._armed
@@ -176,6 +192,8 @@ class DecisionDetector:
             events.append(Indecision(t_s=t_on, eigenvalue=complex(eigenvalue)))
         elif self._onset is not None and (x < -off or n_options == 1):
             events.append(self._commit(t, "bifurcation", direction_body))
+        elif self._onset is not None:
+            self._phase = DecisionPhase.UNDECIDED  # evidence back after a dropout, still deciding
         elif self._onset is None and n_options == 1 and self._phase != DecisionPhase.COMMITTED:
             events.append(self._commit(t, "vision", direction_body))
         elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.NO_EVIDENCE:

@@ -62,8 +62,10 @@ class Scenario:
     ``stall_time_s``: a run whose commanded speed stays below the first for the second while
     evidence is in view, without a reach, is stalled (ended). ``search_yaw_rate_deg_s`` > 0: a
     world-side search behaviour (not the controller's): with nothing in view the vehicle turns
-    in place at this rate. ``controller``: the controller configuration (its evidence map is
-    ``1 x cols`` here).
+    in place at this rate. ``evidence_dropout_prob``: probability that a frame's evidence is
+    all zero (a dropped or corrupted frame); ``evidence_false_prob``: per-pixel probability of a
+    spurious full-evidence pixel (clutter). ``controller``: the controller configuration (its
+    evidence map is ``1 x cols`` here).
     """
 
     name: str
@@ -83,6 +85,8 @@ class Scenario:
     stall_speed_m_s: float = 0.02
     stall_time_s: float = 2.0
     search_yaw_rate_deg_s: float = 0.0
+    evidence_dropout_prob: float = 0.0
+    evidence_false_prob: float = 0.0
     description: str = ""
 
 
@@ -291,6 +295,10 @@ def run_trial(
         disks = all_disks[alive]
         cov = disk_coverage(pos, yaw, disks, edges)
         u = np.minimum(cov.sum(axis=0), 1.0)
+        if scenario.evidence_false_prob > 0.0:
+            u = np.maximum(u, rng.random(u.shape) < scenario.evidence_false_prob)
+        if scenario.evidence_dropout_prob > 0.0 and rng.random() < scenario.evidence_dropout_prob:
+            u = np.zeros_like(u)
         out = ctrl.update(u[None, :], dt)
         t += dt
         sep = separation_deg(pos, *scenario.targets[:2]) if two else math.nan

@@ -101,3 +101,16 @@ def test_bad_input() -> None:
         det.update(2.0, -0.1, -1, LEFT)
     with pytest.raises(InputError):
         det.update(2.0, -0.1, 2, LEFT, rate_ref=0.0)
+
+
+def test_short_dropout_keeps_the_pending_decision() -> None:
+    det = DecisionDetector(DecisionConfig(memory_s=0.5))
+    samples = [(0.0, -0.2, 2, LEFT), (0.1, 0.2, 2, LEFT), (0.2, 0.0, 0, None)]
+    samples += [(0.3, 0.1, 2, LEFT), (0.4, -0.3, 2, LEFT)]
+    events = feed(det, samples)
+    assert [type(e).__name__ for e in events] == ["Indecision", "Commitment"]
+    assert events[1].kind == "bifurcation"  # type: ignore[union-attr]
+    long_gap = DecisionDetector(DecisionConfig(memory_s=0.5))
+    samples = [(0.0, -0.2, 2, LEFT), (0.1, 0.2, 2, LEFT), (0.2, 0.0, 0, None)]
+    samples += [(1.0, 0.0, 0, None), (1.1, -0.3, 1, LEFT)]
+    assert [e.kind for e in feed(long_gap, samples)[1:]] == ["vision"]  # type: ignore[union-attr]

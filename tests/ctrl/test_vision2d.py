@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -134,3 +135,13 @@ def test_cli_json_and_figures(tmp_path: Path) -> None:
         timeout=60,
     )
     assert bad.returncode != 0 and "unknown scenario" in bad.stderr
+
+
+@pytest.mark.slow
+def test_dropouts_and_clutter_do_not_break_the_in_view_decision() -> None:
+    sc = replace(get_scenario("sym2"), evidence_dropout_prob=0.2, evidence_false_prob=0.01)
+    results = run_batch(sc, 40, seed=9)
+    s = summarise(sc, results)
+    assert s["reach_rate"] >= 0.97 and s["stalled"] == 0
+    assert s["bifurcation_decisions"] >= 38 and s["both_in_view_at_commit"] >= 38
+    assert abs(s["decision_separation_deg"]["mean"] - s["predicted_separation_deg"]) < 10.0
