@@ -34,15 +34,12 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from scipy import ndimage
 
 from companion.decision import Commitment, DecisionConfig, DecisionDetector, DecisionEvent
 from companion.errors import InputError
 from companion.types import ControllerOutput, DecisionPhase, VelocityCommand
 
 __all__ = ["ControllerConfig", "NeuralController"]
-
-_EIGHT = np.ones((3, 3), dtype=bool)
 
 
 class ControllerConfig(BaseModel):
@@ -379,11 +376,14 @@ class NeuralController:
 
     def _count_options(self, w: np.ndarray) -> int:
         cfg = self.config
-        active = (w > 0.0).reshape(cfg.rows, cfg.cols)
-        labels, count = ndimage.label(active, structure=_EIGHT)
+        import cv2
+
+        active = (w > 0.0).reshape(cfg.rows, cfg.cols).view(np.uint8)
+        n_labels, labels = cv2.connectedComponents(active, connectivity=8)
+        count = n_labels - 1  # label 0 is the background
         if count <= 1:
             return count
-        mass = np.bincount(labels.ravel(), weights=w, minlength=count + 1)[1:]
+        mass = np.bincount(labels.ravel(), weights=w, minlength=n_labels)[1:]
         return int(np.count_nonzero(mass >= cfg.min_option_share * float(mass.sum())))
 
     def _command(
