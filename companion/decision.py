@@ -12,13 +12,16 @@ so the trace shows a spike. The detector turns that into events:
   are active (``on >= 0``; the exact crossing time is interpolated linearly between updates);
 - :class:`Commitment` (kind ``"bifurcation"``) when, after an indecision, ``Re(lambda)/rate_ref``
   falls below ``-off`` or a single option remains;
+- an evidence dropout (no options) shorter than ``memory_s`` does not cancel a pending
+  indecision: the neural state carries the decision in progress;
 - :class:`Commitment` (kind ``"vision"``) when the number of active options drops to one without
   a preceding indecision (a target left the view or was occluded), or when evidence first shows
   a single option.
 
 ``rate_ref`` makes the thresholds dimensionless; the controller passes ``a * k`` (= ``c``), the
 scale of every rate in the model. Hysteresis: once committed, a new indecision needs the
-eigenvalue to rise above ``+on`` again with at least two options.
+eigenvalue to have gone below ``-off`` and then to rise above ``+on`` again, and the phase
+returns to UNDECIDED only after ``reopen_updates`` consecutive updates with two or more options.
 
 The detector is O(1) per update and has no dependence on the dynamics module.
 """
@@ -48,6 +51,20 @@ class DecisionConfig(BaseModel):
         le=1.0,
         description="Indecision when Re(lambda)/rate_ref rises above this (>= 0; 0 = the exact "
         "loss of stability of the undecided state). Range 0..1.",
+    )
+    reopen_updates: int = Field(
+        3,
+        ge=1,
+        le=1000,
+        description="After a commitment, the phase returns to UNDECIDED only when two or more "
+        "options stay active for this many consecutive updates (against flicker). 1..1000.",
+    )
+    memory_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=60.0,
+        description="A pending indecision survives evidence dropouts (no options) this long (s); "
+        "the neural state keeps the decision in progress. 0..60.",
     )
     off: float = Field(
         0.002,
@@ -106,6 +123,8 @@ class DecisionDetector:
         self._x_prev = math.nan
         self._onset: float | None = None  # time of the pending indecision
         self._armed = True  # a new indecision needs the eigenvalue below -off since the last one
+        self._multi_count = 0  # consecutive updates with >= 2 options
+        self._t_last_evidence: float | None = None
 
     @property
     def phase(self) -> DecisionPhase:
@@ -143,11 +162,25 @@ class DecisionDetector:
             x = self._x_prev if math.isfinite(self._x_prev) else -1.0
         events: list[DecisionEvent] = []
         on, off = self.config.on, self.config.off
+        self._multi_count = self._multi_count + 1 if n_options >= 2 else 0
+        reopen = self._multi_count >= self.config.reopen_updates
 
+        if n_options > 0:
+            self._t_last_evidence = t
         if n_options == 0:
             self._phase = DecisionPhase.NO_EVIDENCE
-            self._onset = None
-        elif self._onset is None and self._armed and n_options >= 2 and x > on:
+            stale = (
+                self._t_last_evidence is None or t - self._t_last_evidence > self.config.memory_s
+            )
+            if stale:
+                self._onset = None
+        elif (
+            self._onset is None
+            and self._armed
+            and n_options >= 2
+            and x > on
+            and (self._phase != DecisionPhase.COMMITTED or reopen)
+        ):
             # the undecided state lost stability: interpolate the crossing of `on`
             t_on = t
             if self._t_prev is not None and math.isfinite(self._x_prev) and self._x_prev <= on:
@@ -159,11 +192,13 @@ class DecisionDetector:
             events.append(Indecision(t_s=t_on, eigenvalue=complex(eigenvalue)))
         elif self._onset is not None and (x < -off or n_options == 1):
             events.append(self._commit(t, "bifurcation", direction_body))
+        elif self._onset is not None:
+            self._phase = DecisionPhase.UNDECIDED  # evidence back after a dropout, still deciding
         elif self._onset is None and n_options == 1 and self._phase != DecisionPhase.COMMITTED:
             events.append(self._commit(t, "vision", direction_body))
         elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.NO_EVIDENCE:
             self._phase = DecisionPhase.UNDECIDED
-        elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.COMMITTED:
+        elif self._onset is None and reopen and self._phase == DecisionPhase.COMMITTED:
             # a new option became active alongside the chosen one: undecided again
             self._phase = DecisionPhase.UNDECIDED
         if x < -off:
@@ -178,4 +213,5 @@ class DecisionDetector:
         ev = Commitment(t, kind, d, az, el, self._onset if kind == "bifurcation" else None)
         self._onset = None
         self._phase = DecisionPhase.COMMITTED
+        self._multi_count = 0
         return ev
