@@ -12,6 +12,9 @@ Sources are also async context managers (``async with open_camera(cfg) as source
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 from companion.camera.base import CameraSource, CameraStats, LatestSlot
 from companion.camera.config import (
     CAMERA_KINDS,
@@ -44,8 +47,11 @@ __all__ = [
 ]
 
 
-def open_camera(cfg: CameraConfig) -> CameraSource:
-    """Build the source for ``cfg`` (not yet connected: call ``await source.open()``)."""
+def open_camera(cfg: CameraConfig | Mapping[str, Any]) -> CameraSource:
+    """Build the source for ``cfg`` (a parsed config or a mapping with ``kind``); not yet
+    connected: call ``await source.open()``."""
+    if isinstance(cfg, Mapping):
+        cfg = parse_camera_config(cfg)
     if isinstance(cfg, MjpegCameraConfig):
         from companion.camera.mjpeg import MjpegHttpSource
 

@@ -101,3 +101,9 @@ def test_open_camera_builds_the_source_of_each_kind_without_connecting(data, cls
     source = open_camera(parse_camera_config(data))
     assert type(source).__name__ == cls
     assert source.latest() is None and source.stats().frames_received == 0
+
+
+def test_open_camera_accepts_a_mapping():
+    assert type(open_camera({"kind": "mjpeg"})).__name__ == "MjpegHttpSource"
+    with pytest.raises(ValidationError, match="kind"):
+        open_camera({"kind": "nope"})
