@@ -2,20 +2,22 @@
 
 ::
 
-    CompanionError                 anything the product raises on purpose
-    ├── ConfigError                a configuration file or value is invalid (names file, key, allowed)
-    ├── InputError                 bad numeric input to a pure function (shape, NaN, negative evidence)
-    ├── CameraError                a camera source failed
-    │   ├── CameraOpenError        it could not be opened
-    │   ├── CameraStalledError     it stopped delivering frames
-    │   └── EndOfStream            a finite source (file, replay) has no more frames
-    ├── EvidenceError              an evidence stage failed on a frame
-    ├── VehicleError               the autopilot link failed; carries the operation and result
-    │   ├── VehicleTimeoutError    an operation missed its deadline
-    │   ├── VehicleRejectedError   the autopilot refused (carries its result code)
-    │   └── VehicleLinkLostError   no heartbeat from the autopilot
-    ├── SafetyError                the safety envelope refused an action (e.g. arming with a bad audit)
-    └── ControlSocketError         the CLI could not talk to the running service
+    CompanionError              anything the product raises on purpose
+    ├── ConfigError             invalid configuration (names file, key, allowed values)
+    ├── InputError              bad numeric input to a pure function (shape, NaN, negative)
+    ├── CameraError             a camera source failed
+    │   ├── CameraOpenError     it could not be opened
+    │   ├── CameraStalledError  it stopped delivering frames
+    │   └── EndOfStream         a finite source (file, replay) has no more frames
+    ├── EvidenceError           an evidence stage failed on a frame
+    ├── VehicleError            the autopilot link failed; carries the operation and result
+    │   ├── VehicleTimeoutError   an operation missed its deadline
+    │   ├── VehicleRejectedError  the autopilot refused (carries its result code)
+    │   └── VehicleLinkLostError  no heartbeat from the autopilot
+    ├── SafetyError             the safety envelope refused an action (e.g. a failed audit)
+    ├── ControlSocketError      the CLI could not talk to the running service
+    └── RecorderError           the flight recorder failed
+        └── LogReadError        a flight log could not be read
 
 Errors carry what was being done and with which input in their message.
 """
