@@ -42,6 +42,7 @@ __all__ = [
     "coarse_step",
     "coarse_tangent_jacobian",
     "coarse_vector_field",
+    "direction_products",
     "dominant_tangent_eigenvalue",
     "full_jacobian_dense",
     "paper_lambda1",
@@ -312,6 +313,7 @@ class NeuralPopulation:
         self._ua = np.empty(k, dtype=dt_)
         self._view = self._n.view()
         self._view.flags.writeable = False
+        self._PP: np.ndarray | None = None  # direction_products(P), built on first use
 
     @staticmethod
     def _check_substeps(substeps: int) -> int:
@@ -462,7 +464,11 @@ class NeuralPopulation:
 
     def dominant_tangent_eigenvalue(self) -> complex:
         """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence."""
-        return dominant_tangent_eigenvalue(self._n, self._u, self._P, self.a, self.alpha)
+        if self._PP is None:
+            self._PP = direction_products(self._P)
+        return dominant_tangent_eigenvalue(
+            self._n, self._u, self._P, self.a, self.alpha, PP=self._PP
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,7 +482,12 @@ def _pick_dominant(eigs: np.ndarray) -> complex:
 
 
 def dominant_tangent_eigenvalue(
-    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    PP: np.ndarray | None = None,
 ) -> complex:
     """Dominant decision eigenvalue at ``n``: largest-real-part eigenvalue of the Jacobian of
     :func:`vector_field` restricted to the tangent space ``{v : 1^T v = 0}`` of the simplex.
@@ -490,7 +501,8 @@ def dominant_tangent_eigenvalue(
     tangent space, so the tangent spectrum is ``-beta + eig(M)`` (M the d x d matrix
     ``P diag(u^2 S') P^T - (P (u n)) (P (u S'))^T``) plus ``-beta`` repeated ``k - 1 - d`` times.
     For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
-    ``-inf`` is returned (nothing to decide).
+    ``-inf`` is returned (nothing to decide). ``PP``: optional :func:`direction_products` of
+    ``P`` (precomputed once per geometry; saves about a third of the time).
     """
     if not (type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2):
         P = _directions(P)
@@ -509,8 +521,14 @@ def dominant_tangent_eigenvalue(
     if not (u.min() >= 0.0 and n.min() >= -_SIMPLEX_ATOL and abs(n.sum() - 1.0) <= _SIMPLEX_ATOL):
         _evidence(u, k)
         _state(n, k, simplex=True)
+    if PP is not None and (
+        not isinstance(PP, np.ndarray)
+        or PP.shape != (d * (d + 1) // 2, k)
+        or PP.dtype != np.float64
+    ):
+        raise InputError(f"PP must be direction_products(P), shape ({d * (d + 1) // 2}, {k})")
     with np.errstate(invalid="ignore", over="ignore"):
-        eigs, beta = _tangent_core(n, u, P, a, alpha)
+        eigs, beta = _tangent_core(n, u, P, a, alpha, PP)
     if not (np.all(np.isfinite(eigs)) and math.isfinite(beta)):
         _directions(P)
         _evidence(u, k)
@@ -521,8 +539,25 @@ def dominant_tangent_eigenvalue(
     return _pick_dominant(eigs)
 
 
+def direction_products(P: np.ndarray) -> np.ndarray:
+    """``(d (d + 1) / 2, k)`` rows ``P[i] * P[j]`` for ``i <= j`` (row-major upper triangle).
+
+    Precompute once per geometry and pass to :func:`dominant_tangent_eigenvalue` as ``PP``:
+    the weighted Gram matrix ``sum_k w_k p_k p_k^T`` is then one matrix-vector product
+    (a (d, k) x (k, d) matrix product costs 5-10x more here).
+    """
+    P = _directions(P)
+    iu, ju = np.triu_indices(P.shape[0])
+    return np.ascontiguousarray(P[iu] * P[ju])
+
+
 def _tangent_core(
-    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    PP: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
 
@@ -543,7 +578,17 @@ def _tangent_core(
     v *= u
     Pv = P @ v  # P U S' / (a alpha)
     v *= u
-    M = (P * v) @ P.T - np.outer(y, Pv)
+    d = P.shape[0]
+    if PP is None:
+        PP = direction_products(P)
+    g = (PP @ v).tolist()  # upper triangle of sum_k v_k p_k p_k^T, row-major
+    G = np.empty((d, d))
+    pos = 0
+    for i in range(d):
+        for j in range(i, d):
+            G[i, j] = G[j, i] = g[pos]
+            pos += 1
+    M = G - np.outer(y, Pv)
     M *= a * alpha
     if not np.all(np.isfinite(M)):
         return np.full(M.shape[0], np.nan + 0j), beta
