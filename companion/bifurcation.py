@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import brentq, fsolve
+from scipy.optimize import brentq
 
 from companion.errors import InputError
 
@@ -290,24 +290,87 @@ def _branch(points: np.ndarray, p: tuple[float, float, float, float]) -> Branch:
     return Branch(mu=mu, n1=n1, eigenvalue=lam, stable=lam < 0.0)
 
 
+def _refine_singular(guess: np.ndarray, p: tuple[float, float, float, float]) -> np.ndarray:
+    """Newton on ``g = 0, dg/dn1 = 0`` in (mu, n1), finite-difference Jacobian."""
+
+    def eqs(x: np.ndarray) -> np.ndarray:
+        return np.array([two_option_rhs(x[1], x[0], *p), _grad(x[1], x[0], p)[0]])
+
+    x = guess.astype(float).copy()
+    h = 1e-6
+    for _ in range(40):
+        r = eqs(x)
+        J = np.empty((2, 2))
+        for j in range(2):
+            e = np.zeros(2)
+            e[j] = h
+            J[:, j] = (eqs(x + e) - eqs(x - e)) / (2 * h)
+        try:
+            dx = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            break
+        x += dx
+        if np.abs(dx).max() < 1e-14:
+            break
+    if not np.all(np.isfinite(x)) or np.abs(x - guess).max() > 0.05:
+        return guess
+    return x
+
+
 def _special_points(b: Branch, p: tuple[float, float, float, float]) -> list[SpecialPoint]:
+    """Zero crossings of the eigenvalue along a branch, classified and refined.
+
+    A fold is where the branch turns back in ``mu`` (``mu`` has a local extremum there); it is
+    a regular solution of ``g = 0, dg/dn1 = 0`` and Newton refines it. Otherwise the branch
+    passes through a branch point (pitchfork), where that system is singular; there the
+    crossing is refined by bisection in ``mu`` of the eigenvalue along the branch.
+    """
     found = []
     lam = b.eigenvalue
     for i in np.flatnonzero(np.sign(lam[:-1]) * np.sign(lam[1:]) < 0):
+        lo, hi = max(0, i - 3), min(b.mu.size, i + 5)
+        dmu = np.diff(b.mu[lo:hi])
+        turns = bool(np.any(dmu > 0) and np.any(dmu < 0))
         w = lam[i] / (lam[i] - lam[i + 1])
         guess = np.array(
             [b.mu[i] + w * (b.mu[i + 1] - b.mu[i]), b.n1[i] + w * (b.n1[i + 1] - b.n1[i])]
         )
+        if turns:
+            sol = _refine_singular(guess, p)
+            found.append(SpecialPoint(kind="fold", mu=float(sol[0]), n1=float(sol[1])))
+            continue
+        # bisect along the coordinate that changes most between the two points, solving
+        # g = 0 for the other one by Newton (the branch is a regular graph over that one)
+        p0, p1 = np.array([b.mu[i], b.n1[i]]), np.array([b.mu[i + 1], b.n1[i + 1]])
+        c = 0 if abs(p1[0] - p0[0]) >= abs(p1[1] - p0[1]) else 1  # 0: mu, 1: n1
 
-        def eqs(x: np.ndarray) -> list[float]:
-            return [two_option_rhs(x[1], x[0], *p), _grad(x[1], x[0], p)[0]]
+        def on_branch(s_: float, p0=p0, p1=p1, c=c) -> np.ndarray:
+            pt = p0 + (s_ - p0[c]) / (p1[c] - p0[c]) * (p1 - p0)
+            for _ in range(30):  # Newton in the other coordinate
+                g = two_option_rhs(pt[1], pt[0], *p)
+                if abs(g) < 1e-15:  # converged (and avoids dividing rounding by a tiny slope)
+                    break
+                g_n, g_mu = _grad(pt[1], pt[0], p)
+                der = g_n if c == 0 else g_mu
+                if der == 0.0:
+                    break
+                step_ = -g / der
+                pt[1 - c] += step_
+                if abs(step_) < 1e-15:
+                    break
+            return pt
 
-        sol, info, ier, _ = fsolve(eqs, guess, full_output=True, xtol=1e-14)
-        if ier != 1 or np.abs(sol - guess).max() > 0.05:
-            sol = guess
-        g_mu = _grad(sol[1], sol[0], p)[1]
-        kind = "branch" if abs(g_mu) < 1e-6 else "fold"
-        found.append(SpecialPoint(kind=kind, mu=float(sol[0]), n1=float(sol[1])))
+        s0, s1, l0 = p0[c], p1[c], lam[i]
+        for _ in range(60):
+            mid = 0.5 * (s0 + s1)
+            pt = on_branch(mid)
+            lm = _grad(pt[1], pt[0], p)[0]
+            if np.sign(lm) == np.sign(l0):
+                s0, l0 = mid, lm
+            else:
+                s1 = mid
+        bp = on_branch(0.5 * (s0 + s1))
+        found.append(SpecialPoint(kind="branch", mu=float(bp[0]), n1=float(bp[1])))
     return found
 
 

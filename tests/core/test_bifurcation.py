@@ -92,8 +92,8 @@ def test_continuation_branch_point_matches_analytic_mu_star_and_is_subcritical_a
     branch = [s for s in cont.special_points if s.kind == "branch"]
     folds = [s for s in cont.special_points if s.kind == "fold"]
     assert len(branch) == 1
-    assert branch[0].mu == pytest.approx(critical_mu(6.0), abs=1e-8)
-    assert branch[0].n1 == pytest.approx(0.5, abs=1e-6)
+    assert branch[0].mu == pytest.approx(critical_mu(6.0), abs=1e-10)
+    assert branch[0].n1 == pytest.approx(0.5, abs=1e-10)
     # subcritical: two mirror-image folds before mu*
     assert len(folds) == 2
     assert folds[0].mu == pytest.approx(folds[1].mu, abs=1e-9) and folds[0].mu < critical_mu(6.0)
@@ -109,6 +109,14 @@ def test_continuation_branch_point_matches_analytic_mu_star_and_is_subcritical_a
     for b in cont.branches:  # every point is an equilibrium
         res = [two_option_rhs(n, m, 1.0, 1.0, 0.8, 6.0) for m, n in zip(b.mu, b.n1, strict=True)]
         assert np.abs(res).max() < 1e-10
+
+
+def test_equilibria_do_not_depend_on_a() -> None:
+    ref = continue_two_option(1.0, 1.0, 0.8, 6.0).special_points
+    other = continue_two_option(1.0, 1.0, 3.0, 6.0).special_points
+    assert [s.kind for s in other] == [s.kind for s in ref]
+    for s, r in zip(other, ref, strict=True):
+        assert s.mu == pytest.approx(r.mu, abs=1e-9) and s.n1 == pytest.approx(r.n1, abs=1e-9)
 
 
 def test_supercritical_continuation_at_alpha_3_has_no_fold() -> None:
