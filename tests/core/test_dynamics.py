@@ -243,3 +243,15 @@ def test_sparse_and_dense_paths_both_equal_repeated_step(dt, share) -> None:
         for _ in range(6):
             n = step(n, u, P, 6.0 / k, 5.0, dt)
         np.testing.assert_allclose(pop.advance(u), n, rtol=1e-10, atol=1e-15)
+
+
+def test_float32_population_agrees_on_sparse_and_dense_evidence() -> None:
+    rng = np.random.default_rng(2)
+    P = pinhole_rays(32, 8, 110.0)
+    k = P.shape[1]
+    for share in (0.05, 1.0):
+        u = rng.exponential(2.0, k) * (rng.random(k) < share)
+        p32 = NeuralPopulation(P, 4.0 / k, 4.0, 0.1, substeps=10, dtype=np.float32)
+        p64 = NeuralPopulation(P, 4.0 / k, 4.0, 0.1, substeps=10)
+        for _ in range(5):
+            np.testing.assert_allclose(p32.advance(u), p64.advance(u), rtol=1e-4)
