@@ -22,6 +22,7 @@ import numpy as np
 from companion.dynamics import (
     NeuralPopulation,
     coarse_step,
+    direction_products,
     dominant_tangent_eigenvalue,
     paper_lambda1,
     step,
@@ -120,6 +121,7 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
 
     # ---------------------------------------------------------------- k = 2304 (36 x 64)
     P = pinhole_rays(64, 36, 120.0)
+    PP = direction_products(P)
     k = P.shape[1]
     a = a_c / k
     for kind in ("sparse", "dense"):
@@ -149,6 +151,10 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         r_eig = _time_us(
             lambda n_eq=n_eq, u=u: dominant_tangent_eigenvalue(n_eq, u, P, a, alpha), reps(3000)
         )
+        r_eig_pp = _time_us(
+            lambda n_eq=n_eq, u=u: dominant_tangent_eigenvalue(n_eq, u, P, a, alpha, PP=PP),
+            reps(3000),
+        )
         r_paper = _time_us(lambda n_eq=n_eq, u=u: paper_lambda1(n_eq, u, P, a, alpha), reps(1000))
         share = float(np.count_nonzero(u)) / k
         entry = {
@@ -161,6 +167,7 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             "population_substep_float32": pops["float32"],
             "speedup_substep_vs_dense": r_dense["median_us"] / pops["float64"]["median_us"],
             "tangent_eigenvalue": r_eig,
+            "tangent_eigenvalue_precomputed_PP": r_eig_pp,
             "paper_lambda1": r_paper,
         }
         res[f"k2304_{kind}"] = entry
@@ -175,6 +182,7 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             ),
             (f"{tag}: NeuralPopulation sub-step f32", pops["float32"], ""),
             (f"{tag}: tangent eigenvalue", r_eig, f"target <= {TARGETS['eig_k2304_us']:g}"),
+            (f"{tag}: tangent eigenvalue, PP given", r_eig_pp, "NeuralPopulation method"),
             (f"{tag}: paper lambda_1", r_paper, "comparison"),
         ]
 

@@ -502,7 +502,7 @@ def dominant_tangent_eigenvalue(
     ``P diag(u^2 S') P^T - (P (u n)) (P (u S'))^T``) plus ``-beta`` repeated ``k - 1 - d`` times.
     For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
     ``-inf`` is returned (nothing to decide). ``PP``: optional :func:`direction_products` of
-    ``P`` (precomputed once per geometry; saves about a third of the time).
+    ``P``, precomputed once per geometry (saves a few microseconds per call).
     """
     if not (type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2):
         P = _directions(P)
@@ -529,14 +529,18 @@ def dominant_tangent_eigenvalue(
         raise InputError(f"PP must be direction_products(P), shape ({d * (d + 1) // 2}, {k})")
     with np.errstate(invalid="ignore", over="ignore"):
         eigs, beta = _tangent_core(n, u, P, a, alpha, PP)
-    if not (np.all(np.isfinite(eigs)) and math.isfinite(beta)):
+    if not (all(cmath.isfinite(e) for e in eigs) and math.isfinite(beta)):
         _directions(P)
         _evidence(u, k)
         _state(n, k, simplex=True)
         raise InputError("non-finite Jacobian; inputs must be finite")
     if k - 1 > d:
-        return _pick_dominant(np.append(eigs, -beta))
-    return _pick_dominant(eigs)
+        eigs.append(complex(-beta))
+    return max(eigs, key=_dominance_key)
+
+
+def _dominance_key(z: complex) -> tuple[float, float]:
+    return (z.real, z.imag)
 
 
 def direction_products(P: np.ndarray) -> np.ndarray:
@@ -558,7 +562,7 @@ def _tangent_core(
     a: float,
     alpha: float,
     PP: np.ndarray | None = None,
-) -> tuple[np.ndarray, float]:
+) -> tuple[list[complex], float]:
     """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
 
     With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
@@ -580,36 +584,42 @@ def _tangent_core(
     v *= u
     d = P.shape[0]
     if PP is None:
-        PP = direction_products(P)
-    g = (PP @ v).tolist()  # upper triangle of sum_k v_k p_k p_k^T, row-major
-    G = np.empty((d, d))
-    pos = 0
-    for i in range(d):
-        for j in range(i, d):
-            G[i, j] = G[j, i] = g[pos]
-            pos += 1
-    M = G - np.outer(y, Pv)
-    M *= a * alpha
-    if not np.all(np.isfinite(M)):
-        return np.full(M.shape[0], np.nan + 0j), beta
-    return _small_eigvals(M) - beta, beta
+        Pw = P * v
+        G = np.empty((d, d))  # sum_k v_k p_k p_k^T
+        for i in range(d):  # d matrix-vector products: much cheaper here than one (d,k)x(k,d)
+            np.dot(P, Pw[i], out=G[i])
+        g = G.tolist()
+    else:
+        up = (PP @ v).tolist()  # upper triangle, row-major
+        g = [[0.0] * d for _ in range(d)]
+        pos = 0
+        for i in range(d):
+            for j in range(i, d):
+                g[i][j] = g[j][i] = up[pos]
+                pos += 1
+    # small d x d work in plain Python floats: numpy's per-call overhead dominates at this size
+    yl, pl, c = y.tolist(), Pv.tolist(), a * alpha
+    M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
+    if not all(math.isfinite(x) for row in M for x in row):
+        return [complex(math.nan)] * d, beta
+    return [e - beta for e in _small_eigvals(M)], beta
 
 
-def _small_eigvals(M: np.ndarray) -> np.ndarray:
+def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
     """Eigenvalues of a real d x d matrix; closed form for d <= 3 (numpy's eigvals costs tens of
     microseconds of overhead at this size), polished by Newton steps on the characteristic
     polynomial; ``numpy.linalg.eigvals`` for larger d."""
-    d = M.shape[0]
+    m = M.tolist() if isinstance(M, np.ndarray) else M
+    d = len(m)
     if d == 1:
-        return np.array([complex(M[0, 0])])
+        return [complex(m[0][0])]
     if d == 2:
-        tr = M[0, 0] + M[1, 1]
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        tr = m[0][0] + m[1][1]
+        det = m[0][0] * m[1][1] - m[0][1] * m[1][0]
         disc = cmath.sqrt(0.25 * tr * tr - det)
-        return np.array([0.5 * tr + disc, 0.5 * tr - disc])
+        return [0.5 * tr + disc, 0.5 * tr - disc]
     if d != 3:
-        return np.linalg.eigvals(M).astype(np.complex128)
-    m = M.tolist()
+        return [complex(e) for e in np.linalg.eigvals(np.asarray(m, dtype=np.float64))]
     tr = m[0][0] + m[1][1] + m[2][2]
     c2 = (
         m[0][0] * m[1][1]
@@ -653,7 +663,7 @@ def _small_eigvals(M: np.ndarray) -> np.ndarray:
                 break
             lam -= f / df
         out.append(lam)
-    return np.array(out, dtype=np.complex128)
+    return out
 
 
 def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:
