@@ -492,7 +492,8 @@ def dominant_tangent_eigenvalue(
     """Dominant decision eigenvalue at ``n``: largest-real-part eigenvalue of the Jacobian of
     :func:`vector_field` restricted to the tangent space ``{v : 1^T v = 0}`` of the simplex.
 
-    ``n`` (k,) on the simplex (sum 1 within 1e-6), ``u`` (k,) evidence >= 0, ``P`` (d, k).
+    ``n`` (k,) on the simplex (sum 1 within 1e-6; the formula needs only that), ``u`` (k,)
+    evidence >= 0, ``P`` (d, k).
     Units: 1 / model time. Positive real part = the current (undecided) state is unstable.
 
     O(k d + d^3): with ``z = W n``, ``s = S(z)``, ``D = diag(S'(z))``, ``beta = 1 + 1^T f`` and
@@ -518,7 +519,9 @@ def dominant_tangent_eigenvalue(
             return complex(-math.inf, 0.0)
         return _pick_dominant(tangent_eigenvalues_dense(n, u, P, a, alpha))
     # cheap checks; NaN/inf anywhere make M non-finite, then the full checks name the culprit
-    if not (u.min() >= 0.0 and n.min() >= -_SIMPLEX_ATOL and abs(n.sum() - 1.0) <= _SIMPLEX_ATOL):
+    # (the derivation needs 1^T n = 1 only, not n >= 0, so the state's sign is not checked here)
+    n_sum = float(n.sum())
+    if not (u.min() >= 0.0 and abs(n_sum - 1.0) <= _SIMPLEX_ATOL):
         _evidence(u, k)
         _state(n, k, simplex=True)
     if PP is not None and (
@@ -528,7 +531,7 @@ def dominant_tangent_eigenvalue(
     ):
         raise InputError(f"PP must be direction_products(P), shape ({d * (d + 1) // 2}, {k})")
     with np.errstate(invalid="ignore", over="ignore"):
-        eigs, beta = _tangent_core(n, u, P, a, alpha, PP)
+        eigs, beta = _tangent_core(n, u, P, a, alpha, PP, n_sum)
     if not (all(cmath.isfinite(e) for e in eigs) and math.isfinite(beta)):
         _directions(P)
         _evidence(u, k)
@@ -562,6 +565,7 @@ def _tangent_core(
     a: float,
     alpha: float,
     PP: np.ndarray | None = None,
+    n_sum: float | None = None,
 ) -> tuple[list[complex], float]:
     """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
 
@@ -576,7 +580,7 @@ def _tangent_core(
         np.exp(t, out=t)
     t += 1.0
     r = np.reciprocal(t, out=t)
-    beta = a * float(r.sum()) + 1.0 - float(n.sum())
+    beta = a * float(r.sum()) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
     v = r * r
     np.subtract(r, v, out=v)  # r (1 - r) = S' / (a alpha)
     v *= u
