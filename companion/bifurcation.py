@@ -40,6 +40,7 @@ __all__ = [
     "min_critical_angle",
     "pitchfork_coefficient",
     "pitchfork_kind",
+    "symmetric_fold",
     "two_option_rhs",
     "write_fig7",
 ]
@@ -429,6 +430,20 @@ def continue_two_option(
     return Continuation(
         C1=p[0], C2=p[1], a=p[2], alpha=p[3], branches=branches, special_points=tuple(specials)
     )
+
+
+def symmetric_fold(alpha: float, a: float = 0.8) -> SpecialPoint | None:
+    """For a subcritical pitchfork (equal clusters): the saddle-node where the decided branches
+    first appear (smallest ``mu`` with ``n1 > 1/2``); ``None`` when supercritical.
+
+    Below ``mu*`` and above this fold, decided and undecided states are both stable
+    (hysteresis). Independent of ``a``.
+    """
+    if pitchfork_kind(alpha) != "subcritical":
+        return None
+    cont = continue_two_option(1.0, 1.0, a, alpha)
+    folds = [s for s in cont.special_points if s.kind == "fold" and s.n1 > 0.5]
+    return min(folds, key=lambda s: s.mu) if folds else None
 
 
 # --------------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Critical mu* and angle theta* of the two-option pitchfork, and its kind."""
         import json
+        import math
 
         from companion.bifurcation import (
             critical_angle_deg,
@@ -37,6 +38,7 @@ def register(app: typer.Typer) -> None:
             min_critical_angle,
             pitchfork_coefficient,
             pitchfork_kind,
+            symmetric_fold,
             write_fig7,
         )
         from companion.errors import InputError
@@ -51,6 +53,9 @@ def register(app: typer.Typer) -> None:
                 "cubic_coefficient_q": pitchfork_coefficient(alpha),
                 "kind_changes_at_alpha": criticality_change_alpha(),
             }
+            fold = symmetric_fold(alpha)
+            result["fold_mu"] = fold.mu if fold else None
+            result["fold_theta_deg"] = math.degrees(math.acos(1.0 - fold.mu)) if fold else None
             best = min_critical_angle()
             result["min_theta_star_deg"] = best.theta_deg
             result["min_at_alpha"] = best.alpha
@@ -70,6 +75,11 @@ def register(app: typer.Typer) -> None:
             f"pitchfork        {result['kind']} (q = {result['cubic_coefficient_q']:.4f}; "
             f"supercritical below alpha {result['kind_changes_at_alpha']:.4f})"
         )
+        if fold is not None:
+            typer.echo(
+                f"decided states   exist (stable) from the folds at mu {fold.mu:.5f}, theta "
+                f"{result['fold_theta_deg']:.2f} deg (hysteresis up to theta*)"
+            )
         typer.echo(
             f"smallest theta*  {best.theta_deg:.3f} deg at alpha {best.alpha:.4f} "
             f"(mu* {best.mu:.5f})"

@@ -156,6 +156,9 @@ def test_write_fig7_and_cli(tmp_path) -> None:
     assert data["mu_star"] == pytest.approx(1.5645, abs=5e-5)
     assert data["theta_star_deg"] == pytest.approx(124.4, abs=0.05)
     assert data["kind"] == "subcritical"
+    assert data["fold_theta_deg"] == pytest.approx(118.68, abs=0.01)
+    sup = json.loads(runner.invoke(app, ["bifurcation", "--alpha", "3", "--json"]).output)
+    assert sup["kind"] == "supercritical" and sup["fold_mu"] is None
     res = runner.invoke(app, ["bifurcation", "--alpha", "6"])
     assert res.exit_code == 0 and "124.366" in res.output
     res = runner.invoke(app, ["bifurcation", "--alpha", "1.5"])
