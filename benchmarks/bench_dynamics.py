@@ -27,7 +27,7 @@ from companion.dynamics import (
     paper_lambda1,
     step,
 )
-from companion.geometry import pinhole_rays
+from companion.geometry import AreaDownsampler, pinhole_rays
 
 TARGETS = {
     "step_k2304_us": 25.0,
@@ -223,6 +223,14 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             (f"{tag}: step() pure", r_full_step, ""),
             (f"{tag}: tangent eigenvalue", r_full_eig, ""),
         ]
+
+    # ---------------------------------------------------------------- downsampling
+    for hw in ((144, 256), (150, 250)):
+        ds = AreaDownsampler(hw, 36, 64)
+        img = rng.random(hw).astype(np.float32)
+        r_ds = _time_us(lambda ds=ds, img=img: ds(img), reps(2000))
+        res[f"downsample_{hw[0]}x{hw[1]}_to_36x64"] = r_ds
+        rows_out.append((f"AreaDownsampler {hw[0]}x{hw[1]} -> 36x64 (float32 in)", r_ds, ""))
 
     # ---------------------------------------------------------------- coarse model
     for K in (2, 3):

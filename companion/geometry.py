@@ -193,9 +193,15 @@ class AreaDownsampler:
 
     Each output cell is the mean of the input over the cell's footprint, with fractional pixel
     weights where cell borders cut pixels (any integer or non-integer ratio; upsampling gives a
-    piecewise-constant image). So the mean is preserved exactly and a one-pixel blob survives
-    with value ``blob / (cell area in pixels)``. Precomputes two separable weight matrices
-    (``rows x H`` and ``W x cols``); :meth:`__call__` does two small matrix products.
+    piecewise-constant image). So the mean is preserved and a one-pixel blob survives with
+    value ``blob / (cell area in pixels)``.
+
+    Reductions use OpenCV's ``INTER_AREA``, which computes exactly these weights (verified
+    against the explicit weight matrices to 1e-7 for integer and non-integer ratios, see
+    tests) and is fast (tens of microseconds at 144 x 256) without BLAS threads. Upsampling in
+    either axis uses the explicit separable weight matrices (``rows x H`` and ``W x cols``).
+    Output float64. Non-finite input is reported from the (small) output: NaN and inf survive
+    averaging with positive weights.
     """
 
     def __init__(self, in_hw: tuple[int, int], rows: int, cols: int) -> None:
@@ -207,19 +213,35 @@ class AreaDownsampler:
         self.out_rc = (r, c)
         self._A_rows = _area_matrix(h_in, r)  # (rows, H)
         self._A_cols_T = np.ascontiguousarray(_area_matrix(w_in, c).T)  # (W, cols)
+        self._use_cv2 = r <= h_in and c <= w_in
+
+    def reference(self, evidence_hw: np.ndarray) -> np.ndarray:
+        """The same result from the explicit weight matrices (slow; tests and diagnostics)."""
+        e = np.asarray(evidence_hw, dtype=np.float64)
+        if e.shape != self.in_hw:
+            raise InputError(f"evidence map must have shape {self.in_hw}, got {e.shape}")
+        return self._A_rows @ e @ self._A_cols_T
 
     def __call__(self, evidence_hw: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``evidence_hw`` (H, W) finite -> (rows, cols) float64 cell means."""
         e = np.asarray(evidence_hw)
         if e.shape != self.in_hw:
             raise InputError(f"evidence map must have shape {self.in_hw}, got {e.shape}")
-        e = e.astype(np.float64, copy=False)
-        if not np.all(np.isfinite(e)):
+        if self._use_cv2:
+            import cv2
+
+            if e.dtype != np.float32:
+                e = e.astype(np.float64, copy=False)
+            res = cv2.resize(e, (self.out_rc[1], self.out_rc[0]), interpolation=cv2.INTER_AREA)
+            res = res.reshape(self.out_rc)
+        else:
+            res = self._A_rows @ e.astype(np.float64, copy=False) @ self._A_cols_T
+        if not np.all(np.isfinite(res)):
             raise InputError("evidence map contains NaN or inf; only finite values are allowed")
-        tmp = self._A_rows @ e  # (rows, W)
         if out is None:
-            return tmp @ self._A_cols_T
-        return np.matmul(tmp, self._A_cols_T, out=out)
+            return res.astype(np.float64, copy=False)
+        out[...] = res
+        return out
 
 
 def downsample_area(evidence_hw: np.ndarray, rows: int, cols: int) -> np.ndarray:

@@ -110,7 +110,7 @@ def test_downsample_preserves_mean_and_one_pixel_blobs(hw, rc) -> None:
     e = rng.random(hw)
     out = downsample_area(e, *rc)
     assert out.shape == rc
-    assert out.mean() == pytest.approx(e.mean(), rel=1e-12)
+    assert out.mean() == pytest.approx(e.mean(), rel=1e-6)  # OpenCV uses float32 weights
     h, w = hw
     r, c = rc
     cell_area = (h / r) * (w / c)
@@ -136,6 +136,19 @@ def test_downsample_matches_opencv_inter_area_for_integer_ratio() -> None:
     blob[0, 0] = 1.0
     assert cv2.resize(blob, (64, 36), interpolation=cv2.INTER_LINEAR).max() == 0.0
     assert AreaDownsampler((144, 256), 36, 64)(blob).max() == pytest.approx(1 / 16)
+
+
+@pytest.mark.parametrize(
+    ("hw", "rc"),
+    [((144, 256), (36, 64)), ((150, 250), (36, 64)), ((97, 131), (13, 17)), ((36, 64), (72, 100))],
+)
+def test_fast_path_equals_the_explicit_area_weights(hw, rc) -> None:
+    rng = np.random.default_rng(8)
+    e = rng.random(hw)
+    ds = AreaDownsampler(hw, *rc)
+    np.testing.assert_allclose(ds(e), ds.reference(e), atol=2e-7)
+    np.testing.assert_allclose(ds(e.astype(np.float32)), ds.reference(e), atol=5e-7)
+    assert ds(e).dtype == np.float64
 
 
 def test_downsampler_out_argument_and_shape_check() -> None:
