@@ -29,6 +29,7 @@ naming what was wrong and what is allowed. All arrays are float64.
 
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
@@ -41,6 +42,7 @@ __all__ = [
     "coarse_step",
     "coarse_tangent_jacobian",
     "coarse_vector_field",
+    "direction_products",
     "dominant_tangent_eigenvalue",
     "full_jacobian_dense",
     "paper_lambda1",
@@ -304,8 +306,14 @@ class NeuralPopulation:
         self._y = np.empty(d, dtype=dt_)
         self._t = np.empty(k, dtype=dt_)
         self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
+        # sparse path buffers (views [:m] of these are used for m neurons with evidence)
+        self._Pua = np.empty((d, k), dtype=dt_)
+        self._wa = np.empty(k, dtype=dt_)
+        self._ta = np.empty(k, dtype=dt_)
+        self._ua = np.empty(k, dtype=dt_)
         self._view = self._n.view()
         self._view.flags.writeable = False
+        self._PP: np.ndarray | None = None  # direction_products(P), built on first use
 
     @staticmethod
     def _check_substeps(substeps: int) -> int:
@@ -341,11 +349,20 @@ class NeuralPopulation:
             np.maximum(self._n, 0.0, out=self._n)
             self._n /= self._n.sum()
 
+    #: use the sparse path when at most this fraction of the neurons has non-zero evidence
+    SPARSE_FRACTION = 0.5
+
     def advance(self, u: np.ndarray, substeps: int | None = None) -> np.ndarray:
         """Integrate ``substeps`` (default: the constructor's) Euler+normalise steps under ``u``.
 
         ``u``: evidence, shape (k,) or any 2-D grid with k cells in row-major order (e.g.
         (rows, cols)), finite and >= 0. Returns the new state (read-only view).
+
+        When at most :attr:`SPARSE_FRACTION` of the neurons have evidence (and there is no
+        noise), the sub-steps run over those neurons only: a neuron with ``u_i = 0`` has
+        ``(W n)_i = 0`` and ``S = a/2`` exactly, so all of them receive the same increment,
+        which is carried as one number and applied once per call. Exact algebra, O(m) per
+        sub-step for m neurons with evidence, O(k) once per call.
         """
         m = self.substeps if substeps is None else self._check_substeps(substeps)
         u_arr = np.asarray(u)
@@ -353,42 +370,93 @@ class NeuralPopulation:
             u_arr = u_arr.reshape(self.k)
         u_arr, _ = _evidence(u_arr, self.k)
         self._u[:] = u_arr
+        gain = self.a * self.dt / (1.0 - self.dt) if self.dt < 1.0 else self.a
+        with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
+            if self._noise is None:
+                active = np.flatnonzero(self._u)
+                if active.size <= self.SPARSE_FRACTION * self.k:
+                    self._advance_sparse(active, m, gain)
+                    return self._view
+            self._advance_dense(m, gain)
+        return self._view
+
+    def _advance_dense(self, m: int, gain: float) -> None:
         Pu, w, t, y = self._Pu, self._w, self._t, self._y
         np.multiply(self._P, self._u, out=Pu)  # P U, once per frame
         w[:] = self._n
         sigma = 1.0  # w = sigma * n_true
-        neg_alpha, dt = -self.alpha, self.dt
-        # (1-dt) n + dt S  ~  n + (dt/(1-dt)) S  (same direction; normalisation removes scale)
-        gain = self.a * dt / (1.0 - dt) if dt < 1.0 else self.a
-        with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
-            for _ in range(m):
-                np.dot(Pu, w, out=y)
-                y *= neg_alpha / sigma
-                np.dot(y, Pu, out=t)  # -alpha W n_true
-                np.exp(t, out=t)
-                t += 1.0
-                np.divide(gain * sigma, t, out=t)  # sigma * (dt/(1-dt)) S
-                if dt < 1.0:
-                    w += t
-                else:
-                    w, t = t, w
-                if self._noise is not None:
-                    sigma = float(w.sum())
-                    self._rng.standard_normal(out=self._noise)  # type: ignore[union-attr]
-                    self._noise *= self.noise_sigma * sigma
-                    w += self._noise
-                    np.maximum(w, 0.0, out=w)
+        neg_alpha, full_step = -self.alpha, self.dt >= 1.0
+        for _ in range(m):
+            np.dot(Pu, w, out=y)
+            y *= neg_alpha / sigma
+            np.dot(y, Pu, out=t)  # -alpha W n_true
+            np.exp(t, out=t)
+            t += 1.0
+            np.divide(gain * sigma, t, out=t)  # sigma * dt/(1-dt) * S
+            if full_step:
+                w, t = t, w
+            else:
+                w += t
+            if self._noise is not None:
                 sigma = float(w.sum())
-                if not sigma > 0.0:  # every neuron clipped to zero by noise: restart uniform
-                    w.fill(1.0 / self.k)
-                    sigma = 1.0
-                elif sigma > 1e30:
-                    w /= sigma
-                    sigma = 1.0
+                self._rng.standard_normal(out=self._noise)  # type: ignore[union-attr]
+                self._noise *= self.noise_sigma * sigma
+                w += self._noise
+                np.maximum(w, 0.0, out=w)
+            sigma = float(w.sum())
+            if not sigma > 0.0:  # every neuron clipped to zero by noise: restart uniform
+                w.fill(1.0 / self.k)
+                sigma = 1.0
+            elif sigma > 1e30:
+                w /= sigma
+                sigma = 1.0
         np.divide(w, sigma, out=self._n)
         if w is not self._w:  # dt == 1 swapped the buffers an odd number of times
             self._w, self._t = w, t
-        return self._view
+
+    def _advance_sparse(self, active: np.ndarray, m: int, gain: float) -> None:
+        n_act = active.size
+        n_rest = self.k - n_act
+        Pua, wa, ta, ua, y = (
+            self._Pua[:, :n_act],
+            self._wa[:n_act],
+            self._ta[:n_act],
+            self._ua[:n_act],
+            self._y,
+        )
+        np.take(self._P, active, axis=1, out=Pua)
+        np.take(self._u, active, out=ua)
+        Pua *= ua
+        np.take(self._n, active, out=wa)
+        # inactive neurons: w_i = keep * n_i + off (same keep and off for all of them)
+        keep, off, sigma = 1.0, 0.0, 1.0
+        neg_alpha, full_step = -self.alpha, self.dt >= 1.0
+        for _ in range(m):
+            np.dot(Pua, wa, out=y)
+            y *= neg_alpha / sigma
+            np.dot(y, Pua, out=ta)
+            np.exp(ta, out=ta)
+            ta += 1.0
+            np.divide(gain * sigma, ta, out=ta)
+            inc = 0.5 * gain * sigma  # the same for every inactive neuron: S(0) = a/2
+            if full_step:
+                wa[:] = ta
+                keep, off = 0.0, inc
+                sigma = float(ta.sum()) + n_rest * inc
+            else:
+                wa += ta
+                off += inc
+                sigma += float(ta.sum()) + n_rest * inc
+            if sigma > 1e30:
+                wa /= sigma
+                keep, off, sigma = keep / sigma, off / sigma, 1.0
+        n = self._n
+        if keep != 1.0:
+            n *= keep
+        n += off
+        n /= sigma
+        wa /= sigma
+        n[active] = wa
 
     def vector_field(self) -> np.ndarray:
         """:func:`vector_field` at the current state under the last evidence."""
@@ -396,7 +464,11 @@ class NeuralPopulation:
 
     def dominant_tangent_eigenvalue(self) -> complex:
         """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence."""
-        return dominant_tangent_eigenvalue(self._n, self._u, self._P, self.a, self.alpha)
+        if self._PP is None:
+            self._PP = direction_products(self._P)
+        return dominant_tangent_eigenvalue(
+            self._n, self._u, self._P, self.a, self.alpha, PP=self._PP
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -405,18 +477,23 @@ class NeuralPopulation:
 
 def _pick_dominant(eigs: np.ndarray) -> complex:
     """Largest real part; among a complex pair, the one with positive imaginary part."""
-    eigs = np.asarray(eigs, dtype=np.complex128)
-    order = np.lexsort((-eigs.imag, -eigs.real))
-    return complex(eigs[order[0]])
+    vals = np.asarray(eigs, dtype=np.complex128).tolist()
+    return complex(max(vals, key=lambda z: (z.real, z.imag)))
 
 
 def dominant_tangent_eigenvalue(
-    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    PP: np.ndarray | None = None,
 ) -> complex:
     """Dominant decision eigenvalue at ``n``: largest-real-part eigenvalue of the Jacobian of
     :func:`vector_field` restricted to the tangent space ``{v : 1^T v = 0}`` of the simplex.
 
-    ``n`` (k,) on the simplex (sum 1 within 1e-6), ``u`` (k,) evidence >= 0, ``P`` (d, k).
+    ``n`` (k,) on the simplex (sum 1 within 1e-6; the formula needs only that), ``u`` (k,)
+    evidence >= 0, ``P`` (d, k).
     Units: 1 / model time. Positive real part = the current (undecided) state is unstable.
 
     O(k d + d^3): with ``z = W n``, ``s = S(z)``, ``D = diag(S'(z))``, ``beta = 1 + 1^T f`` and
@@ -425,28 +502,172 @@ def dominant_tangent_eigenvalue(
     tangent space, so the tangent spectrum is ``-beta + eig(M)`` (M the d x d matrix
     ``P diag(u^2 S') P^T - (P (u n)) (P (u S'))^T``) plus ``-beta`` repeated ``k - 1 - d`` times.
     For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
-    ``-inf`` is returned (nothing to decide).
+    ``-inf`` is returned (nothing to decide). ``PP``: optional :func:`direction_products` of
+    ``P``, precomputed once per geometry (saves a few microseconds per call).
     """
-    P = _directions(P)
+    if not (type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2):
+        P = _directions(P)
     d, k = P.shape
-    u, _ = _evidence(u, k)
-    n = _state(n, k, simplex=True)
+    u = np.asarray(u, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
     a = _positive("a", a)
     alpha = _positive("alpha", alpha)
-    if k == 1:
-        return complex(-math.inf, 0.0)
-    if k <= d:
+    if u.shape != (k,) or n.shape != (k,) or k <= d:
+        u, _ = _evidence(u, k)
+        n = _state(n, k, simplex=True)
+        if k == 1:
+            return complex(-math.inf, 0.0)
         return _pick_dominant(tangent_eigenvalues_dense(n, u, P, a, alpha))
-    z = _coupled_input(n, u, P)
-    s = sigmoid(z, a, alpha)
-    ds = sigmoid_derivative(z, a, alpha)
-    beta = 1.0 + float(s.sum() - n.sum())
-    us = u * ds
-    M = (P * (u * us)) @ P.T - np.outer(P @ (u * n), P @ us)
-    eigs = np.linalg.eigvals(M) - beta
+    # cheap checks; NaN/inf anywhere make M non-finite, then the full checks name the culprit
+    # (the derivation needs 1^T n = 1 only, not n >= 0, so the state's sign is not checked here)
+    n_sum = float(n.sum())
+    if not (u.min() >= 0.0 and abs(n_sum - 1.0) <= _SIMPLEX_ATOL):
+        _evidence(u, k)
+        _state(n, k, simplex=True)
+    if PP is not None and (
+        not isinstance(PP, np.ndarray)
+        or PP.shape != (d * (d + 1) // 2, k)
+        or PP.dtype != np.float64
+    ):
+        raise InputError(f"PP must be direction_products(P), shape ({d * (d + 1) // 2}, {k})")
+    with np.errstate(invalid="ignore", over="ignore"):
+        eigs, beta = _tangent_core(n, u, P, a, alpha, PP, n_sum)
+    if not (all(cmath.isfinite(e) for e in eigs) and math.isfinite(beta)):
+        _directions(P)
+        _evidence(u, k)
+        _state(n, k, simplex=True)
+        raise InputError("non-finite Jacobian; inputs must be finite")
     if k - 1 > d:
-        eigs = np.append(eigs, -beta)
-    return _pick_dominant(eigs)
+        eigs.append(complex(-beta))
+    return max(eigs, key=_dominance_key)
+
+
+def _dominance_key(z: complex) -> tuple[float, float]:
+    return (z.real, z.imag)
+
+
+def direction_products(P: np.ndarray) -> np.ndarray:
+    """``(d (d + 1) / 2, k)`` rows ``P[i] * P[j]`` for ``i <= j`` (row-major upper triangle).
+
+    Precompute once per geometry and pass to :func:`dominant_tangent_eigenvalue` as ``PP``:
+    the weighted Gram matrix ``sum_k w_k p_k p_k^T`` is then one matrix-vector product
+    (a (d, k) x (k, d) matrix product costs 5-10x more here).
+    """
+    P = _directions(P)
+    iu, ju = np.triu_indices(P.shape[0])
+    return np.ascontiguousarray(P[iu] * P[ju])
+
+
+def _tangent_core(
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    PP: np.ndarray | None = None,
+    n_sum: float | None = None,
+) -> tuple[list[complex], float]:
+    """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
+
+    With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
+    ``beta = 1 + 1^T S - 1^T n = a 1^T r`` on the simplex.
+    """
+    x = u * n
+    y = P @ x  # P U n
+    t = np.dot(y * -alpha, P, out=x)
+    t *= u  # -alpha z
+    with np.errstate(over="ignore"):
+        np.exp(t, out=t)
+    t += 1.0
+    r = np.reciprocal(t, out=t)
+    beta = a * float(r.sum()) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
+    v = r * r
+    np.subtract(r, v, out=v)  # r (1 - r) = S' / (a alpha)
+    v *= u
+    Pv = P @ v  # P U S' / (a alpha)
+    v *= u
+    d = P.shape[0]
+    if PP is None:
+        Pw = P * v
+        G = np.empty((d, d))  # sum_k v_k p_k p_k^T
+        for i in range(d):  # d matrix-vector products: much cheaper here than one (d,k)x(k,d)
+            np.dot(P, Pw[i], out=G[i])
+        g = G.tolist()
+    else:
+        up = (PP @ v).tolist()  # upper triangle, row-major
+        g = [[0.0] * d for _ in range(d)]
+        pos = 0
+        for i in range(d):
+            for j in range(i, d):
+                g[i][j] = g[j][i] = up[pos]
+                pos += 1
+    # small d x d work in plain Python floats: numpy's per-call overhead dominates at this size
+    yl, pl, c = y.tolist(), Pv.tolist(), a * alpha
+    M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
+    if not all(math.isfinite(x) for row in M for x in row):
+        return [complex(math.nan)] * d, beta
+    return [e - beta for e in _small_eigvals(M)], beta
+
+
+def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
+    """Eigenvalues of a real d x d matrix; closed form for d <= 3 (numpy's eigvals costs tens of
+    microseconds of overhead at this size), polished by Newton steps on the characteristic
+    polynomial; ``numpy.linalg.eigvals`` for larger d."""
+    m = M.tolist() if isinstance(M, np.ndarray) else M
+    d = len(m)
+    if d == 1:
+        return [complex(m[0][0])]
+    if d == 2:
+        tr = m[0][0] + m[1][1]
+        det = m[0][0] * m[1][1] - m[0][1] * m[1][0]
+        disc = cmath.sqrt(0.25 * tr * tr - det)
+        return [0.5 * tr + disc, 0.5 * tr - disc]
+    if d != 3:
+        return [complex(e) for e in np.linalg.eigvals(np.asarray(m, dtype=np.float64))]
+    tr = m[0][0] + m[1][1] + m[2][2]
+    c2 = (
+        m[0][0] * m[1][1]
+        - m[0][1] * m[1][0]
+        + m[0][0] * m[2][2]
+        - m[0][2] * m[2][0]
+        + m[1][1] * m[2][2]
+        - m[1][2] * m[2][1]
+    )
+    det = (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+    # lambda^3 - tr lambda^2 + c2 lambda - det = 0; shift lambda = x + tr/3
+    sh = tr / 3.0
+    A = c2 - tr * tr / 3.0
+    B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
+    disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
+    if disc > 0.0:  # one real root and a complex pair
+        sq = math.sqrt(disc)
+        p1 = math.copysign(abs(-0.5 * B + sq) ** (1.0 / 3.0), -0.5 * B + sq)
+        p2 = math.copysign(abs(-0.5 * B - sq) ** (1.0 / 3.0), -0.5 * B - sq)
+        x1 = p1 + p2
+        re, im = -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
+        roots = [complex(x1), complex(re, im), complex(re, -im)]
+    elif A < 0.0:  # three real roots
+        rad = 2.0 * math.sqrt(-A / 3.0)
+        arg = max(-1.0, min(1.0, 3.0 * B / (A * rad)))
+        phi = math.acos(arg) / 3.0
+        roots = [complex(rad * math.cos(phi - 2.0 * math.pi * j / 3.0)) for j in range(3)]
+    else:  # triple root
+        roots = [complex(-math.copysign(abs(B) ** (1.0 / 3.0), B))] * 3
+    out = []
+    for x in roots:
+        lam = x + sh
+        for _ in range(2):  # Newton polish
+            f = ((lam - tr) * lam + c2) * lam - det
+            df = (3.0 * lam - 2.0 * tr) * lam + c2
+            if df == 0:
+                break
+            lam -= f / df
+        out.append(lam)
+    return out
 
 
 def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:
