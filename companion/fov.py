@@ -50,26 +50,14 @@ __all__ = [
 ]
 
 
-# --- bifurcation of the two-option model (core's companion.bifurcation has the same numbers) ---
+# --- bifurcation of the two-option model (companion.bifurcation) ---
 
 
 def _critical_mu(alpha: float) -> float:
     """``mu*`` of the symmetric two-option pitchfork for sigmoid slope ``alpha`` (> 2)."""
-    try:
-        from companion.bifurcation import critical_mu  # type: ignore[attr-defined]
-    except ImportError:  # core's module not merged yet
-        critical_mu = None
-    if critical_mu is not None:
-        return float(critical_mu(alpha))
-    if not (alpha > 2.0 and math.isfinite(alpha)):
-        raise InputError(f"the pitchfork exists only for alpha > 2, got alpha={alpha!r}")
-    at = alpha / 4.0
+    from companion.bifurcation import critical_mu
 
-    def h(mu: float) -> float:
-        return at * mu * math.tanh(at * (2.0 - mu)) - at * mu + 1.0
-
-    # h(0) = 1 > 0, h(2) = 1 - 2 at < 0 for at > 1/2: one sign change on (0, 2).
-    return float(brentq(h, 1e-12, 2.0, xtol=1e-14))
+    return float(critical_mu(alpha))
 
 
 def _critical_angle_deg(alpha: float) -> float:
