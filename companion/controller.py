@@ -315,9 +315,7 @@ class NeuralController:
         self.last_gain = g
 
         n = self._pop.advance(u)
-        from companion.dynamics import dominant_tangent_eigenvalue
-
-        eig = dominant_tangent_eigenvalue(n, u, self.P_virtual, self.a, cfg.alpha)
+        eig = self._pop.dominant_tangent_eigenvalue()  # at the new state, under u
 
         if not has_evidence:
             self._err_prev_deg = None
