@@ -112,9 +112,10 @@ class TrialResult:
     ``reached``: index of the first target reached (-1: none). ``separation_at_decision_deg``:
     angular separation of targets 0 and 1 (centres, seen from the vehicle) at the first
     indecision event, i.e. when the undecided state lost stability (nan if none).
-    ``both_in_view_at_commit``: both centres inside the FOV when the commitment that followed
-    happened. ``commit_kind``: "bifurcation" or "vision" of the first commitment with two or more
-    targets present.
+    ``commit_kind``: "bifurcation" or "vision" of the first commitment, while targets 0 and 1 are
+    both present, after the controller had been UNDECIDED (so a spurious single-option commit
+    before the two targets are resolved as two options does not count).
+    ``both_in_view_at_commit``: both centres inside the FOV at that commitment.
     """
 
     seed: int
@@ -289,6 +290,7 @@ def run_trial(
     two = len(scenario.targets) >= 2
     sep_prev = separation_deg(pos, *scenario.targets[:2]) if two else math.nan
     slow_for = 0.0
+    seen_undecided = False  # a commitment counts only after the robot was undecided
     t = 0.0
     n_frames = int(round(scenario.max_time_s * scenario.frame_hz))
     for _ in range(n_frames):
@@ -302,6 +304,7 @@ def run_trial(
         out = ctrl.update(u[None, :], dt)
         t += dt
         sep = separation_deg(pos, *scenario.targets[:2]) if two else math.nan
+        seen_undecided = seen_undecided or out.phase == DecisionPhase.UNDECIDED
         both = bool(two and alive[:2].all() and _in_view(pos, yaw, all_disks[:2], half_fov).all())
         for ev in ctrl.last_events:
             if isinstance(ev, Indecision):
@@ -313,7 +316,7 @@ def run_trial(
                     res.both_in_view_at_decision = both
             elif isinstance(ev, Commitment):
                 res.events.append((ev.t_s, ev.kind, float(pos[0]), float(pos[1])))
-                if not res.commit_kind and two and alive[:2].all():
+                if not res.commit_kind and two and alive[:2].all() and seen_undecided:
                     res.t_commit_s = ev.t_s
                     res.commit_kind = ev.kind
                     res.separation_at_commit_deg = sep
