@@ -79,7 +79,7 @@ def register(app: typer.Typer) -> None:
             cc = sc.controller
             pred = (
                 decision_separation_deg(cc.alpha_eff, cc.kappa)
-                if cc.gain_mode == "adaptive"
+                if cc.gain_mode == "adaptive" and len(sc.targets) == 2
                 else None
             )
             first = run_trial(sc, results[0].seed, record=True)

@@ -112,9 +112,10 @@ def plot_trial(
     ax_hm.set_ylabel("neuron (left -> right)")
     ax_hm.set_title("neural activity n_i(t)", fontsize=10)
 
-    heading = np.asarray(tr.yaw_deg)
+    heading = np.degrees(np.unwrap(np.radians(np.asarray(tr.yaw_deg))))
     ax_hd.plot(t, heading, "k-", lw=1.5, label="heading")
     course = np.asarray(tr.heading_cmd_deg)
+    course = heading + (course - heading + 180.0) % 360.0 - 180.0  # same branch as the heading
     ax_hd.plot(t, course, "-", color="tab:red", lw=1, alpha=0.7, label="commanded course")
     ax_hd.set_ylabel("deg (cw from north)")
     ax_hd.legend(fontsize=8, loc="upper left")
