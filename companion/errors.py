@@ -86,3 +86,7 @@ class SafetyError(CompanionError):
 
 class ControlSocketError(CompanionError):
     """The CLI could not talk to the running service."""
+
+
+class OptionalDependencyError(CompanionError):
+    """A feature needs an optional extra that is not installed; the message names the extra."""

@@ -1,0 +1,49 @@
+"""Neural-dynamics planner: the paper's coarse-grained K-target model (Sec. 2.1, Methods).
+
+One neural population per goal, state ``n`` (K,) on the simplex, initially uniform. Every
+environment step the unit vectors ``P`` (2, K) from the robot to the goals are recomputed and the
+neural state advances ``substeps`` discrete steps of :func:`companion.dynamics.coarse_step`
+(``a = 2``, ``alpha = 6``, equal weights ``C = 1``), each with additive Gaussian noise of
+standard deviation ``noise_sigma`` on the neural state. The command is the paper's velocity
+``v = v0 P n`` (m/s), tracked by the environment's low-level controller. No threshold is
+applied: the coarse model has no background neurons.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.bench.env import Command, Observation, position_m
+from companion.bench.planners.base import unit_vectors_to_goals
+from companion.bench.planners.config import NDConfig
+from companion.dynamics import coarse_step
+
+
+class NeuralDynamicsPlanner:
+    name = "nd"
+
+    def __init__(self, config: NDConfig | None = None) -> None:
+        self.config = config or NDConfig()
+        self.n = np.ones(1)
+        self._c = np.ones(1)
+        self._rng = np.random.default_rng(0)
+
+    @property
+    def variant(self) -> str:
+        return ""
+
+    def reset(self, goals_m: np.ndarray, rng: np.random.Generator) -> None:
+        k = int(np.asarray(goals_m).shape[0])
+        self.n = np.full(k, 1.0 / k)
+        self._c = np.ones(k)
+        self._rng = rng
+
+    def act(self, obs: Observation) -> Command:
+        cfg = self.config
+        p_bar = unit_vectors_to_goals(position_m(obs.z), obs.goals_m)
+        n = self.n
+        for _ in range(cfg.substeps):
+            noise = self._rng.normal(0.0, cfg.noise_sigma, n.shape[0]) if cfg.noise_sigma else None
+            n = coarse_step(n, p_bar, self._c, cfg.a, cfg.alpha, cfg.neural_dt, noise=noise)
+        self.n = n
+        return Command.velocity(cfg.v0_m_s * (p_bar @ n))

@@ -1,0 +1,214 @@
+"""Seeded benchmark trials and the executors that run them.
+
+A trial is a picklable :class:`TrialSpec` handed to the top-level function :func:`run_trial`,
+so the same code runs in-process, in a ``spawn`` process pool (the default for ``jobs > 1``)
+or on a Ray cluster through ``ray.util.multiprocessing.Pool``, a drop-in for the local pool.
+
+Seeding: run ``r`` of layout ``L`` with base seed ``s`` uses
+``SeedSequence([s, index(L), r])``, split into one generator for the environment noise and one
+for the planner. Every planner therefore sees the same noise sequence in run ``r`` (common random
+numbers), and a trial's outcome depends only on ``(planner, layout, seed, r)``, not on the
+executor or the number of processes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from companion.bench.env import EnvConfig, PointMassEnv, position_m
+from companion.bench.layouts import LAYOUT_NAMES, get_layout
+from companion.bench.planners import PLANNER_NAMES, PlannerConfigs, make_planner
+from companion.errors import ConfigError, OptionalDependencyError
+
+ExecutorName = Literal["local", "ray"]
+EXECUTORS: tuple[str, ...] = ("local", "ray")
+
+# Rough relative cost of one trial, used to start the slow ones first (load balance only).
+_COST_RANK = {"mpc2": 0, "mpc1": 1, "rl": 2, "nd": 3, "pf": 4}
+
+
+@dataclass(frozen=True, slots=True)
+class TrialSpec:
+    planner: str
+    layout: str
+    run_index: int
+    seed: int
+    env: EnvConfig = field(default_factory=EnvConfig)
+    planners: PlannerConfigs = field(default_factory=PlannerConfigs)
+
+
+@dataclass(frozen=True, slots=True)
+class TrialResult:
+    """One run. ``goal``: layout index of the goal reached, or None when trapped.
+
+    ``step_s`` (steps,): wall time of each ``planner.act`` call (s, ``perf_counter``).
+    ``trajectory_m`` (steps + 1, 2): positions from the start. ``variant``: see ``Planner``.
+    """
+
+    planner: str
+    layout: str
+    run_index: int
+    goal: int | None
+    steps: int
+    step_s: np.ndarray
+    trajectory_m: np.ndarray
+    variant: str = ""
+
+    @property
+    def trapped(self) -> bool:
+        return self.goal is None
+
+
+def trial_generators(seed: int, layout: str, run_index: int) -> tuple[np.random.Generator, ...]:
+    """(environment, planner) generators of one trial; see the module docstring."""
+    ss = np.random.SeedSequence([seed, LAYOUT_NAMES.index(layout), run_index])
+    env_ss, planner_ss = ss.spawn(2)
+    return np.random.default_rng(env_ss), np.random.default_rng(planner_ss)
+
+
+def run_trial(spec: TrialSpec) -> TrialResult:
+    """Run one seeded episode to success or the step limit (top level: picklable for pools)."""
+    layout = get_layout(spec.layout)
+    env_rng, planner_rng = trial_generators(spec.seed, spec.layout, spec.run_index)
+    env = PointMassEnv(layout.goals_m, spec.env, env_rng)
+    planner = make_planner(spec.planner, spec.planners)
+    planner.reset(layout.goals_m, planner_rng)
+    step_s = np.empty(spec.env.max_steps)
+    traj = np.empty((spec.env.max_steps + 1, 2))
+    traj[0] = position_m(env.z)
+    clock = time.perf_counter
+    while not env.done:
+        obs = env.observe()
+        t0 = clock()
+        command = planner.act(obs)
+        step_s[env.steps] = clock() - t0
+        env.step(command)
+        traj[env.steps] = position_m(env.z)
+    n = env.steps
+    return TrialResult(
+        spec.planner,
+        spec.layout,
+        spec.run_index,
+        env.reached,
+        n,
+        step_s[:n].copy(),
+        traj[: n + 1].astype(np.float32),
+        planner.variant,
+    )
+
+
+def validate_names(
+    planners: Sequence[str], layouts: Sequence[str]
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The names, checked; :class:`ConfigError` listing the allowed ones otherwise."""
+    bad_p = [p for p in planners if p not in PLANNER_NAMES]
+    if bad_p or not planners:
+        raise ConfigError(
+            f"unknown planner(s) {', '.join(map(repr, bad_p)) or '(none given)'}; "
+            f"allowed: {', '.join(PLANNER_NAMES)}"
+        )
+    bad_l = [x for x in layouts if x not in LAYOUT_NAMES]
+    if bad_l or not layouts:
+        raise ConfigError(
+            f"unknown layout(s) {', '.join(map(repr, bad_l)) or '(none given)'}; "
+            f"allowed: {', '.join(LAYOUT_NAMES)}"
+        )
+    return tuple(dict.fromkeys(planners)), tuple(dict.fromkeys(layouts))
+
+
+def make_specs(
+    planners: Sequence[str],
+    layouts: Sequence[str],
+    runs: int,
+    seed: int,
+    env: EnvConfig | None = None,
+    planner_configs: PlannerConfigs | None = None,
+) -> list[TrialSpec]:
+    """All trials of a benchmark, slow planners first."""
+    planners, layouts = validate_names(planners, layouts)
+    if runs < 1:
+        raise ConfigError(f"runs must be >= 1, got {runs}")
+    env = env or EnvConfig()
+    cfgs = planner_configs or PlannerConfigs()
+    specs = [
+        TrialSpec(p, lay, r, seed, env, cfgs)
+        for p in planners
+        for lay in layouts
+        for r in range(runs)
+    ]
+    specs.sort(key=lambda s: (_COST_RANK.get(s.planner, 9), s.run_index))
+    return specs
+
+
+def limit_blas_threads() -> None:
+    """Pin BLAS/OpenMP pools to one thread in this process (pool initializer).
+
+    The MPC solvers make many tiny BLAS calls; with OpenBLAS's default threads on a busy CPU each
+    call waits for a descheduled helper thread, which was measured to slow MPC steps ~40x.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
+def _ray_pool(jobs: int | None):  # type: ignore[no-untyped-def]
+    try:
+        from ray.util.multiprocessing import Pool
+    except ImportError as exc:
+        raise OptionalDependencyError(
+            "executor 'ray' needs Ray: pip install 'neuromorphic-companion[ray]' "
+            "(or use --executor local)"
+        ) from exc
+    return Pool(processes=jobs, initializer=limit_blas_threads)
+
+
+def run_trials(
+    specs: Sequence[TrialSpec],
+    jobs: int = 1,
+    executor: str = "local",
+    on_result: Callable[[TrialResult], None] | None = None,
+) -> list[TrialResult]:
+    """Run ``specs``; results sorted by (planner, layout, run). ``on_result`` sees each as it ends.
+
+    ``executor='local'`` with ``jobs == 1`` runs in this process; with ``jobs > 1`` it uses a
+    ``spawn`` multiprocessing pool. ``executor='ray'`` uses ``ray.util.multiprocessing.Pool``
+    (connects to a running cluster if ``RAY_ADDRESS`` is set, else starts a local one).
+    """
+    if executor not in EXECUTORS:
+        raise ConfigError(f"unknown executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+    if jobs < 1:
+        raise ConfigError(f"jobs must be >= 1, got {jobs}")
+    results: list[TrialResult] = []
+
+    def collect(it: Iterable[TrialResult]) -> None:
+        for res in it:
+            results.append(res)
+            if on_result is not None:
+                on_result(res)
+
+    if executor == "ray":
+        pool = _ray_pool(jobs)
+        try:
+            collect(pool.imap_unordered(run_trial, specs, chunksize=1))
+        finally:
+            pool.terminate()
+    elif jobs == 1 or len(specs) <= 1:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            collect(run_trial(s) for s in specs)
+    else:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(processes=min(jobs, len(specs)), initializer=limit_blas_threads) as pool:
+            collect(pool.imap_unordered(run_trial, specs, chunksize=1))
+    results.sort(
+        key=lambda r: (PLANNER_NAMES.index(r.planner), LAYOUT_NAMES.index(r.layout), r.run_index)
+    )
+    return results

@@ -1,0 +1,135 @@
+"""`companion bench paper` and `companion bench train-rl`: the paper's planner benchmarks."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+DEFAULT_PLANNERS = "nd,pf,mpc1,mpc2,rl"
+DEFAULT_LAYOUTS = "sym2,sym3,asym3"
+
+
+def _split(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def register(app: typer.Typer) -> None:
+    bench = typer.Typer(
+        help="Reproduce the paper's planner benchmarks (Fig. 2, Tables S1-S2).",
+        no_args_is_help=True,
+    )
+
+    @bench.command("paper")
+    def paper(
+        planners: str = typer.Option(DEFAULT_PLANNERS, help="Comma-separated planner names."),
+        layouts: str = typer.Option(DEFAULT_LAYOUTS, help="Comma-separated layout names."),
+        runs: int = typer.Option(20, min=1, help="Seeded runs per planner and layout."),
+        seed: int = typer.Option(0, help="Base seed (run r uses SeedSequence([seed, layout, r]))."),
+        jobs: int = typer.Option(
+            os.cpu_count() or 1, min=1, help="Worker processes (1: run in this process)."
+        ),
+        executor: str = typer.Option("local", help="local (process pool) or ray (needs [ray])."),
+        out: Annotated[Path, typer.Option(help="Directory for tables, JSON and figure.")] = Path(
+            "bench_out"
+        ),
+        max_steps: int = typer.Option(300, min=1, help="Step limit (dt 0.1 s) before 'trapped'."),
+        json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON last."),
+    ) -> None:
+        """Run N seeded trials per planner and layout; write outcome/timing tables and panels."""
+        import json
+
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+        from rich.table import Table
+
+        from companion.bench.env import EnvConfig
+        from companion.bench.report import write_outputs
+        from companion.bench.runner import make_specs, run_trials
+        from companion.bench.tables import (
+            OUTCOME_HEADER,
+            TIMING_HEADER,
+            outcome_rows,
+            ratio_lines,
+            summarize,
+            timing_rows,
+            to_json,
+        )
+        from companion.errors import ConfigError, OptionalDependencyError
+
+        err = Console(stderr=True)
+        console = Console()
+        try:
+            env = EnvConfig(max_steps=max_steps)
+            specs = make_specs(_split(planners), _split(layouts), runs, seed, env)
+            with Progress(
+                "[progress.description]{task.description}",
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=err,
+            ) as progress:
+                task = progress.add_task("trials", total=len(specs))
+                results = run_trials(
+                    specs, jobs=jobs, executor=executor, on_result=lambda _: progress.advance(task)
+                )
+        except (ConfigError, OptionalDependencyError) as exc:
+            err.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2) from exc
+        summaries = summarize(results)
+        paths = write_outputs(results, summaries, out, env.reach_radius_m)
+        for title, header, rows in (
+            ("Outcomes", OUTCOME_HEADER, outcome_rows(summaries)),
+            ("Per-step compute time", TIMING_HEADER, timing_rows(summaries)),
+        ):
+            table = Table(title=title)
+            for h in header:
+                table.add_column(h)
+            for r in rows:
+                table.add_row(*r)
+            console.print(table)
+        for line in ratio_lines(summaries):
+            console.print(line)
+        console.print(f"wrote {', '.join(str(p) for p in paths)}")
+        if json_out:
+            typer.echo(json.dumps(to_json(summaries)))
+
+    @bench.command("train-rl")
+    def train_rl(
+        steps: int = typer.Option(300_000, min=1024, help="PPO environment steps."),
+        seed: int = typer.Option(0, help="Training seed."),
+        envs: int = typer.Option(4, min=1, help="Parallel environments (in-process)."),
+        shuffle_every_step: bool = typer.Option(
+            False, help="Re-draw the goals' observation order every step (Supp. 1.6 variant)."
+        ),
+        out: Annotated[
+            Path | None, typer.Option(help="Output .npz (default: the committed weights file).")
+        ] = None,
+    ) -> None:
+        """Train the RL baseline with PPO (needs the `rl` extra) and export numpy weights."""
+        from rich.console import Console
+
+        from companion.bench.planners.rl import default_weights_path
+
+        err = Console(stderr=True)
+        try:
+            import stable_baselines3  # noqa: F401
+            import torch  # noqa: F401
+        except ImportError as exc:
+            err.print(
+                "[red]error:[/red] train-rl needs the `rl` extra: "
+                "pip install 'neuromorphic-companion[rl]' (torch, stable-baselines3, gymnasium)"
+            )
+            raise typer.Exit(2) from exc
+        from companion.bench.rl_train import TrainSettings, train
+
+        path = out or default_weights_path()
+        settings = TrainSettings(
+            total_steps=steps, seed=seed, n_envs=envs, shuffle_every_step=shuffle_every_step
+        )
+        train(settings, path)
+        typer.echo(f"wrote {path}")
+
+    app.add_typer(bench, name="bench")

@@ -1,0 +1,53 @@
+"""`companion bench paper` command line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from companion.cli import app
+
+
+def test_json_is_the_last_line_with_the_documented_shape(tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        app,
+        [
+            "bench",
+            "paper",
+            "--planners",
+            "nd,pf",
+            "--layouts",
+            "sym2,asym3",
+            "--runs",
+            "2",
+            "--jobs",
+            "1",
+            "--max-steps",
+            "150",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert set(summary) == {"nd", "pf"}
+    for planner in summary.values():
+        assert set(planner) == {"sym2", "asym3"}
+    nd = summary["nd"]["asym3"]
+    assert set(nd) == {"goals", "trapped", "steps_mean", "step_ms_mean", "step_ms_std"}
+    assert len(nd["goals"]) == 3 and sum(nd["goals"]) + nd["trapped"] == 2
+    assert summary["pf"]["sym2"]["trapped"] == 2 and summary["pf"]["sym2"]["steps_mean"] is None
+    for name in ("trials.csv", "outcomes.md", "timing.md", "summary.json", "fig2_panels.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+
+
+def test_unknown_planner_is_a_clear_error(tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        app, ["bench", "paper", "--planners", "nd,rrt", "--out", str(tmp_path), "--json"]
+    )
+    assert result.exit_code == 2
+    assert "rrt" in result.output and "allowed: nd, pf, mpc1, mpc2, rl" in result.output

@@ -1,0 +1,51 @@
+"""Summaries: counts per goal, trapped, steps and timing statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.bench.runner import TrialResult
+from companion.bench.tables import ratio_lines, summarize, timing_rows, to_json
+
+
+def _result(planner: str, layout: str, run: int, goal: int | None, steps: int, ms: float):
+    return TrialResult(
+        planner, layout, run, goal, steps, np.full(steps, ms / 1e3), np.zeros((steps + 1, 2))
+    )
+
+
+def test_summary_counts_goals_in_layout_order_and_trapped() -> None:
+    results = [
+        _result("nd", "asym3", 0, 1, 10, 0.05),
+        _result("nd", "asym3", 1, 2, 30, 0.05),
+        _result("nd", "asym3", 2, 1, 20, 0.05),
+        _result("nd", "asym3", 3, None, 300, 0.05),
+    ]
+    cell = summarize(results)[("nd", "asym3")]
+    assert cell.goals == (0, 2, 1)
+    assert cell.trapped == 1
+    assert cell.steps_mean == 20.0  # over the runs that reached a goal
+    assert abs(cell.step_ms_mean - 0.05) < 1e-12
+    assert abs(cell.total_ms_mean - 1.0) < 1e-9  # 20 steps x 0.05 ms
+
+
+def test_a_cell_where_nothing_reached_has_no_steps_or_total() -> None:
+    cell = summarize([_result("pf", "sym2", 0, None, 300, 0.01)])[("pf", "sym2")]
+    assert cell.steps_mean is None and cell.total_ms_mean is None
+    assert timing_rows({("pf", "sym2"): cell})[0][-1] == "inf"
+
+
+def test_json_shape_and_ratio() -> None:
+    results = [_result("nd", "sym2", 0, 0, 10, 0.05), _result("mpc2", "sym2", 0, 1, 10, 5.0)]
+    summaries = summarize(results)
+    js = to_json(summaries)
+    assert set(js) == {"nd", "mpc2"}
+    assert set(js["nd"]["sym2"]) == {
+        "goals",
+        "trapped",
+        "steps_mean",
+        "step_ms_mean",
+        "step_ms_std",
+    }
+    assert js["mpc2"]["sym2"]["goals"] == [0, 1]
+    assert "1 : 100" in ratio_lines(summaries)[0]
