@@ -52,7 +52,7 @@ class EnvConfig(BaseModel):
     dt_s: float = Field(0.1, gt=0.0)
     noise_sigma: float = Field(0.01, ge=0.0)
     reach_radius_m: float = Field(0.5, gt=0.0)
-    max_steps: int = Field(300, ge=1)
+    max_steps: int = Field(600, ge=1)
     a_max_m_s2: float = Field(2.0, gt=0.0)
     v_max_m_s: float = Field(1.0, gt=0.0)
     tau_track_s: float = Field(0.2, gt=0.0)

@@ -35,7 +35,9 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="Directory for tables, JSON and figure.")] = Path(
             "bench_out"
         ),
-        max_steps: int = typer.Option(300, min=1, help="Step limit (dt 0.1 s) before 'trapped'."),
+        max_steps: int = typer.Option(
+            600, min=1, help="Step limit (dt 0.1 s) after which a run counts as trapped."
+        ),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON last."),
     ) -> None:
         """Run N seeded trials per planner and layout; write outcome/timing tables and panels."""

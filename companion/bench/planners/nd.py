@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.bench.env import Command, Observation, position_m
+from companion.bench.env import Command, CommandKind, Observation
 from companion.bench.planners.base import unit_vectors_to_goals
 from companion.bench.planners.config import NDConfig
 from companion.dynamics import coarse_step
@@ -26,6 +26,8 @@ class NeuralDynamicsPlanner:
         self.config = config or NDConfig()
         self.n = np.ones(1)
         self._c = np.ones(1)
+        self._noise = np.zeros((0, 1))
+        self._next = 0
         self._rng = np.random.default_rng(0)
 
     @property
@@ -37,13 +39,25 @@ class NeuralDynamicsPlanner:
         self.n = np.full(k, 1.0 / k)
         self._c = np.ones(k)
         self._rng = rng
+        self._noise = np.zeros((0, k))
+        self._next = 0
+
+    def _draw_noise(self) -> np.ndarray | None:
+        """Next (K,) neural noise sample; drawn in blocks (same stream as one draw per step)."""
+        sigma = self.config.noise_sigma
+        if sigma == 0.0:
+            return None
+        if self._next >= self._noise.shape[0]:
+            self._noise = self._rng.normal(0.0, sigma, (256, self.n.shape[0]))
+            self._next = 0
+        self._next += 1
+        return self._noise[self._next - 1]
 
     def act(self, obs: Observation) -> Command:
         cfg = self.config
-        p_bar = unit_vectors_to_goals(position_m(obs.z), obs.goals_m)
+        p_bar = unit_vectors_to_goals(obs.z[0::2], obs.goals_m)  # z[0::2] = [x, y]
         n = self.n
         for _ in range(cfg.substeps):
-            noise = self._rng.normal(0.0, cfg.noise_sigma, n.shape[0]) if cfg.noise_sigma else None
-            n = coarse_step(n, p_bar, self._c, cfg.a, cfg.alpha, cfg.neural_dt, noise=noise)
+            n = coarse_step(n, p_bar, self._c, cfg.a, cfg.alpha, cfg.neural_dt, self._draw_noise())
         self.n = n
-        return Command.velocity(cfg.v0_m_s * (p_bar @ n))
+        return Command(CommandKind.VELOCITY, cfg.v0_m_s * (p_bar @ n))
