@@ -18,6 +18,7 @@
     ├── ControlSocketError      the CLI could not talk to the running service
     └── RecorderError           the flight recorder failed
         └── LogReadError        a flight log could not be read
+    (OptionalDependencyError   a feature needs an optional extra that is not installed)
 
 Errors carry what was being done and with which input in their message.
 """
@@ -96,3 +97,7 @@ class RecorderError(CompanionError):
 
 class LogReadError(RecorderError):
     """A flight log could not be read (missing, not MCAP, no such channel)."""
+
+
+class OptionalDependencyError(CompanionError):
+    """A feature needs an optional extra that is not installed; the message names the extra."""
