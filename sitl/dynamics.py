@@ -152,6 +152,11 @@ def step(
     (zeros for a noise-free run; draw it with :func:`gust_sample`). Pure: returns a new state.
     """
     d = clip_demand(demand, params)
+    if state.on_ground and d.velocity_ned_m_s[2] >= 0.0:
+        # Resting on the ground: only a climb demand moves it (no sliding, no yawing).
+        return VehicleState(
+            state.position_ned_m, np.zeros(3), np.zeros(3), state.yaw_deg, 0.0, True
+        )
     target = d.velocity_ned_m_s + params.wind_coupling * wind_ned_m_s + gust_ned_m_s
     v = state.velocity_ned_m_s
     accel = (target - v) / params.velocity_tau_s

@@ -16,8 +16,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import signal
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -401,3 +402,48 @@ async def _truth_loop(sitl: Sitl, world: Any, truth: TruthWriter, clock: Any) ->
         if next_t < t:
             next_t = t + period
         await asyncio.sleep(max(0.0, next_t - clock()))
+
+
+def describe(info: dict[str, Any]) -> list[str]:
+    """Human-readable lines for a ready-info mapping (the CLIs print them)."""
+    return [
+        f"SITL {info['autopilot']} vehicle, scenario {info['scenario']}",
+        f"  MAVSDK:  {info['mavlink_url']}   (vehicle listens on UDP {info['bind_port']})",
+        f"  camera:  {info['camera_url'] or 'off'}",
+        f"  control: tcp://127.0.0.1:{info['control_port']}  (JSON lines, e.g. "
+        '{"fault": "link_loss", "duration_s": 2})',
+        f"  truth:   {info['truth_path']}",
+    ]
+
+
+async def run_until_stopped(
+    options: SitlOptions,
+    on_ready: Callable[[dict[str, Any]], None],
+    duration_s: float | None = None,
+) -> str:
+    """Run until SIGINT/SIGTERM (or ``duration_s``), calling ``on_ready(info)`` once every socket
+    is bound. Restores the previous signal handlers. Returns why it stopped."""
+    stop = asyncio.Event()
+    reason = "duration"
+    loop = asyncio.get_running_loop()
+    installed: list[int] = []
+
+    def on_signal(signame: str) -> None:
+        nonlocal reason
+        reason = signame
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, on_signal, sig.name)
+            installed.append(sig)
+    try:
+        async with run_sitl(options) as sitl:
+            on_ready(sitl.ready_info())
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(duration_s):
+                    await stop.wait()
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+    return reason
