@@ -1,0 +1,78 @@
+"""`python -m sitl` as a subprocess: ready line, MAVSDK, control endpoint, clean SIGTERM."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.truth import read_truth
+from tests.sitl_vehicle.helpers import free_udp_port
+from tests.sitl_vehicle.mavsdk_client import connect
+
+pytestmark = pytest.mark.sitl
+REPO = Path(__file__).resolve().parents[2]
+
+
+async def control(port: int, request: dict) -> dict:
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    writer.write((json.dumps(request) + "\n").encode())
+    await writer.drain()
+    reply = json.loads(await reader.readline())
+    writer.close()
+    await writer.wait_closed()
+    return reply
+
+
+async def test_python_m_sitl_ready_line_mavsdk_and_clean_sigterm(tmp_path):
+    truth = tmp_path / "truth.jsonl"
+    mav_port = free_udp_port()
+    cmd = [
+        sys.executable, "-m", "sitl",
+        "--autopilot", "px4",
+        "--mavlink-port", str(mav_port),
+        "--bind-port", "0",
+        "--camera-port", "0",
+        "--control-port", "0",
+        "--truth", str(truth),
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, cwd=REPO, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+    )
+    try:
+        async with asyncio.timeout(30):
+            line = await proc.stdout.readline()
+        info = json.loads(line)
+        assert info["ready"] is True and info["autopilot"] == "px4" and info["scenario"] == "sym2"
+        assert info["mavlink_url"] == f"udpin://127.0.0.1:{mav_port}"
+        assert info["camera_url"].startswith("http://127.0.0.1:")
+        assert info["camera_url"].endswith("/stream.mjpg")
+        assert Path(info["truth_path"]) == truth
+
+        async with connect(info["mavlink_url"]) as c:
+            await c.action.arm()
+            status = await control(info["control_port"], {"cmd": "status"})
+            assert status["ok"] and status["armed"] and status["mode"] == "HOLD"
+            bad = await control(info["control_port"], {"fault": "meteor_strike"})
+            assert not bad["ok"] and "allowed" in bad["error"]
+            ack = await control(info["control_port"], {"fault": "camera_freeze", "duration_s": 0.5})
+            assert ack["ok"] and ack["fault"] == "camera_freeze"
+
+        proc.send_signal(signal.SIGTERM)
+        async with asyncio.timeout(10):
+            rc = await proc.wait()
+        assert rc == 0
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+    records = read_truth(truth)
+    assert records[0]["event"] == "start" and records[-1]["event"] == "stop"
+    assert [r["kind"] for r in records if r["event"] == "fault_begin"] == ["camera_freeze"]
+    assert any(r["event"] == "armed" for r in records)
