@@ -98,6 +98,19 @@ def make_flavour(name: str) -> Flavour:
     raise SitlError(f"unknown autopilot {name!r}; allowed: px4, ardupilot")
 
 
+class _Clock:
+    """SITL time: monotonic seconds since :meth:`restart` (the start of the run)."""
+
+    def __init__(self) -> None:
+        self._origin = time.monotonic()
+
+    def restart(self) -> None:
+        self._origin = time.monotonic()
+
+    def __call__(self) -> float:
+        return time.monotonic() - self._origin
+
+
 @dataclass
 class Sitl:
     """A running SITL. ``ready_info()`` is what the ready line carries."""
@@ -110,11 +123,12 @@ class Sitl:
     truth_path: Path
     control_port: int
     camera_url: str | None
-    _t0: float = field(default_factory=time.monotonic)
+    camera: Any = None  # the camera loop (None with camera=False)
+    _clock: _Clock = field(default_factory=lambda: _Clock())
 
     def t_s(self) -> float:
-        """SITL time: monotonic seconds since the start of the run."""
-        return time.monotonic() - self._t0
+        """SITL time: monotonic seconds since the run started (scenario time)."""
+        return self._clock()
 
     @property
     def mavlink_url(self) -> str:
@@ -193,10 +207,7 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
     seed = scenario.seed if options.seed is None else options.seed
     rng = np.random.default_rng(seed)
     truth = TruthWriter(options.truth())
-    t0 = time.monotonic()
-
-    def clock() -> float:
-        return time.monotonic() - t0
+    clock = _Clock()
 
     endpoint: MavlinkEndpoint | None = None
     control = None
@@ -271,9 +282,21 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
                 f"cannot bind control TCP {LOOPBACK}:{options.port('control_port')}: {exc}"
             ) from None
         sitl = Sitl(
-            options, scenario, autopilot, endpoint, faults, truth.path, control.port, camera_url, t0
+            options,
+            scenario,
+            autopilot,
+            endpoint,
+            faults,
+            truth.path,
+            control.port,
+            camera_url,
+            camera=camera_loop,
+            _clock=clock,
         )
         sitl_ref.append(sitl)
+        # Scenario time 0 is now: everything is built and bound (building the renderer can
+        # take a while), so a fault scheduled at t = 0.5 s happens 0.5 s after "ready".
+        clock.restart()
         truth.write(
             "start",
             {

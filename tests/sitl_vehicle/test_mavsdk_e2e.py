@@ -56,7 +56,7 @@ async def test_offboard_forward_flight_moves_three_metres_along_heading(tmp_path
     modes = [r["mode"] for r in events(records, "mode_change")]
     stop_mode = "HOLD" if flavour == "px4" else "BRAKE"
     assert modes[-2:] == [stop_mode, "LAND"]
-    assert events(records, "touchdown") and not records[-2]["in_air"]
+    assert events(records, "touchdown") and not events(records, "state")[-1]["in_air"]
 
 
 @pytest.mark.parametrize(("flavour", "timeout_s"), [("px4", 1.0), ("ardupilot", 3.0)])

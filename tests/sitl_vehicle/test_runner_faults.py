@@ -1,0 +1,94 @@
+"""The runner with its camera: scheduled vehicle and camera faults happen on time; every
+shipped scenario's fault schedule is accepted."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from sitl.faults import validate_fault
+from sitl.runner import SitlError, SitlOptions, make_flavour, run_sitl
+from sitl.scenario import FaultSpec, list_scenarios, load_scenario
+from sitl.truth import events, read_truth
+from tests.sitl_vehicle.helpers import free_udp_port, scenario
+
+pytestmark = pytest.mark.sitl
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_shipped_scenario_faults_are_valid_for_the_vehicle(name):
+    s = load_scenario(name)
+    modes = make_flavour(s.autopilot).modes.names
+    for f in s.faults:
+        validate_fault(f.kind, f.duration_s, dict(f.params), modes)
+
+
+async def test_scheduled_faults_reach_vehicle_and_camera_on_time(tmp_path):
+    faults = (
+        FaultSpec(kind="camera_freeze", at_s=0.4, duration_s=0.6),
+        FaultSpec(kind="mode_switch", at_s=0.5, params={"mode": "LAND"}),
+    )
+    sc = scenario().model_copy(update={"faults": faults})
+    opts = SitlOptions(
+        mavlink_port=free_udp_port(),
+        bind_port=0,
+        camera_port=0,
+        control_port=0,
+        truth_path=tmp_path / "truth.jsonl",
+    )
+    async with run_sitl(opts, scenario=sc) as sitl:
+        await asyncio.sleep(0.7 - sitl.t_s())
+        active = sitl.camera.active_faults()
+        mode = sitl.autopilot.mode.name
+        await asyncio.sleep(1.2 - sitl.t_s())
+        still = sitl.camera.active_faults()
+        frames = sitl.camera.frames_delivered
+    records = read_truth(tmp_path / "truth.jsonl")
+    assert active == ("camera_freeze",) and still == () and mode == "LAND" and frames > 0
+    begins = {r["kind"]: r["t_s"] for r in events(records, "fault_begin")}
+    ends = {r["kind"]: r["t_s"] for r in events(records, "fault_end")}
+    assert begins["camera_freeze"] == pytest.approx(0.4, abs=0.05)
+    assert ends["camera_freeze"] == pytest.approx(1.0, abs=0.05)
+    assert begins["mode_switch"] == pytest.approx(0.5, abs=0.05)
+    assert events(records, "mode_change")[-1]["source"] == "pilot"
+
+
+async def test_busy_port_is_a_clear_error(tmp_path):
+    port = free_udp_port()
+    opts = SitlOptions(
+        mavlink_port=port,
+        bind_port=0,
+        control_port=0,
+        camera=False,
+        truth_path=tmp_path / "a.jsonl",
+    )
+    async with run_sitl(opts, scenario=scenario()) as first:
+        clash = SitlOptions(
+            mavlink_port=port,
+            bind_port=first.endpoint.bind_port,
+            control_port=0,
+            camera=False,
+            truth_path=tmp_path / "b.jsonl",
+        )
+        with pytest.raises(SitlError, match="cannot bind MAVLink UDP"):
+            async with run_sitl(clash, scenario=scenario()):
+                pass
+
+
+def test_bad_options_are_rejected():
+    with pytest.raises(SitlError, match="instance"):
+        SitlOptions(instance=-1)
+    with pytest.raises(SitlError, match="autopilot"):
+        SitlOptions(autopilot="inav")  # type: ignore[arg-type]
+    with pytest.raises(SitlError, match="mavlink_port"):
+        SitlOptions(mavlink_port=0)
+    assert SitlOptions(instance=3).port("mavlink_port") == 14543
+    assert SitlOptions(instance=3).port("bind_port") == 14583
+    assert SitlOptions(instance=3).port("camera_port") == 5603
+
+
+async def test_unknown_scenario_is_a_clear_error(tmp_path):
+    with pytest.raises(SitlError, match="unknown scenario"):
+        async with run_sitl(SitlOptions(scenario="nope", truth_path=tmp_path / "t.jsonl")):
+            pass
