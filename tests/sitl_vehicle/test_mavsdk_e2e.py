@@ -42,6 +42,7 @@ async def test_offboard_forward_flight_moves_three_metres_along_heading(tmp_path
             await c.wait_flight_mode(FlightMode.HOLD)  # MAVSDK 4.1 shows BRAKE as HOLD too
             await c.action.land()
             await c.wait_in_air(False)
+        on_ground = sitl.autopilot.state.on_ground
         records = read_truth(sitl.truth_path)
 
     window = states_between(records, t_start - 0.05, t_end)
@@ -56,7 +57,7 @@ async def test_offboard_forward_flight_moves_three_metres_along_heading(tmp_path
     modes = [r["mode"] for r in events(records, "mode_change")]
     stop_mode = "HOLD" if flavour == "px4" else "BRAKE"
     assert modes[-2:] == [stop_mode, "LAND"]
-    assert events(records, "touchdown") and not events(records, "state")[-1]["in_air"]
+    assert events(records, "touchdown") and on_ground
 
 
 @pytest.mark.parametrize(("flavour", "timeout_s"), [("px4", 1.0), ("ardupilot", 3.0)])
