@@ -14,6 +14,7 @@ line.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import signal
@@ -376,8 +377,14 @@ async def _truth_loop(sitl: Sitl, world: Any, truth: TruthWriter, clock: Any) ->
     reached: set[str] = set()
     next_t = clock()
     ap = sitl.autopilot
+    counts: collections.deque[tuple[float, int]] = collections.deque()
     while True:
         t = clock()
+        counts.append((t, ap.setpoint_count))
+        while counts[0][0] < t - 1.0:
+            counts.popleft()
+        span = t - counts[0][0]
+        rate = (ap.setpoint_count - counts[0][1]) / span if span > 0.5 else 0.0
         pose = ap.pose()
         p = np.array(pose.position_ned_m)
         truth.write(
@@ -394,6 +401,7 @@ async def _truth_loop(sitl: Sitl, world: Any, truth: TruthWriter, clock: Any) ->
                 "in_air": ap.in_air,
                 "battery_percent": round(100 * ap.battery_remaining_frac, 2),
                 "setpoint_count": ap.setpoint_count,
+                "setpoint_rate_hz": round(rate, 1),
                 "last_setpoint_t_s": ap.last_setpoint_t_s,
                 "link_up": sitl.endpoint.link_up,
             },

@@ -9,7 +9,7 @@ Kinds (fields besides ``event``/``t_s``/``wall_time_s``):
 - ``start``: ``scenario``, ``autopilot``, ``seed``, ``mavlink_url``, ``camera_url``, ``home_ned_m``
 - ``state`` (10 Hz): ``position_ned_m``, ``velocity_ned_m_s``, ``yaw_deg``, ``pitch_deg``,
   ``roll_deg``, ``armed``, ``mode``, ``in_air``, ``battery_percent``, ``setpoint_count``,
-  ``last_setpoint_t_s``, ``link_up``
+  ``setpoint_rate_hz`` (over the last second), ``last_setpoint_t_s``, ``link_up``
 - ``targets`` (10 Hz, only when the scenario has targets): ``targets``: list of
   ``{"id", "position_ned_m"}``
 - ``mode_change``: ``mode``, ``previous``, ``source`` ("command", "pilot", "failsafe", "autopilot"),

@@ -9,9 +9,10 @@ import pytest
 
 from sitl.faults import validate_fault
 from sitl.runner import SitlError, SitlOptions, make_flavour, run_sitl
-from sitl.scenario import FaultSpec, list_scenarios, load_scenario
+from sitl.scenario import FaultSpec, TargetSpec, list_scenarios, load_scenario
 from sitl.truth import events, read_truth
-from tests.sitl_vehicle.helpers import free_udp_port, scenario
+from tests.sitl_vehicle.helpers import RawGcs, free_udp_port, scenario
+from tests.sitl_vehicle.test_raw_mavlink_e2e import M, stream_setpoints, take_off
 
 pytestmark = pytest.mark.sitl
 
@@ -92,3 +93,40 @@ async def test_unknown_scenario_is_a_clear_error(tmp_path):
     with pytest.raises(SitlError, match="unknown scenario"):
         async with run_sitl(SitlOptions(scenario="nope", truth_path=tmp_path / "t.jsonl")):
             pass
+
+
+async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_path):
+    targets = (
+        TargetSpec(id="beside", radius_m=0.2, position_ned_m=(0.0, 0.4, -0.2), reach_radius_m=0.5),
+        TargetSpec(id="far", radius_m=0.5, position_ned_m=(30.0, 0.0, -2.5), reach_radius_m=1.0),
+    )
+    sc = scenario().model_copy(update={"targets": targets})
+    opts = SitlOptions(
+        autopilot="px4",
+        mavlink_port=free_udp_port(),
+        bind_port=0,
+        control_port=0,
+        camera=False,
+        truth_path=tmp_path / "truth.jsonl",
+    )
+    gcs = await RawGcs.listen(opts.mavlink_port)
+    try:
+        async with run_sitl(opts, scenario=sc) as sitl:
+            await gcs.connected()
+            await asyncio.sleep(0.5)  # on the ground within reach of "beside": not reached
+            await take_off(gcs, "px4")
+            await stream_setpoints(gcs, 0.0, 1.5)
+            assert sitl.autopilot.in_air
+    finally:
+        gcs.close()
+    records = read_truth(tmp_path / "truth.jsonl")
+    (reached,) = events(records, "target_reached")
+    (lift,) = events(records, "takeoff")
+    assert reached["id"] == "beside" and reached["t_s"] >= lift["t_s"]
+    assert reached["distance_m"] <= 0.5
+    rates = [
+        r["setpoint_rate_hz"] for r in events(records, "state") if r["t_s"] > lift["t_s"] + 1.2
+    ]
+    assert rates and 15 <= max(rates) <= 22
+    assert {t["id"] for t in events(records, "targets")[-1]["targets"]} == {"beside", "far"}
+    assert M.MAV_CMD_NAV_TAKEOFF in [r["command"] for r in events(records, "command")]
