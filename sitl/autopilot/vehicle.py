@@ -151,6 +151,7 @@ class SimulatedAutopilot:
 
     def _step(self) -> None:
         t = self._sim_t_s + self._dt_s
+        self._sim_t_s = t  # events of this step carry its end time
         self._check_setpoints(t)
         demand = self._demand(t)
         gust = (
@@ -158,7 +159,6 @@ class SimulatedAutopilot:
         )
         was_on_ground = self.state.on_ground
         self.state = step(self.state, demand, self._dt_s, self.config.dynamics, self._wind, gust)
-        self._sim_t_s = t
         if was_on_ground and not self.state.on_ground:
             self._took_off = True
             self._ground_since_s = None
@@ -583,7 +583,7 @@ class SimulatedAutopilot:
                 msg.yaw_rate,
                 self.state.position_ned_m,
                 self.state.yaw_deg,
-                self._sim_t_s,
+                max(now_s, self._sim_t_s),  # arrival time (the physics may lag by a step)
             )
         except SetpointError as exc:
             self._event("setpoint_rejected", {"reason": str(exc)})
