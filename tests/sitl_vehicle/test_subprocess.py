@@ -76,3 +76,18 @@ async def test_python_m_sitl_ready_line_mavsdk_and_clean_sigterm(tmp_path):
     assert records[0]["event"] == "start" and records[-1]["event"] == "stop"
     assert [r["kind"] for r in records if r["event"] == "fault_begin"] == ["camera_freeze"]
     assert any(r["event"] == "armed" for r in records)
+
+
+async def test_sitl_process_helper_ardupilot_and_errors(tmp_path):
+    from sitl.process import SitlProcessError, sitl_process
+
+    truth = tmp_path / "t.jsonl"
+    async with sitl_process("--autopilot", "ardupilot", "--no-camera", "--truth", str(truth)) as p:
+        assert p.camera_url is None and p.info["autopilot"] == "ardupilot"
+        async with connect(p.mavlink_url, ardupilot=True) as c:
+            assert await c.param.get_param_float("GUID_TIMEOUT") == pytest.approx(3.0)
+    assert p.process.returncode == 0
+    assert read_truth(truth)[-1]["event"] == "stop"
+    with pytest.raises(SitlProcessError, match="exited with 2"):
+        async with sitl_process("--scenario", "no-such-scenario", "--truth", str(truth)):
+            pass
