@@ -18,15 +18,13 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot.flavour import BatteryLevel, Flavour, Refusal, TakeoffPlan
+from sitl.autopilot.messages import BUILDERS, DEFAULT_RATES_HZ, TelemetryMessages
 from sitl.autopilot.modes import Behaviour, Mode
-from sitl.autopilot.setpoints import Setpoint, SetpointError, decode_local_ned
+from sitl.autopilot.protocol import MavlinkHandlers
+from sitl.autopilot.setpoints import Setpoint
 from sitl.autopilot.telemetry import (
-    INT16_MAX,
-    SENSORS_OK,
-    UINT16_MAX,
     GeoOrigin,
     StreamScheduler,
-    euler_to_quaternion,
 )
 from sitl.dynamics import (
     Demand,
@@ -35,7 +33,6 @@ from sitl.dynamics import (
     gust_sample,
     pose_of,
     step,
-    tilt_deg,
     wrap_deg,
 )
 from sitl.pose import Pose
@@ -43,7 +40,6 @@ from sitl.pose import Pose
 EventSink = Callable[[str, dict[str, Any]], None]
 Send = Callable[[Any], None]
 
-FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (disarm in the air)
 HOLD_GAIN_PER_S = 1.2  # position-hold P gain (m/s per m)
 YAW_GAIN_PER_S = 2.0  # heading-hold P gain (deg/s per deg)
 HOLD_MAX_SPEED_M_S = 5.0
@@ -68,7 +64,7 @@ class AutopilotConfig:
     dynamics: DynamicsParams = DynamicsParams()
 
 
-class SimulatedAutopilot:
+class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
     def __init__(
         self,
         flavour: Flavour,
@@ -111,7 +107,7 @@ class SimulatedAutopilot:
         self._fence_breached = False
         self._rtl_landing = False
         self._falling = False
-        self._streams = StreamScheduler(flavour.default_stream_rates_hz(), _DEFAULT_RATES_HZ)
+        self._streams = StreamScheduler(flavour.default_stream_rates_hz(), DEFAULT_RATES_HZ)
         self._next_heartbeat_s = 0.0
 
     # ------------------------------------------------------------------ views
@@ -438,99 +434,6 @@ class SimulatedAutopilot:
 
     # ------------------------------------------------------------------ incoming messages
 
-    def handle(self, msg: Any, now_s: float) -> None:
-        """Act on one decoded MAVLink message (replies go to its sender)."""
-        msg_type = msg.get_type()
-        target_system = getattr(msg, "target_system", 0)
-        if target_system not in (0, self.config.system_id):
-            return
-        target_component = getattr(msg, "target_component", 0)
-        if msg_type in ("COMMAND_LONG", "COMMAND_INT") and target_component not in (
-            0,
-            self.config.component_id,
-        ):
-            return
-        handler = _HANDLERS.get(msg_type)
-        if handler is not None:
-            handler(self, msg, now_s)
-
-    def _on_command(self, msg: Any, now_s: float) -> None:
-        cmd = int(msg.command)
-        p = [float(getattr(msg, f"param{i}")) for i in range(1, 5)]
-        if msg.get_type() == "COMMAND_LONG":
-            p += [float(msg.param5), float(msg.param6), float(msg.param7)]
-        else:
-            p += [float(msg.x), float(msg.y), float(msg.z)]
-        try:
-            result, reason = self._command(cmd, p, now_s, msg)
-        except (ValueError, OverflowError) as exc:  # malformed parameters
-            result, reason = mavlink.MAV_RESULT_DENIED, f"bad parameters: {exc}"
-        self._send(
-            self._mav.command_ack_encode(
-                cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
-        if reason:
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
-        self._event(
-            "command",
-            {
-                "command": cmd,
-                "params": [_json_float(x) for x in p],
-                "result": int(result),
-                "reason": reason,
-            },
-        )
-
-    def _command(self, cmd: int, p: list[float], now_s: float, msg: Any) -> tuple[int, str]:
-        M = mavlink
-        ok = (M.MAV_RESULT_ACCEPTED, "")
-        t = self._sim_t_s
-        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] == 1.0:
-                refusal = self._arm(t)
-            elif p[0] == 0.0:
-                refusal = self._disarm(t, "command", force=int(p[1]) == FORCE_MAGIC)
-            else:
-                return M.MAV_RESULT_DENIED, f"arm/disarm: param1 must be 0 or 1, got {p[0]}"
-            return ok if refusal is None else (refusal.result, refusal.reason)
-        if cmd == M.MAV_CMD_DO_SET_MODE:
-            mode = self.flavour.decode_set_mode(p[0], p[1], p[2])
-            if mode is None:
-                return M.MAV_RESULT_DENIED, f"unknown mode {p[1]:g}/{p[2]:g}"
-            return self._request_mode(mode, t)
-        if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            return self._takeoff(p[6], t)
-        if cmd == M.MAV_CMD_NAV_LAND:
-            return self._request_mode(self.flavour.modes.by_name("LAND"), t)
-        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return self._request_mode(self.flavour.modes.by_name("RTL"), t)
-        if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id = int(p[0])
-            if msg_id not in _BUILDERS and msg_id != M.MAVLINK_MSG_ID_HEARTBEAT:
-                return M.MAV_RESULT_UNSUPPORTED, ""
-            if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-                return ok  # always 1 Hz
-            self._streams.set_interval_us(msg_id, p[1], now_s)
-            return ok
-        if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = int(p[0])
-            self._send(self._mav.message_interval_encode(msg_id, self._streams.interval_us(msg_id)))
-            return ok
-        if cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            msg_id = int(p[0])
-            if msg_id not in _BUILDERS and msg_id not in (
-                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                M.MAVLINK_MSG_ID_HEARTBEAT,
-            ):
-                return M.MAV_RESULT_UNSUPPORTED, ""
-            self._send_message(msg_id, now_s)
-            return ok
-        if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._send_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now_s)
-            return ok
-        return M.MAV_RESULT_UNSUPPORTED, ""
-
     def _request_mode(self, mode: Mode, t: float) -> tuple[int, str]:
         if mode.behaviour is Behaviour.OFFBOARD and mode is not self.mode:
             age = None if self._last_setpoint is None else t - self._last_setpoint.t_s
@@ -572,76 +475,9 @@ class SimulatedAutopilot:
             self._takeoff_target_down_m = target_down
         self._event("takeoff_command", {"altitude_m": round(plan.altitude_m, 3)})
 
-    def _on_setpoint(self, msg: Any, now_s: float) -> None:
-        try:
-            sp = decode_local_ned(
-                int(msg.coordinate_frame),
-                int(msg.type_mask),
-                (msg.x, msg.y, msg.z),
-                (msg.vx, msg.vy, msg.vz),
-                msg.yaw,
-                msg.yaw_rate,
-                self.state.position_ned_m,
-                self.state.yaw_deg,
-                max(now_s, self._sim_t_s),  # arrival time (the physics may lag by a step)
-            )
-        except SetpointError as exc:
-            self._event("setpoint_rejected", {"reason": str(exc)})
-            return
-        if self.flavour.name == "ardupilot" and self.mode.behaviour is not Behaviour.OFFBOARD:
-            return  # ArduCopter ignores targets outside GUIDED
-        self._last_setpoint = sp
-        self.setpoint_count += 1
-        if self.mode.behaviour is Behaviour.OFFBOARD:
-            self._accept_target(sp)
-
     def _accept_target(self, sp: Setpoint) -> None:
         self._target = sp
         self._setpoint_lapsed = False
-
-    def _on_param_request_list(self, msg: Any, now_s: float) -> None:
-        for i in range(len(self.params)):
-            self._send_param(self.params.spec(i).name)
-
-    def _on_param_request_read(self, msg: Any, now_s: float) -> None:
-        name = _param_name(msg.param_id)
-        index = int(msg.param_index)
-        if index >= 0:
-            if index < len(self.params):
-                self._send_param(self.params.spec(index).name)
-            return
-        if name in self.params:
-            self._send_param(name)
-
-    def _on_param_set(self, msg: Any, now_s: float) -> None:
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return
-        try:
-            value = self.params.decode(name, float(msg.param_value), int(msg.param_type))
-            stored = self.params.set(name, value)
-        except ValueError as exc:
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param {name} rejected: {exc}"[:50])
-        else:
-            self._event("param_set", {"name": name, "value": stored})
-            for msg_id, rate in self.flavour.stream_rates_from_param(name, stored).items():
-                self._streams.set_rate(msg_id, rate, now_s)
-        self._send_param(name)
-
-    def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
-        from sitl.autopilot.ardupilot import DATA_STREAM_GROUPS
-
-        if self.flavour.name != "ardupilot":
-            return
-        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
-        for group in DATA_STREAM_GROUPS.get(int(msg.req_stream_id), ()):
-            self.params.set(group, rate)
-            for msg_id, r in self.flavour.stream_rates_from_param(group, rate).items():
-                self._streams.set_rate(msg_id, r, now_s)
-
-    def _on_timesync(self, msg: Any, now_s: float) -> None:
-        if int(msg.tc1) == 0:
-            self._send(self._mav.timesync_encode(int(now_s * 1e9) + 1, int(msg.ts1)))
 
     # ------------------------------------------------------------------ outgoing messages
 
@@ -650,18 +486,6 @@ class SimulatedAutopilot:
 
     def _event(self, name: str, fields: dict[str, Any]) -> None:
         self._events(name, {"t_s": round(self._sim_t_s, 4), **fields})
-
-    def _send_param(self, name: str) -> None:
-        spec = self.params.spec(self.params.index_of(name))
-        self._send(
-            self._mav.param_value_encode(
-                name.encode("ascii"),
-                self.params.encode(name),
-                spec.param_type,
-                len(self.params),
-                self.params.index_of(name),
-            )
-        )
 
     def _send_heartbeat(self) -> None:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -689,254 +513,8 @@ class SimulatedAutopilot:
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             self._send_heartbeat()
             return
-        builder = _BUILDERS.get(msg_id)
+        builder = BUILDERS.get(msg_id)
         if builder is not None:
             self._send(builder(self, now_s))
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._send(self._autopilot_version())
-
-    def _altitude_amsl_m(self) -> float:
-        return self.config.origin.alt_amsl_m - float(self.state.position_ned_m[2])
-
-    def _landed_state(self) -> int:
-        M = mavlink
-        if self.state.on_ground:
-            return M.MAV_LANDED_STATE_ON_GROUND
-        b = self.mode.behaviour
-        if b is Behaviour.TAKEOFF:
-            return M.MAV_LANDED_STATE_TAKEOFF
-        if b is Behaviour.LAND or (b is Behaviour.RTL and self._rtl_landing):
-            return M.MAV_LANDED_STATE_LANDING
-        return M.MAV_LANDED_STATE_IN_AIR
-
-    def _battery_voltage_mv(self) -> int:
-        return int(1000 * (13.2 + 3.6 * self._battery_frac))
-
-    def _current_ca(self) -> int:
-        if not self.armed:
-            return 50
-        return 1800 if self.in_air else 300
-
-    def _msg_sys_status(self, now_s: float) -> Any:
-        return self._mav.sys_status_encode(
-            SENSORS_OK,
-            SENSORS_OK,
-            SENSORS_OK,
-            250,
-            self._battery_voltage_mv(),
-            self._current_ca(),
-            int(round(100 * self._battery_frac)),
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-        )
-
-    def _msg_global_position(self, now_s: float) -> Any:
-        p, v = self.state.position_ned_m, self.state.velocity_ned_m_s
-        lat, lon, alt = self.config.origin.to_global(float(p[0]), float(p[1]), float(p[2]))
-        rel = float(self.home_ned_m[2] - p[2])
-        hdg = int(round((self.state.yaw_deg % 360.0) * 100)) % 36000
-        return self._mav.global_position_int_encode(
-            int(now_s * 1000),
-            int(round(lat * 1e7)),
-            int(round(lon * 1e7)),
-            int(round(alt * 1000)),
-            int(round(rel * 1000)),
-            int(round(v[0] * 100)),
-            int(round(v[1] * 100)),
-            int(round(v[2] * 100)),
-            hdg,
-        )
-
-    def _msg_local_position(self, now_s: float) -> Any:
-        p, v = self.state.position_ned_m, self.state.velocity_ned_m_s
-        return self._mav.local_position_ned_encode(
-            int(now_s * 1000),
-            float(p[0]),
-            float(p[1]),
-            float(p[2]),
-            float(v[0]),
-            float(v[1]),
-            float(v[2]),
-        )
-
-    def _attitude_rad(self) -> tuple[float, float, float]:
-        pitch_deg, roll_deg = tilt_deg(self.state)
-        return math.radians(roll_deg), math.radians(pitch_deg), math.radians(self.state.yaw_deg)
-
-    def _msg_attitude(self, now_s: float) -> Any:
-        roll, pitch, yaw = self._attitude_rad()
-        return self._mav.attitude_encode(
-            int(now_s * 1000), roll, pitch, yaw, 0.0, 0.0, math.radians(self.state.yaw_rate_deg_s)
-        )
-
-    def _msg_attitude_quaternion(self, now_s: float) -> Any:
-        roll, pitch, yaw = self._attitude_rad()
-        q = euler_to_quaternion(roll, pitch, yaw)
-        return self._mav.attitude_quaternion_encode(
-            int(now_s * 1000), *q, 0.0, 0.0, math.radians(self.state.yaw_rate_deg_s)
-        )
-
-    def _msg_extended_sys_state(self, now_s: float) -> Any:
-        return self._mav.extended_sys_state_encode(
-            mavlink.MAV_VTOL_STATE_UNDEFINED, self._landed_state()
-        )
-
-    def _msg_battery_status(self, now_s: float) -> Any:
-        volts = [self._battery_voltage_mv()] + [UINT16_MAX] * 9
-        capacity_mah = 3300.0
-        consumed = int(capacity_mah * (1.0 - self._battery_frac))
-        return self._mav.battery_status_encode(
-            0,
-            mavlink.MAV_BATTERY_FUNCTION_ALL,
-            mavlink.MAV_BATTERY_TYPE_LIPO,
-            INT16_MAX,
-            volts,
-            self._current_ca(),
-            consumed,
-            -1,
-            int(round(100 * self._battery_frac)),
-        )
-
-    def _msg_home_position(self, now_s: float) -> Any:
-        h = self.home_ned_m
-        lat, lon, alt = self.config.origin.to_global(float(h[0]), float(h[1]), float(h[2]))
-        return self._mav.home_position_encode(
-            int(round(lat * 1e7)),
-            int(round(lon * 1e7)),
-            int(round(alt * 1000)),
-            float(h[0]),
-            float(h[1]),
-            float(h[2]),
-            [1.0, 0.0, 0.0, 0.0],
-            0.0,
-            0.0,
-            0.0,
-        )
-
-    def _msg_gps_raw(self, now_s: float) -> Any:
-        p, v = self.state.position_ned_m, self.state.velocity_ned_m_s
-        lat, lon, alt = self.config.origin.to_global(float(p[0]), float(p[1]), float(p[2]))
-        speed = math.hypot(v[0], v[1])
-        cog = (
-            int(round((math.degrees(math.atan2(v[1], v[0])) % 360.0) * 100)) % 36000
-            if speed > 0.2
-            else UINT16_MAX
-        )
-        return self._mav.gps_raw_int_encode(
-            int(now_s * 1e6),
-            3,
-            int(round(lat * 1e7)),
-            int(round(lon * 1e7)),
-            int(round(alt * 1000)),
-            80,
-            120,
-            int(round(speed * 100)),
-            cog,
-            14,
-        )
-
-    def _msg_vfr_hud(self, now_s: float) -> Any:
-        v = self.state.velocity_ned_m_s
-        speed = float(math.hypot(v[0], v[1]))
-        throttle = 0 if not self.armed else (50 if self.in_air else 10)
-        return self._mav.vfr_hud_encode(
-            speed,
-            speed,
-            int(self.state.yaw_deg % 360.0),
-            throttle,
-            self._altitude_amsl_m(),
-            float(-v[2]),
-        )
-
-    def _msg_ekf_status(self, now_s: float) -> Any:
-        M = mavlink
-        flags = (
-            M.EKF_ATTITUDE
-            | M.EKF_VELOCITY_HORIZ
-            | M.EKF_VELOCITY_VERT
-            | M.EKF_POS_HORIZ_REL
-            | M.EKF_POS_HORIZ_ABS
-            | M.EKF_POS_VERT_ABS
-            | M.EKF_PRED_POS_HORIZ_REL
-            | M.EKF_PRED_POS_HORIZ_ABS
-        )
-        return self._mav.ekf_status_report_encode(flags, 0.05, 0.05, 0.05, 0.05, 0.0)
-
-    def _msg_system_time(self, now_s: float) -> Any:
-        import time
-
-        return self._mav.system_time_encode(int(time.time() * 1e6), int(now_s * 1000))
-
-    def _autopilot_version(self) -> Any:
-        M = mavlink
-        caps = (
-            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        )
-        if self.flavour.name == "px4":
-            caps |= M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            version = (1 << 24) | (15 << 16) | (0 << 8) | 255
-        else:
-            caps |= M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-            version = (4 << 24) | (6 << 16) | (0 << 8) | 255
-        return self._mav.autopilot_version_encode(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5117_0000_0000_0001
-        )
-
-
-def _json_float(x: float) -> float | None:
-    return round(x, 6) if math.isfinite(x) else None
-
-
-def _param_name(raw: Any) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0].strip()
-
-
-_DEFAULT_RATES_HZ = {
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 20.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-}
-
-_BUILDERS: dict[int, Callable[[SimulatedAutopilot, float], Any]] = {
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: SimulatedAutopilot._msg_sys_status,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: SimulatedAutopilot._msg_global_position,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: SimulatedAutopilot._msg_local_position,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: SimulatedAutopilot._msg_attitude,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: SimulatedAutopilot._msg_attitude_quaternion,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: SimulatedAutopilot._msg_extended_sys_state,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: SimulatedAutopilot._msg_battery_status,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: SimulatedAutopilot._msg_home_position,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: SimulatedAutopilot._msg_gps_raw,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD: SimulatedAutopilot._msg_vfr_hud,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: SimulatedAutopilot._msg_system_time,
-    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: SimulatedAutopilot._msg_ekf_status,
-}
-
-_HANDLERS: dict[str, Callable[[SimulatedAutopilot, Any, float], None]] = {
-    "COMMAND_LONG": SimulatedAutopilot._on_command,
-    "COMMAND_INT": SimulatedAutopilot._on_command,
-    "SET_POSITION_TARGET_LOCAL_NED": SimulatedAutopilot._on_setpoint,
-    "PARAM_REQUEST_LIST": SimulatedAutopilot._on_param_request_list,
-    "PARAM_REQUEST_READ": SimulatedAutopilot._on_param_request_read,
-    "PARAM_SET": SimulatedAutopilot._on_param_set,
-    "REQUEST_DATA_STREAM": SimulatedAutopilot._on_request_data_stream,
-    "TIMESYNC": SimulatedAutopilot._on_timesync,
-}
