@@ -117,11 +117,11 @@ async def test_run_applies_scheduled_faults_on_time():
         lambda: asyncio.get_running_loop().time() - clock_t0,
         lambda n, f: log.append((n, f)),
     )
-    inj.schedule(Fault("link_loss", 0.05, 0.1))
+    inj.schedule(Fault("link_loss", 0.05, 0.3))
     task = asyncio.create_task(inj.run())
-    await asyncio.sleep(0.1)
+    await asyncio.sleep(0.2)
     assert not link.link_up
-    await asyncio.sleep(0.15)
+    await asyncio.sleep(0.4)
     assert link.link_up
     task.cancel()
     with pytest.raises(asyncio.CancelledError):

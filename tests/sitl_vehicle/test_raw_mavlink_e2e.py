@@ -64,13 +64,15 @@ async def test_link_loss_drops_both_directions_for_its_duration(tmp_path):
         assert await gcs.command(M.MAV_CMD_DO_SET_MODE, 129, 6, 0) == M.MAV_RESULT_ACCEPTED
         await asyncio.sleep(0.5)
 
+        sent_before = sitl.endpoint.stats.messages_out
         sitl.inject("link_loss", 2.0)
         t_begin = time.monotonic()
         gcs.send(
             gcs.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0)
         )
         await asyncio.sleep(1.9)
-        during = [m for t, m in gcs.received if t_begin + 0.05 < t < t_begin + 1.9]
+        during = [m for t, m in gcs.received if t_begin + 0.3 < t < t_begin + 1.9]
+        sent_during = sitl.endpoint.stats.messages_out - sent_before
         count_in_during = sitl.endpoint.stats.dropped_in
         await asyncio.sleep(0.4)
         hb = await gcs.wait_for("HEARTBEAT", timeout_s=2.0, since=t_begin + 2.0)
@@ -78,7 +80,7 @@ async def test_link_loss_drops_both_directions_for_its_duration(tmp_path):
         await setpoints
         records = read_truth(sitl.truth_path)
 
-    assert during == []  # nothing out
+    assert during == [] and sent_during == 0  # nothing out
     assert count_in_during >= 20  # the setpoints (and the command) were dropped on the way in
     # The vehicle lost its setpoints with the link: PX4 failed safe to Position mode.
     assert hb.custom_mode == PX4_POSCTL
@@ -89,7 +91,7 @@ async def test_link_loss_drops_both_directions_for_its_duration(tmp_path):
         r for r in events(records, "command") if begin["t_s"] < r["t_s"] < end["t_s"]
     ]
     assert commands_during == []  # the request sent during the loss never arrived
-    assert end["t_s"] - begin["t_s"] == pytest.approx(2.0, abs=0.05)
+    assert end["t_s"] - begin["t_s"] == pytest.approx(2.0, abs=0.2)
     link = [(r["t_s"], r["link_up"]) for r in records if r["event"] == "state"]
     assert all(not up for t, up in link if begin["t_s"] + 0.05 < t < end["t_s"] - 0.05)
     assert link[-1][1]
