@@ -36,7 +36,7 @@ async def test_offboard_forward_flight_moves_three_metres_along_heading(tmp_path
             await c.velocity_body(1.0)
             await asyncio.sleep(3.0)
             await c.velocity_body(0.0)
-            await asyncio.sleep(1.5)  # settle
+            await asyncio.sleep(1.0)  # settle (the residual drift after 1 s is ~2 cm)
             t_end = sitl.t_s()
             await c.offboard.stop()
             await c.wait_flight_mode(FlightMode.HOLD)  # MAVSDK 4.1 shows BRAKE as HOLD too
@@ -142,3 +142,31 @@ async def test_failsafe_parameters_readable_and_settable_via_mavsdk(
         assert sitl.autopilot.params.get_int(name) == (4 if flavour == "px4" else 1)
     names = {p.name for p in all_params.float_params} | {p.name for p in all_params.int_params}
     assert set(floats) | set(ints) <= names
+
+
+async def test_mavsdk_telemetry_agrees_with_truth_frames_and_signs(tmp_path):
+    """What MAVSDK reports (local NED, heading, lat/lon, altitude, velocity) matches the truth:
+    no frame or sign convention differs between the vehicle and what it tells the client."""
+    opts, sc = options(tmp_path, "px4"), scenario(start_yaw_deg=90.0)
+    async with run_sitl(opts, scenario=sc) as sitl, connect(sitl.mavlink_url) as c:
+        home = await anext(c.telemetry.subscribe_position())
+        await c.take_off()
+        await c.start_offboard()
+        await c.velocity_body(1.5)  # facing east
+        await asyncio.sleep(2.0)
+        pv = await anext(c.telemetry.subscribe_position_velocity_ned())
+        truth_p = sitl.autopilot.state.position_ned_m.copy()
+        truth_v = sitl.autopilot.state.velocity_ned_m_s.copy()
+        heading = await anext(c.telemetry.subscribe_heading())
+        pos = await anext(c.telemetry.subscribe_position())
+        vel = await anext(c.telemetry.subscribe_velocity_ned())
+        euler = await anext(c.telemetry.subscribe_attitude_euler())
+    p = pv.position
+    assert [p.north_m, p.east_m, p.down_m] == pytest.approx(list(truth_p), abs=0.25)
+    assert pv.velocity.east_m_s == pytest.approx(truth_v[1], abs=0.2) and truth_v[1] > 1.0
+    assert vel.east_m_s == pytest.approx(1.5, abs=0.2) and abs(vel.north_m_s) < 0.2
+    assert heading.heading_deg == pytest.approx(90.0, abs=2.0)
+    assert euler.yaw_deg == pytest.approx(90.0, abs=2.0)
+    assert pos.longitude_deg > home.longitude_deg  # moved east
+    assert pos.latitude_deg == pytest.approx(home.latitude_deg, abs=2e-6)
+    assert pos.relative_altitude_m == pytest.approx(-truth_p[2], abs=0.25)
