@@ -23,7 +23,14 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from companion.errors import ConfigError
-from companion.sections import CameraConfig, ControllerConfig, EvidenceConfig
+from companion.sections import (
+    CameraConfig,
+    ControllerConfig,
+    EvidenceConfig,
+    RecorderConfig,
+    default_camera,
+    default_evidence,
+)
 
 __all__ = [
     "BehaviourConfig",
@@ -34,7 +41,6 @@ __all__ = [
     "FreshnessConfig",
     "LinkConfig",
     "LoopConfig",
-    "RecorderConfig",
     "SafetyConfig",
     "ServiceConfig",
     "SuppressionConfig",
@@ -184,15 +190,14 @@ class SuppressionConfig(BaseModel):
 
     When a target is reached, the world bearing of the direction the vehicle was flying is stored.
     For ``duration_s`` the evidence columns whose world bearing lies within
-    ``half_width_deg`` of a stored bearing are zeroed before the controller sees them.
-    ``hfov_deg`` is the camera's horizontal field of view (pinhole).
+    ``half_width_deg`` of a stored bearing are zeroed before the controller sees them. The
+    columns' bearings come from ``controller.hfov_deg`` (pinhole).
     """
 
     model_config = _FROZEN
 
     duration_s: float = Field(30.0, ge=0.0, le=3600.0)
     half_width_deg: float = Field(30.0, gt=0.0, le=180.0)
-    hfov_deg: float = Field(90.0, gt=1.0, lt=179.0)
 
 
 class BehaviourConfig(BaseModel):
@@ -213,16 +218,6 @@ class BehaviourConfig(BaseModel):
     on_reached: Literal["next", "hold", "land"] = "next"
     suppression: SuppressionConfig = SuppressionConfig()
     evidence_loss: EvidenceLossConfig = EvidenceLossConfig()
-
-
-class RecorderConfig(BaseModel):
-    """The flight recorder (MCAP)."""
-
-    model_config = _FROZEN
-
-    enabled: bool = True
-    directory: Path = Path("logs")
-    image_every_n_frames: int = Field(5, ge=1, le=1000)
 
 
 class ControlSocketConfig(BaseModel):
@@ -260,19 +255,27 @@ class ServiceConfig(BaseModel):
 
     model_config = _FROZEN
 
-    camera: CameraConfig = Field(default_factory=CameraConfig)
-    evidence: EvidenceConfig = Field(default_factory=EvidenceConfig)
+    camera: CameraConfig = Field(default_factory=default_camera)
+    evidence: EvidenceConfig = Field(default_factory=default_evidence)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     link: LinkConfig = LinkConfig()
     loop: LoopConfig = LoopConfig()
     freshness: FreshnessConfig = FreshnessConfig()
     safety: SafetyConfig = SafetyConfig()
     behaviour: BehaviourConfig = BehaviourConfig()
-    recorder: RecorderConfig = RecorderConfig()
+    recorder: RecorderConfig = Field(default_factory=RecorderConfig)
     control_socket: ControlSocketConfig = ControlSocketConfig()
 
     @model_validator(mode="after")
     def _cross_checks(self) -> ServiceConfig:
+        size = getattr(self.camera, "expected_size", None)
+        ctrl = self.controller
+        if size is not None and size != (ctrl.evidence_width, ctrl.evidence_height):
+            raise ValueError(
+                f"camera size {size[0]} x {size[1]} (camera.width_px x camera.height_px) must "
+                f"equal the controller's evidence size {ctrl.evidence_width} x "
+                f"{ctrl.evidence_height} (controller.evidence_width x controller.evidence_height)"
+            )
         period_s = 1.0 / self.loop.setpoint_rate_hz
         if self.freshness.deadline_s < period_s:
             raise ValueError(
@@ -295,6 +298,20 @@ class ServiceConfig(BaseModel):
 # --------------------------------------------------------------------------------------------
 # Loading and error messages
 # --------------------------------------------------------------------------------------------
+
+
+def _camera_models() -> dict[str, type[BaseModel]]:
+    from companion.camera import config as camera_config
+
+    models = (
+        camera_config.DeviceCameraConfig,
+        camera_config.GStreamerCameraConfig,
+        camera_config.UrlCameraConfig,
+        camera_config.MjpegCameraConfig,
+        camera_config.FileCameraConfig,
+        camera_config.ReplayCameraConfig,
+    )
+    return {m.model_fields["kind"].default: m for m in models}
 
 
 def _describe_constraint(err: dict[str, Any]) -> str:
@@ -357,11 +374,16 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
     """Turn pydantic's error into lines naming the file, the dotted key and what is allowed."""
     lines = [f"{source}: invalid configuration ({exc.error_count()} problem(s)):"]
     for err in exc.errors():
-        loc = tuple(p for p in err["loc"] if not isinstance(p, int) or True)
+        loc = tuple(err["loc"])
+        if len(loc) > 1 and loc[0] == "camera" and loc[1] in _camera_models():
+            loc = ("camera",) + loc[2:]  # drop pydantic's union tag from the key path
         key = ".".join(str(p) for p in loc) or "(top level)"
         kind = err["type"]
         if kind == "extra_forbidden":
             allowed = _allowed_keys(ServiceConfig, loc[:-1])
+            tag = err["loc"][1] if loc[0] == "camera" and len(err["loc"]) > 2 else None
+            if tag in _camera_models():
+                allowed = _allowed_keys(_camera_models()[tag], loc[1:-1])
             hint = f"allowed keys here: {', '.join(allowed)}" if allowed else ""
             lines.append(f"  {key}: unknown key; {hint}".rstrip("; "))
             continue

@@ -27,6 +27,8 @@ import numpy as np
 from companion.behaviour import Behaviour, BehaviourEvent, BehaviourState, MissionRequest
 from companion.config import ServiceConfig
 from companion.errors import EvidenceError, InputError, VehicleError
+from companion.recorder import channels
+from companion.recorder.channels import control_step_message
 from companion.safety import (
     Escalation,
     FreshnessMonitor,
@@ -35,7 +37,7 @@ from companion.safety import (
     ModeGuard,
     SafetyEnvelope,
 )
-from companion.sections import Controller, EvidenceStage, camera_hfov_deg
+from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
 from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 
@@ -43,9 +45,19 @@ from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 class Recorder(Protocol):
     def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None: ...
 
-    def log_array(self, channel: str, t_s: float, array: np.ndarray) -> None: ...
+    def log_array(
+        self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
+    ) -> None: ...
 
-    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray) -> None: ...
+    def log_image(
+        self,
+        channel: str,
+        t_s: float,
+        image_bgr: np.ndarray,
+        *,
+        seq: int | None = None,
+        t_capture_s: float | None = None,
+    ) -> None: ...
 
 
 class NullRecorder:
@@ -54,10 +66,10 @@ class NullRecorder:
     def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None:
         pass
 
-    def log_array(self, channel: str, t_s: float, array: np.ndarray) -> None:
+    def log_array(self, channel: str, t_s: float, array: np.ndarray, **_: Any) -> None:
         pass
 
-    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray) -> None:
+    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray, **_: Any) -> None:
         pass
 
 
@@ -142,9 +154,7 @@ class ControlLoop:
         self.envelope = SafetyEnvelope(config.safety, config.freshness.telemetry_deadline_s)
         self.freshness = FreshnessMonitor(config.freshness)
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
-        self.behaviour = Behaviour(
-            config.behaviour, camera_hfov_deg(config.camera, config.behaviour.suppression.hfov_deg)
-        )
+        self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         self.mode = LoopMode.IDLE
         self._last_seq: int | None = None
         self._last_capture_s: float | None = None
@@ -202,7 +212,7 @@ class ControlLoop:
     def _event(self, now_s: float, name: str, **fields: Any) -> None:
         self._last_event = name
         self.events.append((now_s, name))
-        self._recorder.log("events", now_s, {"event": name, **fields})
+        self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
 
     async def tick(self, now_s: float | None = None) -> None:
         t0 = time.perf_counter()
@@ -236,9 +246,8 @@ class ControlLoop:
         elif self.mode is LoopMode.ACTIVE:
             stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
             if stage is Escalation.FRESH and self.guard.may_command:
-                command = self._desired
-            limited = self.envelope.limit(command, tel, now)
-            command, limits = limited.command, limited.reasons
+                limited = self.envelope.limit(self._desired, tel, now)
+                command, limits = limited.command, limited.reasons
             if stage >= Escalation.HOLD:
                 self._escalate(stage, now)
             else:
@@ -316,7 +325,13 @@ class ControlLoop:
         self._desired = decision.command
         self._good_capture_s = frame.t_capture_s
         if output.committed_now:
-            self._event(now, "committed", eigenvalue=float(np.real(output.eigenvalue)))
+            self._event(
+                now,
+                "committed",
+                seq=frame.seq,
+                eigenvalue_re=float(np.real(output.eigenvalue)),
+                direction_body=list(output.direction_body) if output.direction_body else None,
+            )
         for event in decision.events:
             self._event(now, event.value, targets_reached=self.behaviour.targets_reached)
         if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
@@ -325,24 +340,14 @@ class ControlLoop:
             self._request_action(
                 Action.HOLD if decision.request is MissionRequest.HOLD else Action.LAND
             )
-        self._recorder.log(
-            "controller",
-            now,
-            {
-                "seq": frame.seq,
-                "t_capture_s": frame.t_capture_s,
-                "phase": output.phase.value,
-                "eigenvalue_real": float(np.real(output.eigenvalue)),
-                "eigenvalue_imag": float(np.imag(output.eigenvalue)),
-                "direction_body": list(output.direction_body) if output.direction_body else None,
-                "target_share": float(output.target_share),
-                "behaviour": decision.state.value,
-            },
-        )
-        every = self._cfg.recorder.image_every_n_frames
-        if self._processed % every == 1 or every == 1:
-            self._recorder.log_array("evidence", now, evidence.astype(np.float32, copy=False))
-            self._recorder.log_image("frame", frame.t_capture_s, frame.image_bgr)
+        step = control_step_message(frame.seq, dt_s, output)
+        self._recorder.log(channels.CONTROL_STEP, now, step)
+        if self._processed % self._cfg.recorder.image_every_n == 0:
+            self._recorder.log_image(
+                channels.IMAGE, now, frame.image_bgr, seq=frame.seq, t_capture_s=frame.t_capture_s
+            )
+            peak = float(evidence.max())
+            self._recorder.log_array(channels.EVIDENCE, now, evidence, value_max=max(peak, 1e-6))
         if BehaviourEvent.MISSION_COMPLETE in decision.events:
             self._event(now, "mission_complete_request", request=decision.request.value)
 
@@ -383,18 +388,27 @@ class ControlLoop:
             last_event=self._last_event,
         )
         if self.mode is not LoopMode.IDLE:
+            reason = stage.name.lower()
+            if limits:
+                reason += ":" + ",".join(self.status.limits)
             self._recorder.log(
-                "command",
+                channels.SETPOINT,
                 now,
                 {
                     "forward_m_s": command.forward_m_s,
                     "right_m_s": command.right_m_s,
                     "down_m_s": command.down_m_s,
                     "yawspeed_deg_s": command.yawspeed_deg_s,
-                    "escalation": stage.name.lower(),
-                    "limits": list(self.status.limits),
+                    "reason": reason,
+                },
+            )
+            self._recorder.log(
+                channels.LATENCY,
+                now,
+                {
+                    "loop_s": latency_s,
                     "frame_age_s": frame_age if math.isfinite(frame_age) else None,
-                    "loop_latency_s": latency_s,
+                    "capture_to_setpoint_s": self._e2e_s[-1] if self._e2e_s else None,
                 },
             )
 

@@ -1,9 +1,8 @@
 """The pipeline sections the service composes, and how the service builds them from config.
 
-The camera, evidence and controller sections are owned by their modules
-(``companion.camera``, ``companion.evidence``, ``companion.controller``). This module is the one
-place the service names them, so the service, its config and its tests stay decoupled from their
-internals. ``build_*`` import lazily (heavy modules, OpenCV).
+The camera, evidence, controller and recorder sections are owned by their modules
+(``companion.camera``, ``companion.evidence``, ``companion.controller``, ``companion.recorder``);
+this module is the one place the service names them. ``build_*`` import lazily (OpenCV, MCAP).
 """
 
 from __future__ import annotations
@@ -11,49 +10,38 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
+from companion.camera.config import CameraConfig, MjpegCameraConfig
+from companion.controller import ControllerConfig
+from companion.evidence.config import HsvConfig
+from companion.evidence.registry import EvidenceConfig
+from companion.recorder.config import RecorderConfig
 from companion.types import ControllerOutput, Frame
 
-_FROZEN = ConfigDict(frozen=True, extra="forbid")
+__all__ = [
+    "CameraConfig",
+    "CameraSource",
+    "Controller",
+    "ControllerConfig",
+    "EvidenceConfig",
+    "EvidenceStage",
+    "RecorderConfig",
+    "build_camera",
+    "build_controller",
+    "build_evidence",
+    "default_camera",
+    "default_evidence",
+]
 
 
-# --- stand-in section types (replaced by the owning modules' types when they are merged) -------
+def default_camera() -> Any:
+    """The SITL camera: MJPEG over HTTP on 127.0.0.1:5600, 256 x 144."""
+    return MjpegCameraConfig(width_px=256, height_px=144)
 
 
-class CameraConfig(BaseModel):
-    """Stand-in camera section: an MJPEG-over-HTTP stream."""
-
-    model_config = _FROZEN
-
-    kind: str = "mjpeg"
-    url: str = "http://127.0.0.1:5600/stream.mjpg"
-    width: int = Field(256, ge=16, le=4096)
-    height: int = Field(144, ge=16, le=4096)
-    hfov_deg: float = Field(90.0, gt=1.0, lt=179.0)
-
-
-class EvidenceConfig(BaseModel):
-    """Stand-in evidence section: an HSV colour mask."""
-
-    model_config = _FROZEN
-
-    kind: str = "hsv"
-    hue_ranges_deg: tuple[tuple[float, float], ...] = ((90.0, 150.0),)
-    saturation_min: float = Field(0.4, ge=0.0, le=1.0)
-    value_min: float = Field(0.3, ge=0.0, le=1.0)
-
-
-class ControllerConfig(BaseModel):
-    """Stand-in controller section."""
-
-    model_config = _FROZEN
-
-    population_shape: tuple[int, int] = (36, 64)
-    forward_speed_m_s: float = Field(2.0, ge=0.0, le=20.0)
-
-
-# --- the interfaces the service consumes -------------------------------------------------------
+def default_evidence() -> Any:
+    """HSV green (the SITL targets)."""
+    return HsvConfig()
 
 
 class CameraSource(Protocol):
@@ -79,24 +67,18 @@ class Controller(Protocol):
 
 
 def build_camera(cfg: Any) -> CameraSource:
-    from companion.camera import open_camera  # type: ignore[import-not-found]
+    from companion.camera import open_camera
 
-    return open_camera(cfg)
+    return open_camera(cfg)  # type: ignore[return-value]
 
 
 def build_evidence(cfg: Any) -> EvidenceStage:
-    from companion.evidence import create_stage  # type: ignore[import-not-found]
+    from companion.evidence import create_stage
 
-    return create_stage(cfg)
+    return create_stage(cfg)  # type: ignore[return-value]
 
 
 def build_controller(cfg: Any) -> Controller:
-    from companion.controller import NeuralController  # type: ignore[import-not-found]
+    from companion.controller import NeuralController
 
-    return NeuralController.from_config(cfg)
-
-
-def camera_hfov_deg(cfg: Any, default: float) -> float:
-    """The camera's horizontal field of view from its config section, if it states one."""
-    value = getattr(cfg, "hfov_deg", None)
-    return float(value) if value is not None else default
+    return NeuralController.from_config(cfg)  # type: ignore[return-value]

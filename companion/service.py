@@ -49,6 +49,8 @@ from companion.errors import (
     VehicleTimeoutError,
 )
 from companion.loop import Action, ControlLoop, LoopMode, NullRecorder, Recorder
+from companion.recorder import channels
+from companion.recorder.channels import telemetry_message
 from companion.safety import GuardState, audit_params, check_failsafes
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
@@ -192,13 +194,16 @@ class CompanionService:
         cfg = self.config.recorder
         if not cfg.enabled:
             return NullRecorder()
-        from companion.recorder import FlightRecorder  # type: ignore[import-not-found]
+        from companion.recorder import FlightRecorder, channels
+        from companion.recorder.channels import config_message
 
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        cfg.directory.mkdir(parents=True, exist_ok=True)
-        self.log_path = cfg.directory / f"flight-{stamp}.mcap"
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
+        self.log_path = Path(cfg.directory) / f"flight-{stamp}"
+        recorder = FlightRecorder.open(self.log_path, cfg)
+        dumped = self.config.model_dump(mode="json")
+        recorder.log(channels.CONFIG, self._clock(), config_message(dumped))
         self._owns_recorder = True
-        return FlightRecorder.open(self.log_path)  # type: ignore[no-any-return]
+        return recorder
 
     async def main_loop(self) -> None:
         assert self.loop is not None
@@ -257,7 +262,7 @@ class CompanionService:
 
     def _log_event(self, name: str, **fields: Any) -> None:
         if self._recorder is not None:
-            self._recorder.log("events", self._clock(), {"event": name, **fields})
+            self._recorder.log(channels.DECISION, self._clock(), {"event": name, **fields})
 
     async def _camera_task(self) -> None:
         assert self._camera is not None
@@ -314,18 +319,17 @@ class CompanionService:
         if self._recorder is None:
             return
         tel = self._link.telemetry()
+        down = -tel.relative_altitude_m
         self._recorder.log(
-            "telemetry",
+            channels.TELEMETRY,
             now,
             {
+                **telemetry_message(
+                    (tel.north_m, tel.east_m, down), tel.velocity_ned_m_s, tel.yaw_deg,
+                    tel.flight_mode.value, tel.armed,
+                ),
                 "connected": tel.connected,
-                "armed": tel.armed,
                 "in_air": tel.in_air,
-                "flight_mode": tel.flight_mode.value,
-                "relative_altitude_m": _finite(tel.relative_altitude_m),
-                "north_m": _finite(tel.north_m),
-                "east_m": _finite(tel.east_m),
-                "yaw_deg": _finite(tel.yaw_deg),
                 "battery_remaining": _finite(tel.battery_remaining),
             },
         )

@@ -70,6 +70,7 @@ class TelemetrySnapshot:
     north_m: float = math.nan
     east_m: float = math.nan
     yaw_deg: float = math.nan
+    velocity_ned_m_s: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     battery_remaining: float = math.nan
     home_set: bool = False
     health_ok: bool = False

@@ -232,6 +232,10 @@ class MavsdkLink:
         def on_attitude(att: Any) -> None:
             self._update(yaw_deg=float(att.yaw_deg) % 360.0, t_attitude_s=clock())
 
+        def on_velocity(v: Any) -> None:
+            velocity = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
+            self._update(velocity_ned_m_s=velocity)
+
         def on_health(health: Any) -> None:
             self._health = health
             ok = bool(health.is_global_position_ok and health.is_local_position_ok)
@@ -251,6 +255,7 @@ class MavsdkLink:
         self._watch("home", tel.subscribe_home, on_home)
         self._watch("position", tel.subscribe_position, on_position)
         self._watch("attitude", tel.subscribe_attitude_euler, on_attitude)
+        self._watch("velocity", tel.subscribe_velocity_ned, on_velocity)
         self._watch("health", tel.subscribe_health, on_health)
         self._watch("battery", tel.subscribe_battery, on_battery)
         self._watch("status_text", tel.subscribe_status_text, on_text)
