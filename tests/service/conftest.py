@@ -66,7 +66,8 @@ class FakeController:
         self.updates.append(evidence_hw)
         share = float((evidence_hw > 0.5).mean())
         if share == 0.0:
-            return ControllerOutput(VelocityCommand.zero(), DecisionPhase.NO_EVIDENCE, 0j, None, 0.0)
+            zero = VelocityCommand.zero()
+            return ControllerOutput(zero, DecisionPhase.NO_EVIDENCE, 0j, None, 0.0)
         cols = np.nonzero((evidence_hw > 0.5).any(axis=0))[0]
         offset = (cols.mean() + 0.5) / evidence_hw.shape[1] * 2.0 - 1.0
         direction = (float(np.cos(offset)), float(np.sin(offset)), 0.0)

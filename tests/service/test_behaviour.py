@@ -67,7 +67,8 @@ def test_reached_target_stop_turn_away_then_seek_the_next() -> None:
     assert BehaviourEvent.TARGET_REACHED in d.events
     assert d.command.is_zero() and d.state is BehaviourState.STOPPING
     assert b.targets_reached == 1
-    assert b.suppressed_bearings_deg(0.1) == [pytest.approx(10.0 + np.degrees(np.arctan2(0.3, 0.9)))]
+    expected = 10.0 + np.degrees(np.arctan2(0.3, 0.9))
+    assert b.suppressed_bearings_deg(0.1) == [pytest.approx(expected)]
     # Stops for stop_s even though the view is still full of target.
     assert b.step(out(0.9), 10.0, 0.9).command.is_zero()
     # Then turns away, to the left (the target was on the right).

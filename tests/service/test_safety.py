@@ -171,7 +171,7 @@ def test_body_ned_rotation_round_trips(f, r, yaw) -> None:
     assert back == pytest.approx((f, r), abs=1e-9)
 
 
-# --- freshness deadline and escalation ----------------------------------------------------------
+# --- freshness deadline and escalation ---
 
 FRESH_CFG = FreshnessConfig(
     deadline_s=0.3, telemetry_deadline_s=1.0, hold_after_s=1.0, escalate_after_s=5.0
@@ -214,7 +214,7 @@ def test_stale_telemetry_counts_as_stale() -> None:
     assert mon.reason is StaleReason.TELEMETRY_STALE
 
 
-# --- pilot always wins -----------------------------------------------------------------------------
+# --- pilot always wins ---
 
 
 def test_guard_engages_only_when_the_heartbeat_shows_offboard() -> None:
@@ -249,7 +249,7 @@ def test_guard_fails_when_the_mode_never_comes() -> None:
     assert guard.observe(FlightMode.HOLD, 3.1) is GuardState.FAILED
 
 
-# --- failsafe audit --------------------------------------------------------------------------------
+# --- failsafe audit ---
 
 AUDIT = FailsafeAuditConfig()
 
