@@ -70,7 +70,14 @@ class ControlServer:
 
     async def start(self) -> None:
         path = self._path
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except PermissionError:
+            raise ControlSocketError(
+                f"{path}: cannot create {path.parent} (permission denied); under systemd "
+                "RuntimeDirectory=companion creates it; elsewhere set control_socket.path to a "
+                "writable place, e.g. /tmp/companion.sock"
+            ) from None
         if path.exists() or path.is_symlink():
             if not stat.S_ISSOCK(path.lstat().st_mode):
                 raise ControlSocketError(f"{path}: exists and is not a socket; refusing to replace")
@@ -84,6 +91,11 @@ class ControlServer:
             self._server = await asyncio.start_unix_server(
                 self._serve, path=str(path), limit=MAX_LINE_BYTES
             )
+        except PermissionError:
+            raise ControlSocketError(
+                f"{path}: permission denied creating the control socket; set control_socket.path "
+                "to a writable place"
+            ) from None
         finally:
             os.umask(old_umask)
         os.chmod(path, self._mode)

@@ -156,6 +156,8 @@ class ControlLoop:
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         self.mode = LoopMode.IDLE
+        #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
+        self.prestream_since_s: float | None = None
         self._last_seq: int | None = None
         self._last_capture_s: float | None = None
         self._good_capture_s: float | None = None  # capture time of the frame behind the command
@@ -185,6 +187,7 @@ class ControlLoop:
         self._good_capture_s = None
         self._desired = VelocityCommand.zero()
         self.mode = LoopMode.PRESTREAM
+        self.prestream_since_s = None
         self._event(now_s, "prestream")
 
     def engage(self, now_s: float) -> None:
@@ -242,7 +245,10 @@ class ControlLoop:
         limits: frozenset[LimitReason] = frozenset()
         stage = self.freshness.stage
         if self.mode is LoopMode.PRESTREAM:
-            healthy = await self._send(command) and healthy
+            sent = await self._send(command)
+            if sent and self.prestream_since_s is None:
+                self.prestream_since_s = now
+            healthy = sent and healthy
         elif self.mode is LoopMode.ACTIVE:
             stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
             if stage is Escalation.FRESH and self.guard.may_command:

@@ -404,7 +404,11 @@ class CompanionService:
             loop.cancel_escalation(now)
             loop.begin_prestream(now)
             try:
-                await asyncio.sleep(cfg.link.offboard_prestream_s)
+                async with asyncio.timeout(cfg.link.command_timeout_s):
+                    while loop.prestream_since_s is None:
+                        await loop.changed.wait()
+                streamed_s = self._clock() - loop.prestream_since_s
+                await asyncio.sleep(max(0.0, cfg.link.offboard_prestream_s - streamed_s))
                 async with asyncio.timeout(cfg.link.command_timeout_s + 1.0):
                     await link.start_offboard()
             except BaseException:

@@ -1,0 +1,231 @@
+"""The service in process on fakes: arm audit, start, pilot override, shutdown phases, SIGTERM."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import time
+from collections.abc import Callable
+
+import pytest
+
+from companion.errors import SafetyError, VehicleRejectedError
+from companion.loop import LoopMode
+from companion.safety import GuardState
+from companion.service import CompanionService, Phase, run_service
+from companion.vehicle.base import FlightMode
+from companion.vehicle.fake import FakeLink
+
+from .conftest import (
+    FakeCamera,
+    FakeController,
+    FakeEvidence,
+    ListRecorder,
+    make_frame,
+    service_config,
+)
+
+
+async def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while not predicate():
+            await asyncio.sleep(0.01)
+
+
+async def frames_flowing(svc: CompanionService) -> None:
+    await wait_until(lambda: svc.loop is not None and svc.loop.status.frame_seq is not None)
+
+
+class Parts:
+    def __init__(self, **link_kw: object) -> None:
+        self.link = FakeLink(**link_kw)
+        self.camera = FakeCamera()
+        self.recorder = ListRecorder()
+        self.seq = 0
+        self._feeding: asyncio.Task[None] | None = None
+
+    def kwargs(self) -> dict[str, object]:
+        return {
+            "link": self.link,
+            "camera": self.camera,
+            "evidence": FakeEvidence(),
+            "controller": FakeController(),
+            "recorder": self.recorder,
+        }
+
+    async def feed(self) -> None:
+        """A live camera at 30 Hz; the vehicle keeps sending telemetry."""
+        while True:
+            self.seq += 1
+            self.camera.push(make_frame(self.seq, time.time()))
+            self.link.refresh()
+            await asyncio.sleep(1 / 30)
+
+
+@pytest.fixture
+async def parts():
+    p = Parts()
+    task = asyncio.create_task(p.feed())
+    yield p
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+
+
+async def test_arm_refuses_when_the_failsafe_audit_fails(parts: Parts) -> None:
+    parts.link.params["COM_OF_LOSS_T"] = 30.0
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        with pytest.raises(SafetyError, match="COM_OF_LOSS_T = 30 s"):
+            await svc.arm()
+        assert not parts.link.telemetry().armed
+        assert "arm" not in parts.link.calls
+
+
+async def test_arm_takeoff_start_and_fly(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        assert svc.phase is Phase.RUNNING
+        assert (await svc.arm())["autopilot"] == "px4"
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        assert svc.loop is not None and svc.loop.guard.state is GuardState.ENGAGED
+        # Pre-streamed for longer than a second before the switch (the fake enforces it).
+        first = parts.link.setpoints[0].t_s
+        switch = next(s.t_s for s in parts.link.setpoints if s.mode is FlightMode.OFFBOARD)
+        assert switch - first > 1.0
+        await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
+        status = svc.status()
+        assert status["loop"]["mode"] == "active"
+        assert status["link"]["armed"] is True
+        assert status["loop"]["frame_age_s"] is not None
+    assert svc.phase is Phase.STOPPED
+
+
+async def test_start_is_refused_on_the_ground_and_without_frames() -> None:
+    parts = Parts()
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        with pytest.raises(SafetyError, match="armed and airborne"):
+            await svc.start()
+        await svc.arm()
+        await svc.takeoff(5.0)
+        with pytest.raises(SafetyError, match="camera is not delivering fresh frames"):
+            await svc.start()
+        assert all(s.command.is_zero() for s in parts.link.setpoints)
+
+
+async def test_takeoff_outside_the_altitude_limits_is_refused(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        with pytest.raises(SafetyError, match="allowed: between"):
+            await svc.takeoff(100.0)
+
+
+async def test_rejected_offboard_start_leaves_the_service_idle(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.inject(
+            "start_offboard", VehicleRejectedError("offboard.start", "denied", "COMMAND_DENIED")
+        )
+        with pytest.raises(VehicleRejectedError) as info:
+            await svc.start()
+        assert info.value.result == "COMMAND_DENIED"
+        assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+        n = len(parts.link.setpoints)
+        await asyncio.sleep(0.2)
+        assert len(parts.link.setpoints) == n
+
+
+async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.pilot_sets_mode(FlightMode.POSCTL)
+        assert svc.loop is not None
+        await wait_until(lambda: svc.loop.mode is LoopMode.IDLE)
+        sent = len(parts.link.setpoints)
+        await asyncio.sleep(0.3)
+        assert len(parts.link.setpoints) == sent
+        assert "hold" not in parts.link.calls and "land" not in parts.link.calls
+        assert svc.status()["loop"]["guard"] == "overridden"
+        await svc.start()  # explicit: takes control again
+        await wait_until(lambda: len(parts.link.setpoints) > sent + 3)
+        assert svc.loop.guard.state is GuardState.ENGAGED
+
+
+async def test_camera_freeze_in_flight_holds_then_lands(parts: Parts) -> None:
+    cfg = service_config(freshness={"hold_after_s": 0.2, "escalate_after_s": 0.3})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.camera.push = lambda frame: None  # the camera freezes
+        await wait_until(lambda: "land" in parts.link.calls)
+        assert parts.link.calls.index("hold") < parts.link.calls.index("land")
+        assert parts.link.telemetry().flight_mode is FlightMode.LAND
+
+
+async def test_stop_zeroes_and_holds(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        result = await svc.stop()
+        assert result["held"] is True
+        assert parts.link.setpoints[-1].command.is_zero()
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_leaving_the_block_shuts_down_in_phases(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.calls.clear()
+    # zero velocity, leave offboard (hold), flush/close the log (owned: not here), close link.
+    assert parts.link.calls[-3:] == ["set_velocity_body", "hold", "close"]
+    assert parts.link.setpoints[-1].command.is_zero()
+    assert parts.camera.closed
+    assert "shutdown" in parts.recorder.events()
+
+
+async def test_startup_error_propagates_and_nothing_is_armed() -> None:
+    from companion.errors import VehicleTimeoutError
+
+    parts = Parts()
+    parts.link.inject("connect", VehicleTimeoutError("connect", "no heartbeat"))
+    with pytest.raises(VehicleTimeoutError):
+        async with run_service(service_config(), **parts.kwargs()):
+            pytest.fail("must not get here")
+    assert "arm" not in parts.link.calls
+
+
+async def test_sigterm_shuts_down_in_phases_and_restores_handlers(parts: Parts) -> None:
+    def previous(sig: int, frame: object) -> None:  # pragma: no cover - must not be called
+        raise AssertionError("old handler called while the service ran")
+
+    old = signal.signal(signal.SIGTERM, previous)
+    try:
+        svc = CompanionService(service_config(), **parts.kwargs())
+        serving = asyncio.create_task(svc.serve(install_signal_handlers=True))
+        await svc.wait_started()
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.calls.clear()
+        os.kill(os.getpid(), signal.SIGTERM)
+        await asyncio.wait_for(serving, 10.0)
+        assert svc.exit_signal == signal.SIGTERM
+        assert parts.link.calls[-3:] == ["set_velocity_body", "hold", "close"]
+        assert parts.link.setpoints[-1].command.is_zero()
+        assert svc.phase is Phase.STOPPED
+        assert signal.getsignal(signal.SIGTERM) is previous
+    finally:
+        signal.signal(signal.SIGTERM, old)
