@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.autopilot import Autopilot as MavAutopilot
@@ -92,8 +92,10 @@ class MavsdkLink:
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._action: ActionAsync | None = None
-        self._offboard: OffboardAsync | None = None
-        self._offboard_sync: Offboard | None = None
+        # One Offboard plugin instance for everything: MAVSDK keeps the last setpoint per instance,
+        # so start() must go through the instance that set it. Its calls are the native blocking
+        # ones (start/stop wait for the ack: run in a thread; set_velocity_body does not block).
+        self._offboard: Offboard | None = None
         self._telemetry: TelemetryAsync | None = None
         self._param: ParamAsync | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -170,8 +172,7 @@ class MavsdkLink:
             )
         self._system = system
         self._action = ActionAsync(system)
-        self._offboard = OffboardAsync(system)
-        self._offboard_sync = Offboard(system._system)
+        self._offboard = Offboard(system._system)
         self._telemetry = TelemetryAsync(system)
         self._param = ParamAsync(system)
         now = self._clock()
@@ -318,15 +319,6 @@ class MavsdkLink:
 
     # --- commands ------------------------------------------------------------------------------
 
-    async def _select_guided(self) -> None:
-        """ArduPilot: select GUIDED (MAVSDK maps offboard.start to GUIDED there)."""
-        assert self._offboard is not None
-        if self._tel.flight_mode is FlightMode.OFFBOARD:
-            return
-        await self.set_velocity_body(VelocityCommand.zero())
-        offboard = self._offboard
-        await self._call("offboard.start (GUIDED)", offboard.start, self._cfg.command_timeout_s)
-
     async def arm(self) -> None:
         action = self._action
         assert action is not None
@@ -334,8 +326,6 @@ class MavsdkLink:
         deadline = time.monotonic() + cfg.arm_timeout_s
         while True:
             try:
-                if self._tel.autopilot is Autopilot.ARDUPILOT:
-                    await self._select_guided()
                 await self._call("arm", action.arm, cfg.command_timeout_s)
                 return
             except (VehicleRejectedError, VehicleTimeoutError) as exc:
@@ -354,8 +344,6 @@ class MavsdkLink:
             lambda: action.set_takeoff_altitude(float(altitude_m)),
             cfg.command_timeout_s,
         )
-        if self._tel.autopilot is Autopilot.ARDUPILOT:
-            await self._select_guided()
         await self._call("takeoff", action.takeoff, cfg.command_timeout_s)
         reached = await self._wait_for(
             lambda: self._tel.in_air and self._tel.relative_altitude_m >= 0.9 * altitude_m,
@@ -370,7 +358,7 @@ class MavsdkLink:
 
     async def set_velocity_body(self, command: VelocityCommand) -> None:
         # The native call only stores and sends one message: no thread hop needed.
-        offboard = self._offboard_sync
+        offboard = self._offboard
         if offboard is None or self._closed:
             raise VehicleLinkLostError("set_velocity_body", "not connected")
         try:
@@ -388,14 +376,20 @@ class MavsdkLink:
     async def start_offboard(self) -> None:
         offboard = self._offboard
         assert offboard is not None
-        await self._call("offboard.start", offboard.start, self._cfg.command_timeout_s)
+        await self._call(
+            "offboard.start", lambda: asyncio.to_thread(offboard.start), self._cfg.command_timeout_s
+        )
 
     async def hold(self) -> None:
         offboard, action = self._offboard, self._action
         assert offboard is not None and action is not None
         try:
             # PX4: HOLD; ArduCopter: BRAKE.
-            await self._call("offboard.stop", offboard.stop, self._cfg.command_timeout_s)
+            await self._call(
+                "offboard.stop",
+                lambda: asyncio.to_thread(offboard.stop),
+                self._cfg.command_timeout_s,
+            )
         except VehicleRejectedError:
             await self._call("hold", action.hold, self._cfg.command_timeout_s)
 
@@ -418,7 +412,7 @@ class MavsdkLink:
         for task in list(self._tasks):
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-        self._offboard_sync = None
+        self._offboard = None
         mavsdk, self._mavsdk = self._mavsdk, None
         if mavsdk is not None:
             mavsdk.destroy()
