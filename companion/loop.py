@@ -170,6 +170,7 @@ class ControlLoop:
         self._last_event: str | None = None
         self._latencies_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
+        self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self.status = LoopStatus()
         self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
@@ -303,6 +304,7 @@ class ControlLoop:
             self._event(self._clock(), "setpoint_failed", error=str(exc))
             return False
         self._sent += 1
+        self._send_t_s.append(time.perf_counter())
         return True
 
     def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:
@@ -421,7 +423,10 @@ class ControlLoop:
     # --- latency statistics and the scheduler -------------------------------------------------
 
     def latency_stats_ms(self) -> dict[str, float | None]:
-        """Median / p99 / mean loop latency and capture-to-setpoint latency, milliseconds."""
+        """Loop latency, capture-to-setpoint latency and setpoint intervals (jitter), ms.
+
+        Intervals are between consecutive sent setpoints (across pauses in streaming too).
+        """
 
         def stats(values: collections.deque[float]) -> tuple[float | None, ...]:
             if not values:
@@ -431,7 +436,12 @@ class ControlLoop:
 
         p50, p99, mean = stats(self._latencies_s)
         e50, e99, emean = stats(self._e2e_s)
+        gaps = collections.deque(np.diff(np.asarray(self._send_t_s)).tolist())
+        i50, i99, _ = stats(gaps)
         return {
+            "setpoint_interval_p50": i50,
+            "setpoint_interval_p99": i99,
+            "setpoint_interval_max": float(max(gaps) * 1e3) if gaps else None,
             "loop_p50": p50,
             "loop_p99": p99,
             "loop_mean": mean,

@@ -95,3 +95,24 @@ def test_missing_file_and_directory(tmp_path: Path) -> None:
         load_config(tmp_path / "nope.yaml")
     with pytest.raises(ConfigError, match="is a directory"):
         load_config(tmp_path)
+
+
+def test_systemd_unit_has_the_required_settings_and_matches_the_config() -> None:
+    import configparser
+
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str  # type: ignore[assignment,method-assign]
+    unit.read(REPO / "config" / "systemd" / "companion.service")
+    service = unit["Service"]
+    assert service["Type"] == "notify"
+    assert service["Restart"] == "on-failure"
+    assert service["KillMode"] == "control-group"
+    assert service["User"] == "companion" and service["Group"] == "companion"
+    for key in ("NoNewPrivileges", "ProtectHome", "PrivateTmp"):
+        assert service[key] == "yes"
+    assert service["ProtectSystem"] == "strict"
+    assert float(service["WatchdogSec"].rstrip("s")) > 0
+    cfg = load_config(REPO / "config" / "companion.yaml")
+    # The control socket lives in the RuntimeDirectory systemd creates for the service.
+    assert cfg.control_socket.path.parent == Path("/run") / service["RuntimeDirectory"]
+    assert "companion run --config" in service["ExecStart"]
