@@ -90,7 +90,8 @@ def main() -> None:
         return
     for key, value in result.items():
         print(f"{key:>20}: {value:.3f}" if isinstance(value, float) else f"{key:>20}: {value}")
-    print(f"{'target':>20}: total_p50_ms <= 2.0 -> {'met' if result['total_p50_ms'] <= 2 else 'MISSED'}")
+    verdict = "met" if result["total_p50_ms"] <= 2.0 else "MISSED"
+    print(f"{'target':>20}: total_p50_ms <= 2.0 -> {verdict}")
 
 
 if __name__ == "__main__":
