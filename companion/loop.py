@@ -264,6 +264,7 @@ class ControlLoop:
         elif self._escalated_to is Escalation.HOLD:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
+            # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
             if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD):
                 self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
                 stage = self.freshness.stage

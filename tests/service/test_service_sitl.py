@@ -17,11 +17,15 @@ from .sitl_fixture import running_sitl, sitl_control
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
 
 
-async def test_service_flies_in_sitl_and_yields_to_the_pilot(tmp_path: Path) -> None:
-    async with running_sitl(tmp_path, "px4", camera=True) as info:
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_service_flies_in_sitl_and_yields_to_the_pilot(
+    tmp_path: Path, autopilot: str
+) -> None:
+    async with running_sitl(tmp_path, autopilot, camera=True) as info:
         cfg = parse_config(
             {
-                "link": {"address": info["mavlink_url"], "connect_timeout_s": 20.0},
+                "link": {"address": info["mavlink_url"], "connect_timeout_s": 20.0,
+                         "health_timeout_s": 90.0, "arm_timeout_s": 90.0},
                 "camera": {"kind": "mjpeg", "url": info["camera_url"],
                            "width_px": 256, "height_px": 144},
                 "recorder": {"directory": str(tmp_path / "logs")},
