@@ -55,11 +55,18 @@ from companion.safety import GuardState, audit_params, check_failsafes
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
 from companion.types import Frame, VelocityCommand
-from companion.vehicle.base import VehicleLink
+from companion.vehicle.base import FlightMode, VehicleLink
 
 log = logging.getLogger(__name__)
 
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+#: The service's own slow actions (escalation, mission end) only act on a vehicle it controls.
+_ACTION_ALLOWED_FROM = {
+    Action.HOLD: frozenset({FlightMode.OFFBOARD}),
+    Action.LAND: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
+    Action.RETURN: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
+}
 
 
 class Phase(enum.Enum):
@@ -178,13 +185,13 @@ class CompanionService:
             on_tick=self._on_tick,
             clock=self._clock,
         )
-        await self._link.connect()
-        await self._camera.open()
-        if self._socket_enabled:
+        if self._socket_enabled:  # first: cheap, and a second service on the same socket fails
             self._server = ControlServer(
                 cfg.control_socket.path, self._handle_command, cfg.control_socket.mode
             )
             await self._server.start()
+        await self._link.connect()
+        await self._camera.open()
         self.phase = Phase.RUNNING
         self._started.set()
         self._notifier.ready("connected; idle")
@@ -288,6 +295,19 @@ class CompanionService:
         assert self._link is not None
         while True:
             action = await self._actions.get()
+            tel = self._link.telemetry()
+            mode_age_s = self._clock() - tel.t_mode_s
+            allowed = _ACTION_ALLOWED_FROM[action]
+            if not tel.connected or mode_age_s > self.config.freshness.telemetry_deadline_s:
+                # Link down: the autopilot's own failsafe acts; a late command could fight it.
+                self._log_event(f"action_{action.value}_skipped", why="link down")
+                continue
+            if tel.flight_mode not in allowed:
+                # Someone else (pilot, ground station, failsafe) flies now: they win.
+                self._log_event(
+                    f"action_{action.value}_skipped", why=f"vehicle in {tel.flight_mode.value}"
+                )
+                continue
             operation = {
                 Action.HOLD: self._link.hold,
                 Action.LAND: self._link.land,
@@ -336,6 +356,14 @@ class CompanionService:
 
     # --- commands (in process, or over the control socket) -------------------------------------
 
+    @contextlib.asynccontextmanager
+    async def _deadline(self, operation: str, seconds: float) -> AsyncIterator[None]:
+        try:
+            async with asyncio.timeout(seconds):
+                yield
+        except TimeoutError:
+            raise VehicleTimeoutError(operation, f"no answer within {seconds:g} s") from None
+
     def _require_running(self, what: str) -> tuple[VehicleLink, ControlLoop]:
         if self.phase is not Phase.RUNNING or self._link is None or self.loop is None:
             raise SafetyError(f"{what}: the service is {self.phase.value}, not running")
@@ -349,14 +377,14 @@ class CompanionService:
             tel = link.telemetry()
             if tel.armed:
                 return {"armed": True, "note": "already armed"}
-            async with asyncio.timeout(cfg.health_timeout_s + 1.0):
+            async with self._deadline("wait_healthy", cfg.health_timeout_s + 1.0):
                 await link.wait_healthy()
             autopilot = link.telemetry().autopilot
             if cfg.audit.enabled:
                 params = await link.read_params(audit_params(autopilot))
                 check_failsafes(autopilot, params, cfg.audit, self.config.safety.geofence_radius_m)
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(cfg.arm_timeout_s + 1.0):
+            async with self._deadline("arm", cfg.arm_timeout_s + 1.0):
                 await link.arm()
             self._log_event("armed", autopilot=autopilot.value)
             return {"armed": True, "autopilot": autopilot.value}
@@ -375,7 +403,7 @@ class CompanionService:
             if not link.telemetry().armed:
                 raise SafetyError("takeoff: the vehicle is not armed (run `companion arm` first)")
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(self.config.link.takeoff_timeout_s + 1.0):
+            async with self._deadline("takeoff", self.config.link.takeoff_timeout_s + 1.0):
                 await link.takeoff(altitude_m)
             self._log_event("takeoff", altitude_m=altitude_m)
             return {"altitude_m": altitude_m}
@@ -404,12 +432,12 @@ class CompanionService:
             loop.cancel_escalation(now)
             loop.begin_prestream(now)
             try:
-                async with asyncio.timeout(cfg.link.command_timeout_s):
+                async with self._deadline("prestream", cfg.link.command_timeout_s):
                     while loop.prestream_since_s is None:
                         await loop.changed.wait()
                 streamed_s = self._clock() - loop.prestream_since_s
                 await asyncio.sleep(max(0.0, cfg.link.offboard_prestream_s - streamed_s))
-                async with asyncio.timeout(cfg.link.command_timeout_s + 1.0):
+                async with self._deadline("offboard.start", cfg.link.command_timeout_s + 1.0):
                     await link.start_offboard()
             except BaseException:
                 loop.disengage(self._clock(), "start_failed")
@@ -441,9 +469,8 @@ class CompanionService:
             loop.disengage(self._clock(), "stop")
             loop.cancel_escalation(self._clock())
             if commanding:
-                async with asyncio.timeout(self.config.link.command_timeout_s):
+                async with self._deadline("stop", self.config.link.command_timeout_s + 1.0):
                     await link.set_velocity_body(VelocityCommand.zero())
-                async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
                     await link.hold()
             return {"mode": "idle", "held": commanding}
 
@@ -452,7 +479,7 @@ class CompanionService:
         async with self._command_lock:
             loop.disengage(self._clock(), "land")
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+            async with self._deadline("land", self.config.link.command_timeout_s + 1.0):
                 await link.land()
             return {"landing": True}
 
@@ -461,7 +488,7 @@ class CompanionService:
         async with self._command_lock:
             loop.disengage(self._clock(), "return")
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+            async with self._deadline("return", self.config.link.command_timeout_s + 1.0):
                 await link.return_to_launch()
             return {"returning": True}
 
@@ -526,10 +553,7 @@ class CompanionService:
             "land": self.land,
             "return": self.return_to_launch,
         }
-        try:
-            return await handlers[cmd]()
-        except TimeoutError:
-            raise VehicleTimeoutError(cmd, "no answer from the autopilot in time") from None
+        return await handlers[cmd]()
 
 
 @contextlib.asynccontextmanager

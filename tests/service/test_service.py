@@ -229,3 +229,24 @@ async def test_sigterm_shuts_down_in_phases_and_restores_handlers(parts: Parts) 
         assert signal.getsignal(signal.SIGTERM) is previous
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return(
+    parts: Parts,
+) -> None:
+    cfg = service_config(freshness={"hold_after_s": 0.3, "escalate_after_s": 0.5})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.lose_link()
+        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        # The autopilot's offboard-loss failsafe switched modes while the link was down.
+        parts.link.pilot_sets_mode(FlightMode.POSCTL)
+        parts.link.restore_link()
+        await asyncio.sleep(1.5)  # well past hold_after_s + escalate_after_s
+        assert "hold" not in parts.link.calls
+        assert "land" not in parts.link.calls
+        assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
+        assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
