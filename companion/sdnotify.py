@@ -24,9 +24,11 @@ class SystemdNotifier:
             # "@name" is an abstract-namespace socket.
             self._address = "\0" + address[1:] if address.startswith("@") else address
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._sock.setblocking(False)  # never stall the control loop on a full socket
         # Ping at a quarter of systemd's WatchdogSec; more often is pointless.
         self._min_interval_s = watchdog_interval_s / 4.0 if watchdog_interval_s else 0.5
         self._last_ping_s = -1e18
+        self._last_status = ""
         self.sent: list[str] = []
 
     @classmethod
@@ -45,8 +47,9 @@ class SystemdNotifier:
         try:
             self._sock.sendto(message.encode(), self._address)
         except OSError:
-            return  # systemd gone (e.g. during shutdown): nothing useful to do
+            return  # systemd busy (EAGAIN) or gone: drop it, never block the loop
         self.sent.append(message)
+        del self.sent[:-100]  # a short history, for tests and debugging
 
     def ready(self, status: str = "") -> None:
         self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))
@@ -61,7 +64,10 @@ class SystemdNotifier:
         self.notify("STOPPING=1")
 
     def status(self, text: str) -> None:
-        self.notify(f"STATUS={text}")
+        """``STATUS=text``, sent only when it changed."""
+        if text != self._last_status:
+            self._last_status = text
+            self.notify(f"STATUS={text}")
 
     def close(self) -> None:
         if self._sock is not None:

@@ -34,3 +34,16 @@ def test_messages_reach_the_notify_socket_and_watchdog_is_rate_limited(tmp_path:
         notifier.close()
     finally:
         sink.close()
+
+
+def test_a_full_notify_socket_never_blocks(tmp_path: Path) -> None:
+    path = tmp_path / "notify"
+    sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sink.bind(str(path))  # never read: its buffer fills up
+    try:
+        notifier = SystemdNotifier(str(path))
+        for i in range(5000):
+            notifier.status(f"tick {i}")  # returns at once even when the buffer is full
+        notifier.close()
+    finally:
+        sink.close()
