@@ -199,7 +199,7 @@ async def _is_live(path: Path) -> bool:
 class ControlClient:
     """The CLI's side: one connection, request/reply by id."""
 
-    def __init__(self, path: Path, timeout_s: float = 120.0) -> None:
+    def __init__(self, path: Path, timeout_s: float = 300.0) -> None:
         self._path = Path(path)
         self._timeout_s = timeout_s
         self._reader: asyncio.StreamReader | None = None
