@@ -84,7 +84,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "companion.ControlStep",
         _obj(
             "companion.ControlStep",
-            seq={"type": "integer"}, dt_s=_NUM, phase={"type": "string"},
+            seq={"type": "integer"}, t_capture_s=_NUM, dt_s=_NUM, phase={"type": "string"},
             eigenvalue_re=_NUM, eigenvalue_im=_NUM,
             direction_body={"type": ["array", "null"], "items": _NUM},
             target_share=_NUM, committed_now={"type": "boolean"},
@@ -130,15 +130,16 @@ def schema_for(channel: str) -> tuple[str, dict[str, Any]]:
     return SCHEMAS.get(channel, GENERIC_SCHEMA)
 
 
-def control_step_message(seq: int, dt_s: float, out: ControllerOutput) -> dict[str, Any]:
-    """The ``/control/step`` message of one controller update on frame ``seq``.
+def control_step_message(seq: int, dt_s: float, out: ControllerOutput,
+                         t_capture_s: float | None = None) -> dict[str, Any]:
+    """The ``/control/step`` message of one controller update on frame ``seq`` with step
+    ``dt_s`` (and the frame's capture time, when given).
 
-    Replay re-runs exactly these updates (frame ``seq``, step ``dt_s``), so log one per
-    ``controller.update`` call.
+    Replay re-runs exactly these updates, so log one per ``controller.update`` call.
     """
     cmd = out.command
     eig = complex(out.eigenvalue)
-    return {
+    msg: dict[str, Any] = {
         "seq": int(seq),
         "dt_s": float(dt_s),
         "phase": out.phase.value,
@@ -152,6 +153,9 @@ def control_step_message(seq: int, dt_s: float, out: ControllerOutput) -> dict[s
         "down_m_s": cmd.down_m_s,
         "yawspeed_deg_s": cmd.yawspeed_deg_s,
     }
+    if t_capture_s is not None:
+        msg["t_capture_s"] = float(t_capture_s)
+    return msg
 
 
 def telemetry_message(position_ned_m: tuple[float, float, float],
