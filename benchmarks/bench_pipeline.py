@@ -3,6 +3,7 @@
 
 Target: <= 2 ms median on the 2-core dev machine. Run from the repo root::
 
+    python -m benchmarks pipeline [--quick] [--repeat N] [--json]
     python benchmarks/bench_pipeline.py [--frames 2000] [--json]
 
 The machine is shared, so numbers are noisy: report the median and p99 of several runs.
@@ -42,7 +43,7 @@ def synthetic_frames(n: int, rng: np.random.Generator) -> list[Frame]:
     return frames
 
 
-def run(n_frames: int, seed: int) -> dict[str, float]:
+def measure(n_frames: int, seed: int = 0) -> dict[str, float]:
     cfg = ServiceConfig()
     stage = create_stage(cfg.evidence)
     controller = NeuralController.from_config(cfg.controller)
@@ -78,13 +79,29 @@ def run(n_frames: int, seed: int) -> dict[str, float]:
     }
 
 
+def run(args) -> dict[str, float]:  # noqa: ANN001 - argparse.Namespace from benchmarks.__main__
+    """Entry point of ``python -m benchmarks pipeline``."""
+    frames = getattr(args, "repeat", None) or (300 if getattr(args, "quick", False) else 2000)
+    result = measure(frames)
+    console = getattr(args, "console", None)
+    if console is not None:
+        verdict = "met" if result["total_p50_ms"] <= 2.0 else "MISSED"
+        console.print(
+            f"pipeline 256x144 -> HSV -> 36x64 -> 3 sub-steps -> eigenvalue -> command: "
+            f"p50 {result['total_p50_ms']:.2f} ms, p99 {result['total_p99_ms']:.2f} ms "
+            f"(HSV {result['hsv_p50_ms']:.2f}, controller {result['controller_p50_ms']:.2f}); "
+            f"target <= 2 ms median: {verdict}"
+        )
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    result = run(args.frames, args.seed)
+    result = measure(args.frames, args.seed)
     if args.json:
         print(json.dumps(result))
         return

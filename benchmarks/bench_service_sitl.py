@@ -3,6 +3,7 @@ memory (RSS). Starts the SITL vehicle and camera on free loopback ports, runs th
 in process (real MJPEG camera, HSV evidence, neural controller, recorder, MAVSDK), arms, takes
 off, starts and flies for ``--seconds``. Run from the repo root::
 
+    python -m benchmarks service_sitl [--quick] [--json]
     python benchmarks/bench_service_sitl.py [--autopilot px4|ardupilot] [--seconds 20] [--json]
 
 Numbers on the shared 2-core dev machine are noisy (other engineers' runs load it).
@@ -31,7 +32,7 @@ def rss_mb() -> float:
     return float("nan")
 
 
-async def run(autopilot: str, seconds: float) -> dict[str, object]:
+async def measure(autopilot: str, seconds: float) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         async with running_sitl(Path(tmp), autopilot, camera=True) as info:
             cfg = parse_config(
@@ -69,13 +70,28 @@ async def run(autopilot: str, seconds: float) -> dict[str, object]:
     }
 
 
+def run(args) -> dict[str, object]:  # noqa: ANN001 - argparse.Namespace from benchmarks.__main__
+    """Entry point of ``python -m benchmarks service_sitl`` (PX4, 20 s; 5 s with --quick)."""
+    seconds = 5.0 if getattr(args, "quick", False) else 20.0
+    result = asyncio.run(measure("px4", seconds))
+    console = getattr(args, "console", None)
+    if console is not None:
+        console.print(
+            f"service in SITL ({seconds:g} s): setpoint interval p50 "
+            f"{result['setpoint_interval_p50_ms']} / p99 {result['setpoint_interval_p99_ms']} ms, "
+            f"capture-to-setpoint p50 {result['capture_to_setpoint_p50_ms']} / p99 "
+            f"{result['capture_to_setpoint_p99_ms']} ms, RSS {result['rss_peak_mb']} MB"
+        )
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    result = asyncio.run(run(args.autopilot, args.seconds))
+    result = asyncio.run(measure(args.autopilot, args.seconds))
     if args.json:
         print(json.dumps(result))
     else:
