@@ -90,6 +90,17 @@ class Action(enum.Enum):
 
 
 @dataclass(frozen=True, slots=True)
+class LoopEvent:
+    """Something that happened: ``name`` (e.g. ``committed``, ``target_reached``,
+    ``pilot_override``, ``escalate_hold``, ``corrupt_frame``), wall time, and details.
+    Decision and target events carry ``position_ned_m`` (from telemetry, relative to home)."""
+
+    t_s: float
+    name: str
+    fields: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
 class LoopStatus:
     """What the loop knows, for ``status`` and the flight log."""
 
@@ -173,8 +184,9 @@ class ControlLoop:
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self.status = LoopStatus()
-        self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
+        self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
+        self.event_added = asyncio.Event()
 
     # --- commands from the service ---------------------------------------------------------
 
@@ -215,8 +227,10 @@ class ControlLoop:
 
     def _event(self, now_s: float, name: str, **fields: Any) -> None:
         self._last_event = name
-        self.events.append((now_s, name))
+        self.events.append(LoopEvent(now_s, name, fields))
         self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
+        self.event_added.set()
+        self.event_added.clear()
 
     async def tick(self, now_s: float | None = None) -> None:
         t0 = time.perf_counter()
@@ -333,6 +347,8 @@ class ControlLoop:
         self._output = output
         self._desired = decision.command
         self._good_capture_s = frame.t_capture_s
+        position = [tel.north_m, tel.east_m, -tel.relative_altitude_m]
+        where = [float(v) for v in position] if all(map(math.isfinite, position)) else None
         if output.committed_now:
             self._event(
                 now,
@@ -340,9 +356,15 @@ class ControlLoop:
                 seq=frame.seq,
                 eigenvalue_re=float(np.real(output.eigenvalue)),
                 direction_body=list(output.direction_body) if output.direction_body else None,
+                position_ned_m=where,
             )
         for event in decision.events:
-            self._event(now, event.value, targets_reached=self.behaviour.targets_reached)
+            self._event(
+                now,
+                event.value,
+                targets_reached=self.behaviour.targets_reached,
+                position_ned_m=where,
+            )
         if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
             self.guard.release()
             self.mode = LoopMode.IDLE

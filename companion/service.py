@@ -48,7 +48,7 @@ from companion.errors import (
     VehicleRejectedError,
     VehicleTimeoutError,
 )
-from companion.loop import Action, ControlLoop, LoopMode, NullRecorder, Recorder
+from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
 from companion.recorder import channels
 from companion.recorder.channels import telemetry_message
 from companion.safety import GuardState, audit_params, check_failsafes
@@ -491,6 +491,20 @@ class CompanionService:
             async with self._deadline("return", self.config.link.command_timeout_s + 1.0):
                 await link.return_to_launch()
             return {"returning": True}
+
+    async def wait_for_event(
+        self, name: str, timeout_s: float, since_s: float = -math.inf
+    ) -> LoopEvent:
+        """The first loop event called ``name`` at or after ``since_s`` (wall time), waiting up to
+        ``timeout_s``; raises ``TimeoutError``. E.g. ``await svc.wait_for_event("target_reached",
+        60)``; ``svc.loop.events`` holds the recent ones."""
+        _link, loop = self._require_running("wait_for_event")
+        async with asyncio.timeout(timeout_s):
+            while True:
+                for event in loop.events:
+                    if event.name == name and event.t_s >= since_s:
+                        return event
+                await loop.event_added.wait()
 
     def status(self) -> dict[str, Any]:
         """A JSON-friendly snapshot: link, mode, armed, altitude, frame age, loop latency, ..."""

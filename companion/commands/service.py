@@ -242,10 +242,10 @@ def register(app: typer.Typer) -> None:
         socket: SocketOpt = None,
         config: ConfigOpt = None,
     ) -> None:
-        """Live status table (link, mode, armed, altitude, frame age, loop latency, decision...).
+        """Show the live status table of the running service (Ctrl-C leaves).
 
-        Shows: link, mode, armed, altitude, frame age, loop latency, decision state, chosen
-        direction, dominant eigenvalue, command. Ctrl-C leaves.
+        Rows: link, mode, armed, altitude, frame age, loop latency, decision state, chosen
+        direction, dominant eigenvalue, command, limits, events.
         """
         path = _socket_path(socket, config)
         if as_json or once:

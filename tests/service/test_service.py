@@ -250,3 +250,21 @@ async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return
         assert "land" not in parts.link.calls
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
         assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+
+
+async def test_single_target_mission_lands_and_reports_where(parts: Parts) -> None:
+    cfg = service_config(behaviour={"reached_share": 0.5, "on_reached": "land"})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.set_state(north_m=3.0, east_m=4.0)
+        await frames_flowing(svc)
+        await svc.start()
+        started = time.time()
+        parts.camera.push = lambda frame: parts.camera.frames.put_nowait(  # type: ignore[method-assign]
+            make_frame(frame.seq, frame.t_capture_s, target_cols=slice(0, 64))
+        )
+        event = await svc.wait_for_event("target_reached", 5.0, since_s=started)
+        assert event.fields["position_ned_m"] == [3.0, 4.0, -5.0]
+        await wait_until(lambda: "land" in parts.link.calls)
+        assert svc.status()["loop"]["targets_reached"] == 1
