@@ -162,6 +162,9 @@ def register(app: typer.Typer) -> None:
             raise _fail(f"--log-level {log_level!r}; allowed: debug, info, warning, error", 2)
         logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
         from companion.service import serve_config
+        from companion.vehicle.mavsdk_link import route_mavsdk_logs
+
+        route_mavsdk_logs()
 
         try:
             asyncio.run(serve_config(cfg))

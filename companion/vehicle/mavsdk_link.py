@@ -74,6 +74,25 @@ def _flight_mode(value: object) -> FlightMode:
         return FlightMode.OTHER
 
 
+def route_mavsdk_logs(logger_name: str = "mavsdk") -> None:
+    """Send MAVSDK's native log lines to Python logging (process-wide; the CLI calls it once)."""
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    target = logging.getLogger(logger_name)
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def handler(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        target.log(levels.get(level, logging.INFO), "%s", message)
+        return True  # replaces MAVSDK's own stderr output
+
+    log_subscribe(handler)
+
+
 def ned_offset_m(
     lat_deg: float, lon_deg: float, home_lat: float, home_lon: float
 ) -> tuple[float, float]:
