@@ -48,16 +48,25 @@ from companion.errors import (
     VehicleRejectedError,
     VehicleTimeoutError,
 )
-from companion.loop import Action, ControlLoop, LoopMode, NullRecorder, Recorder
+from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
+from companion.recorder import channels
+from companion.recorder.channels import telemetry_message
 from companion.safety import GuardState, audit_params, check_failsafes
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
 from companion.types import Frame, VelocityCommand
-from companion.vehicle.base import VehicleLink
+from companion.vehicle.base import FlightMode, VehicleLink
 
 log = logging.getLogger(__name__)
 
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+#: The service's own slow actions (escalation, mission end) only act on a vehicle it controls.
+_ACTION_ALLOWED_FROM = {
+    Action.HOLD: frozenset({FlightMode.OFFBOARD}),
+    Action.LAND: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
+    Action.RETURN: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
+}
 
 
 class Phase(enum.Enum):
@@ -176,13 +185,13 @@ class CompanionService:
             on_tick=self._on_tick,
             clock=self._clock,
         )
-        await self._link.connect()
-        await self._camera.open()
-        if self._socket_enabled:
+        if self._socket_enabled:  # first: cheap, and a second service on the same socket fails
             self._server = ControlServer(
                 cfg.control_socket.path, self._handle_command, cfg.control_socket.mode
             )
             await self._server.start()
+        await self._link.connect()
+        await self._camera.open()
         self.phase = Phase.RUNNING
         self._started.set()
         self._notifier.ready("connected; idle")
@@ -192,13 +201,16 @@ class CompanionService:
         cfg = self.config.recorder
         if not cfg.enabled:
             return NullRecorder()
-        from companion.recorder import FlightRecorder  # type: ignore[import-not-found]
+        from companion.recorder import FlightRecorder, channels
+        from companion.recorder.channels import config_message
 
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        cfg.directory.mkdir(parents=True, exist_ok=True)
-        self.log_path = cfg.directory / f"flight-{stamp}.mcap"
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
+        self.log_path = Path(cfg.directory) / f"flight-{stamp}"
+        recorder = FlightRecorder.open(self.log_path, cfg)
+        dumped = self.config.model_dump(mode="json")
+        recorder.log(channels.CONFIG, self._clock(), config_message(dumped))
         self._owns_recorder = True
-        return FlightRecorder.open(self.log_path)  # type: ignore[no-any-return]
+        return recorder
 
     async def main_loop(self) -> None:
         assert self.loop is not None
@@ -257,7 +269,7 @@ class CompanionService:
 
     def _log_event(self, name: str, **fields: Any) -> None:
         if self._recorder is not None:
-            self._recorder.log("events", self._clock(), {"event": name, **fields})
+            self._recorder.log(channels.DECISION, self._clock(), {"event": name, **fields})
 
     async def _camera_task(self) -> None:
         assert self._camera is not None
@@ -283,6 +295,19 @@ class CompanionService:
         assert self._link is not None
         while True:
             action = await self._actions.get()
+            tel = self._link.telemetry()
+            mode_age_s = self._clock() - tel.t_mode_s
+            allowed = _ACTION_ALLOWED_FROM[action]
+            if not tel.connected or mode_age_s > self.config.freshness.telemetry_deadline_s:
+                # Link down: the autopilot's own failsafe acts; a late command could fight it.
+                self._log_event(f"action_{action.value}_skipped", why="link down")
+                continue
+            if tel.flight_mode not in allowed:
+                # Someone else (pilot, ground station, failsafe) flies now: they win.
+                self._log_event(
+                    f"action_{action.value}_skipped", why=f"vehicle in {tel.flight_mode.value}"
+                )
+                continue
             operation = {
                 Action.HOLD: self._link.hold,
                 Action.LAND: self._link.land,
@@ -314,23 +339,30 @@ class CompanionService:
         if self._recorder is None:
             return
         tel = self._link.telemetry()
+        down = -tel.relative_altitude_m
         self._recorder.log(
-            "telemetry",
+            channels.TELEMETRY,
             now,
             {
+                **telemetry_message(
+                    (tel.north_m, tel.east_m, down), tel.velocity_ned_m_s, tel.yaw_deg,
+                    tel.flight_mode.value, tel.armed,
+                ),
                 "connected": tel.connected,
-                "armed": tel.armed,
                 "in_air": tel.in_air,
-                "flight_mode": tel.flight_mode.value,
-                "relative_altitude_m": _finite(tel.relative_altitude_m),
-                "north_m": _finite(tel.north_m),
-                "east_m": _finite(tel.east_m),
-                "yaw_deg": _finite(tel.yaw_deg),
                 "battery_remaining": _finite(tel.battery_remaining),
             },
         )
 
     # --- commands (in process, or over the control socket) -------------------------------------
+
+    @contextlib.asynccontextmanager
+    async def _deadline(self, operation: str, seconds: float) -> AsyncIterator[None]:
+        try:
+            async with asyncio.timeout(seconds):
+                yield
+        except TimeoutError:
+            raise VehicleTimeoutError(operation, f"no answer within {seconds:g} s") from None
 
     def _require_running(self, what: str) -> tuple[VehicleLink, ControlLoop]:
         if self.phase is not Phase.RUNNING or self._link is None or self.loop is None:
@@ -345,14 +377,14 @@ class CompanionService:
             tel = link.telemetry()
             if tel.armed:
                 return {"armed": True, "note": "already armed"}
-            async with asyncio.timeout(cfg.health_timeout_s + 1.0):
+            async with self._deadline("wait_healthy", cfg.health_timeout_s + 1.0):
                 await link.wait_healthy()
             autopilot = link.telemetry().autopilot
             if cfg.audit.enabled:
                 params = await link.read_params(audit_params(autopilot))
                 check_failsafes(autopilot, params, cfg.audit, self.config.safety.geofence_radius_m)
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(cfg.arm_timeout_s + 1.0):
+            async with self._deadline("arm", cfg.arm_timeout_s + 1.0):
                 await link.arm()
             self._log_event("armed", autopilot=autopilot.value)
             return {"armed": True, "autopilot": autopilot.value}
@@ -371,7 +403,7 @@ class CompanionService:
             if not link.telemetry().armed:
                 raise SafetyError("takeoff: the vehicle is not armed (run `companion arm` first)")
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(self.config.link.takeoff_timeout_s + 1.0):
+            async with self._deadline("takeoff", self.config.link.takeoff_timeout_s + 1.0):
                 await link.takeoff(altitude_m)
             self._log_event("takeoff", altitude_m=altitude_m)
             return {"altitude_m": altitude_m}
@@ -400,8 +432,12 @@ class CompanionService:
             loop.cancel_escalation(now)
             loop.begin_prestream(now)
             try:
-                await asyncio.sleep(cfg.link.offboard_prestream_s)
-                async with asyncio.timeout(cfg.link.command_timeout_s + 1.0):
+                async with self._deadline("prestream", cfg.link.command_timeout_s):
+                    while loop.prestream_since_s is None:
+                        await loop.changed.wait()
+                streamed_s = self._clock() - loop.prestream_since_s
+                await asyncio.sleep(max(0.0, cfg.link.offboard_prestream_s - streamed_s))
+                async with self._deadline("offboard.start", cfg.link.command_timeout_s + 1.0):
                     await link.start_offboard()
             except BaseException:
                 loop.disengage(self._clock(), "start_failed")
@@ -433,9 +469,8 @@ class CompanionService:
             loop.disengage(self._clock(), "stop")
             loop.cancel_escalation(self._clock())
             if commanding:
-                async with asyncio.timeout(self.config.link.command_timeout_s):
+                async with self._deadline("stop", self.config.link.command_timeout_s + 1.0):
                     await link.set_velocity_body(VelocityCommand.zero())
-                async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
                     await link.hold()
             return {"mode": "idle", "held": commanding}
 
@@ -444,7 +479,7 @@ class CompanionService:
         async with self._command_lock:
             loop.disengage(self._clock(), "land")
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+            async with self._deadline("land", self.config.link.command_timeout_s + 1.0):
                 await link.land()
             return {"landing": True}
 
@@ -453,9 +488,23 @@ class CompanionService:
         async with self._command_lock:
             loop.disengage(self._clock(), "return")
             loop.cancel_escalation(self._clock())
-            async with asyncio.timeout(self.config.link.command_timeout_s + 1.0):
+            async with self._deadline("return", self.config.link.command_timeout_s + 1.0):
                 await link.return_to_launch()
             return {"returning": True}
+
+    async def wait_for_event(
+        self, name: str, timeout_s: float, since_s: float = -math.inf
+    ) -> LoopEvent:
+        """The first loop event called ``name`` at or after ``since_s`` (wall time), waiting up to
+        ``timeout_s``; raises ``TimeoutError``. E.g. ``await svc.wait_for_event("target_reached",
+        60)``; ``svc.loop.events`` holds the recent ones."""
+        _link, loop = self._require_running("wait_for_event")
+        async with asyncio.timeout(timeout_s):
+            while True:
+                for event in loop.events:
+                    if event.name == name and event.t_s >= since_s:
+                        return event
+                await loop.event_added.wait()
 
     def status(self) -> dict[str, Any]:
         """A JSON-friendly snapshot: link, mode, armed, altitude, frame age, loop latency, ..."""
@@ -518,10 +567,7 @@ class CompanionService:
             "land": self.land,
             "return": self.return_to_launch,
         }
-        try:
-            return await handlers[cmd]()
-        except TimeoutError:
-            raise VehicleTimeoutError(cmd, "no answer from the autopilot in time") from None
+        return await handlers[cmd]()
 
 
 @contextlib.asynccontextmanager

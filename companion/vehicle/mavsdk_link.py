@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.autopilot import Autopilot as MavAutopilot
@@ -74,6 +74,25 @@ def _flight_mode(value: object) -> FlightMode:
         return FlightMode.OTHER
 
 
+def route_mavsdk_logs(logger_name: str = "mavsdk") -> None:
+    """Send MAVSDK's native log lines to Python logging (process-wide; the CLI calls it once)."""
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    target = logging.getLogger(logger_name)
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def handler(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        target.log(levels.get(level, logging.INFO), "%s", message)
+        return True  # replaces MAVSDK's own stderr output
+
+    log_subscribe(handler)
+
+
 def ned_offset_m(
     lat_deg: float, lon_deg: float, home_lat: float, home_lon: float
 ) -> tuple[float, float]:
@@ -92,8 +111,10 @@ class MavsdkLink:
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._action: ActionAsync | None = None
-        self._offboard: OffboardAsync | None = None
-        self._offboard_sync: Offboard | None = None
+        # One Offboard plugin instance for everything: MAVSDK keeps the last setpoint per instance,
+        # so start() must go through the instance that set it. Its calls are the native blocking
+        # ones (start/stop wait for the ack: run in a thread; set_velocity_body does not block).
+        self._offboard: Offboard | None = None
         self._telemetry: TelemetryAsync | None = None
         self._param: ParamAsync | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -170,8 +191,7 @@ class MavsdkLink:
             )
         self._system = system
         self._action = ActionAsync(system)
-        self._offboard = OffboardAsync(system)
-        self._offboard_sync = Offboard(system._system)
+        self._offboard = Offboard(system._system)
         self._telemetry = TelemetryAsync(system)
         self._param = ParamAsync(system)
         now = self._clock()
@@ -232,6 +252,10 @@ class MavsdkLink:
         def on_attitude(att: Any) -> None:
             self._update(yaw_deg=float(att.yaw_deg) % 360.0, t_attitude_s=clock())
 
+        def on_velocity(v: Any) -> None:
+            velocity = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
+            self._update(velocity_ned_m_s=velocity)
+
         def on_health(health: Any) -> None:
             self._health = health
             ok = bool(health.is_global_position_ok and health.is_local_position_ok)
@@ -251,6 +275,7 @@ class MavsdkLink:
         self._watch("home", tel.subscribe_home, on_home)
         self._watch("position", tel.subscribe_position, on_position)
         self._watch("attitude", tel.subscribe_attitude_euler, on_attitude)
+        self._watch("velocity", tel.subscribe_velocity_ned, on_velocity)
         self._watch("health", tel.subscribe_health, on_health)
         self._watch("battery", tel.subscribe_battery, on_battery)
         self._watch("status_text", tel.subscribe_status_text, on_text)
@@ -313,15 +338,6 @@ class MavsdkLink:
 
     # --- commands ------------------------------------------------------------------------------
 
-    async def _select_guided(self) -> None:
-        """ArduPilot: select GUIDED (MAVSDK maps offboard.start to GUIDED there)."""
-        assert self._offboard is not None
-        if self._tel.flight_mode is FlightMode.OFFBOARD:
-            return
-        await self.set_velocity_body(VelocityCommand.zero())
-        offboard = self._offboard
-        await self._call("offboard.start (GUIDED)", offboard.start, self._cfg.command_timeout_s)
-
     async def arm(self) -> None:
         action = self._action
         assert action is not None
@@ -329,8 +345,6 @@ class MavsdkLink:
         deadline = time.monotonic() + cfg.arm_timeout_s
         while True:
             try:
-                if self._tel.autopilot is Autopilot.ARDUPILOT:
-                    await self._select_guided()
                 await self._call("arm", action.arm, cfg.command_timeout_s)
                 return
             except (VehicleRejectedError, VehicleTimeoutError) as exc:
@@ -349,8 +363,6 @@ class MavsdkLink:
             lambda: action.set_takeoff_altitude(float(altitude_m)),
             cfg.command_timeout_s,
         )
-        if self._tel.autopilot is Autopilot.ARDUPILOT:
-            await self._select_guided()
         await self._call("takeoff", action.takeoff, cfg.command_timeout_s)
         reached = await self._wait_for(
             lambda: self._tel.in_air and self._tel.relative_altitude_m >= 0.9 * altitude_m,
@@ -365,7 +377,7 @@ class MavsdkLink:
 
     async def set_velocity_body(self, command: VelocityCommand) -> None:
         # The native call only stores and sends one message: no thread hop needed.
-        offboard = self._offboard_sync
+        offboard = self._offboard
         if offboard is None or self._closed:
             raise VehicleLinkLostError("set_velocity_body", "not connected")
         try:
@@ -383,14 +395,20 @@ class MavsdkLink:
     async def start_offboard(self) -> None:
         offboard = self._offboard
         assert offboard is not None
-        await self._call("offboard.start", offboard.start, self._cfg.command_timeout_s)
+        await self._call(
+            "offboard.start", lambda: asyncio.to_thread(offboard.start), self._cfg.command_timeout_s
+        )
 
     async def hold(self) -> None:
         offboard, action = self._offboard, self._action
         assert offboard is not None and action is not None
         try:
             # PX4: HOLD; ArduCopter: BRAKE.
-            await self._call("offboard.stop", offboard.stop, self._cfg.command_timeout_s)
+            await self._call(
+                "offboard.stop",
+                lambda: asyncio.to_thread(offboard.stop),
+                self._cfg.command_timeout_s,
+            )
         except VehicleRejectedError:
             await self._call("hold", action.hold, self._cfg.command_timeout_s)
 
@@ -413,7 +431,7 @@ class MavsdkLink:
         for task in list(self._tasks):
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-        self._offboard_sync = None
+        self._offboard = None
         mavsdk, self._mavsdk = self._mavsdk, None
         if mavsdk is not None:
             mavsdk.destroy()
