@@ -16,9 +16,9 @@
     │   └── VehicleLinkLostError  no heartbeat from the autopilot
     ├── SafetyError             the safety envelope refused an action (e.g. a failed audit)
     ├── ControlSocketError      the CLI could not talk to the running service
-    └── RecorderError           the flight recorder failed
-        └── LogReadError        a flight log could not be read
-    (OptionalDependencyError   a feature needs an optional extra that is not installed)
+    ├── RecorderError           the flight recorder failed
+    │   └── LogReadError        a flight log could not be read
+    └── OptionalDependencyError a feature needs an optional extra that is not installed
 
 Errors carry what was being done and with which input in their message.
 """
