@@ -643,6 +643,7 @@ def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
     A = c2 - tr * tr / 3.0
     B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
     disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
+    rad = 2.0 * math.sqrt(-A / 3.0) if A < 0.0 else 0.0
     if disc > 0.0:  # one real root and a complex pair
         sq = math.sqrt(disc)
         p1 = math.copysign(abs(-0.5 * B + sq) ** (1.0 / 3.0), -0.5 * B + sq)
@@ -650,8 +651,7 @@ def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
         x1 = p1 + p2
         re, im = -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
         roots = [complex(x1), complex(re, im), complex(re, -im)]
-    elif A < 0.0:  # three real roots
-        rad = 2.0 * math.sqrt(-A / 3.0)
+    elif A * rad != 0.0:  # three real roots (A * rad underflows to 0 for a near-triple root)
         arg = max(-1.0, min(1.0, 3.0 * B / (A * rad)))
         phi = math.acos(arg) / 3.0
         roots = [complex(rad * math.cos(phi - 2.0 * math.pi * j / 3.0)) for j in range(3)]

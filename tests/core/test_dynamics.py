@@ -10,6 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 from companion.dynamics import (
     NeuralPopulation,
+    dominant_tangent_eigenvalue,
     paper_sigmoid_derivative,
     sigmoid,
     sigmoid_derivative,
@@ -69,9 +70,18 @@ def test_mirror_symmetric_evidence_gives_mirror_symmetric_state(
     )  # grid[:, c] == grid[:, -1-c]
     assert grid.shape == (rows, cols)
     P = (equiangular_rays if equiangular else pinhole_rays)(cols, rows, hfov, vfov_deg=60.0)
-    pop = NeuralPopulation(P, 2.0 / (rows * cols), alpha, 0.2)
-    n = pop.advance(grid, substeps=50).reshape(rows, cols)
-    np.testing.assert_allclose(n, n[:, ::-1], rtol=1e-9, atol=1e-15)
+    a = 2.0 / (rows * cols)
+    pop = NeuralPopulation(P, a, alpha, 0.2)
+    # One step maps a mirror-symmetric state to a mirror-symmetric state (to rounding) ...
+    n1 = pop.advance(grid, substeps=1).reshape(rows, cols)
+    np.testing.assert_allclose(n1, n1[:, ::-1], rtol=1e-12, atol=1e-15)
+    # ... and many steps keep it symmetric wherever the symmetric state is not itself unstable
+    # (where it is, rounding-level asymmetry grows like exp(lambda t): that is the decision).
+    n = pop.advance(grid, substeps=49)
+    lam = dominant_tangent_eigenvalue(n, grid.ravel(), P, a, alpha).real
+    if lam < 0.0:
+        n = n.reshape(rows, cols)
+        np.testing.assert_allclose(n, n[:, ::-1], rtol=1e-9, atol=1e-15)
 
 
 @settings(max_examples=30, deadline=None)
