@@ -10,11 +10,13 @@ Per frame (``NeuralController.update``):
    and distance (see :mod:`companion.fov`); ``"fixed"`` uses ``evidence_gain``.
 3. **Dynamics.** ``substeps`` Euler + normalise steps of the paper's model, coupled through the
    *virtual* widened rays (``kappa``), then the dominant tangent eigenvalue at the new state.
-4. **Threshold.** ``threshold_mode="background"`` (default): the activity of zero-evidence
-   neurons (measured; analytic ``S(0) / sum S`` when the target fills the view) times
-   ``1 + threshold_margin``; the weights are the activity above it, ``w = max(n - thr, 0)``
-   (continuous: no jump when a neuron crosses). ``"centre"`` is the paper's literal rule (the
-   centre pixel's activity, ``w = n`` where ``n > n_centre``); it deadlocks on a centred target.
+4. **Threshold.** ``threshold_mode="background"`` (default): the mean activity of zero-evidence
+   neurons (measured; analytic ``S(0) / sum S`` when the target fills the view) plus the larger
+   of ``threshold_margin`` times it and ``threshold_sigmas`` standard deviations of it (the
+   latter only with state noise, where background neurons scatter); the weights are the
+   activity above it, ``w = max(n - thr, 0)`` (continuous: no jump when a neuron crosses).
+   ``"centre"`` is the paper's literal rule (the centre pixel's activity, ``w = n`` where
+   ``n > n_centre``); it deadlocks on a centred target.
 5. **Velocity.** Direction ``d = P w / |P w|`` along the TRUE rays; speed
    ``speed_m_s * |P w| / sum(w)`` (the activity-weighted mean direction: slower when activity is
    split between far-apart options) times ``undecided_speed_factor`` while undecided.
@@ -145,6 +147,13 @@ class ControllerConfig(BaseModel):
         ge=0.0,
         le=1.0,
         description="Threshold = background activity * (1 + margin). 0..1.",
+    )
+    threshold_sigmas: float = Field(
+        3.0,
+        ge=0.0,
+        le=100.0,
+        description="Threshold is at least the background mean plus this many standard "
+        "deviations of the background activity (matters with state noise). 0..100.",
     )
     min_option_share: float = Field(
         0.05,
@@ -358,15 +367,19 @@ class NeuralController:
             return np.where(n > thr, n, 0.0)
         bg = u_pop <= cfg.evidence_floor
         n_bg_count = int(np.count_nonzero(bg))
+        spread = 0.0
         if n_bg_count >= max(2, self.k // 100):
-            n_bg = float(n[bg].mean())
+            n_b = n[bg]
+            n_bg = float(n_b.mean())
+            if cfg.threshold_sigmas > 0.0 and cfg.noise_sigma > 0.0:
+                spread = cfg.threshold_sigmas * float(n_b.std())
         else:  # the target fills the view: quasi-static activity of a zero-evidence neuron
             from companion.dynamics import sigmoid
 
             x = u * ((self.P_virtual @ (u * n)) @ self.P_virtual)
             total = float(sigmoid(x, self.a, cfg.alpha).sum())
             n_bg = (self.a / 2.0) / total
-        thr = n_bg * (1.0 + cfg.threshold_margin)
+        thr = n_bg + max(n_bg * cfg.threshold_margin, spread)
         self.last_threshold = thr
         w = n - thr
         np.maximum(w, 0.0, out=w)

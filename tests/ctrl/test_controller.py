@@ -162,3 +162,37 @@ def test_config_is_frozen_strict_and_validated() -> None:
     with pytest.raises(ValidationError):
         ControllerConfig(rows=200)  # more rows than the evidence map
     assert ControllerConfig.model_validate(cfg.model_dump()) == cfg
+
+
+def test_two_separating_blobs_commit_once_by_bifurcation() -> None:
+    """Default camera: two round targets moving apart symmetrically. The controller stays
+    undecided, the eigenvalue crosses zero near the predicted 62 deg, and one commitment
+    follows (committed_now exactly once), towards one of the targets."""
+    from companion.decision import Commitment, Indecision
+    from companion.geometry import pinhole_rays
+    from companion.sim.sweep3d import render_round_targets
+
+    cfg = ControllerConfig(noise_sigma=1e-5, noise_seed=4)
+    ctrl = NeuralController.from_config(cfg)
+    vfov = math.degrees(2 * math.atan(math.tan(math.radians(45.0)) * H / W))
+    rays = pinhole_rays(W, H, 90.0, vfov)
+    commits, onsets, outs = [], [], []
+    for sep in np.arange(40.0, 80.5, 0.5):
+        h = math.radians(sep / 2)
+        dirs = np.array([[math.cos(h), -math.sin(h), 0.0], [math.cos(h), math.sin(h), 0.0]])
+        e = render_round_targets(rays, (H, W), dirs, 4.0)
+        for _ in range(4):
+            out = ctrl.update(e, DT)
+            outs.append(out)
+            onsets += [(sep, ev) for ev in ctrl.last_events if isinstance(ev, Indecision)]
+            commits += [(sep, ev) for ev in ctrl.last_events if isinstance(ev, Commitment)]
+    assert sum(o.committed_now for o in outs) == len(commits) == 1
+    assert len(onsets) == 1 and 57.0 < onsets[0][0] < 67.0
+    sep_c, ev = commits[0]
+    assert ev.kind == "bifurcation" and sep_c < 80.0
+    assert abs(ev.azimuth_deg) > 0.5 * sep_c / 2  # clearly towards one side
+    last = outs[-1]
+    assert last.phase == DecisionPhase.COMMITTED and last.direction_body is not None
+    az_last = math.degrees(math.atan2(last.direction_body[1], last.direction_body[0]))
+    assert np.sign(az_last) == np.sign(ev.azimuth_deg)
+    assert abs(abs(az_last) - 80.0 / 2) < 3.0  # on the chosen target
