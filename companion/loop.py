@@ -27,6 +27,8 @@ import numpy as np
 from companion.behaviour import Behaviour, BehaviourEvent, BehaviourState, MissionRequest
 from companion.config import ServiceConfig
 from companion.errors import EvidenceError, InputError, VehicleError
+from companion.recorder import channels
+from companion.recorder.channels import control_step_message
 from companion.safety import (
     Escalation,
     FreshnessMonitor,
@@ -35,7 +37,7 @@ from companion.safety import (
     ModeGuard,
     SafetyEnvelope,
 )
-from companion.sections import Controller, EvidenceStage, camera_hfov_deg
+from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
 from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 
@@ -43,9 +45,19 @@ from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 class Recorder(Protocol):
     def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None: ...
 
-    def log_array(self, channel: str, t_s: float, array: np.ndarray) -> None: ...
+    def log_array(
+        self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
+    ) -> None: ...
 
-    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray) -> None: ...
+    def log_image(
+        self,
+        channel: str,
+        t_s: float,
+        image_bgr: np.ndarray,
+        *,
+        seq: int | None = None,
+        t_capture_s: float | None = None,
+    ) -> None: ...
 
 
 class NullRecorder:
@@ -54,10 +66,10 @@ class NullRecorder:
     def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None:
         pass
 
-    def log_array(self, channel: str, t_s: float, array: np.ndarray) -> None:
+    def log_array(self, channel: str, t_s: float, array: np.ndarray, **_: Any) -> None:
         pass
 
-    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray) -> None:
+    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray, **_: Any) -> None:
         pass
 
 
@@ -75,6 +87,17 @@ class Action(enum.Enum):
     HOLD = "hold"
     LAND = "land"
     RETURN = "return"
+
+
+@dataclass(frozen=True, slots=True)
+class LoopEvent:
+    """Something that happened: ``name`` (e.g. ``committed``, ``target_reached``,
+    ``pilot_override``, ``escalate_hold``, ``corrupt_frame``), wall time, and details.
+    Decision and target events carry ``position_ned_m`` (from telemetry, relative to home)."""
+
+    t_s: float
+    name: str
+    fields: dict[str, Any]
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,10 +165,10 @@ class ControlLoop:
         self.envelope = SafetyEnvelope(config.safety, config.freshness.telemetry_deadline_s)
         self.freshness = FreshnessMonitor(config.freshness)
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
-        self.behaviour = Behaviour(
-            config.behaviour, camera_hfov_deg(config.camera, config.behaviour.suppression.hfov_deg)
-        )
+        self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         self.mode = LoopMode.IDLE
+        #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
+        self.prestream_since_s: float | None = None
         self._last_seq: int | None = None
         self._last_capture_s: float | None = None
         self._good_capture_s: float | None = None  # capture time of the frame behind the command
@@ -158,10 +181,12 @@ class ControlLoop:
         self._last_event: str | None = None
         self._latencies_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
+        self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self.status = LoopStatus()
-        self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
+        self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
+        self.event_added = asyncio.Event()
 
     # --- commands from the service ---------------------------------------------------------
 
@@ -175,6 +200,7 @@ class ControlLoop:
         self._good_capture_s = None
         self._desired = VelocityCommand.zero()
         self.mode = LoopMode.PRESTREAM
+        self.prestream_since_s = None
         self._event(now_s, "prestream")
 
     def engage(self, now_s: float) -> None:
@@ -201,8 +227,10 @@ class ControlLoop:
 
     def _event(self, now_s: float, name: str, **fields: Any) -> None:
         self._last_event = name
-        self.events.append((now_s, name))
-        self._recorder.log("events", now_s, {"event": name, **fields})
+        self.events.append(LoopEvent(now_s, name, fields))
+        self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
+        self.event_added.set()
+        self.event_added.clear()
 
     async def tick(self, now_s: float | None = None) -> None:
         t0 = time.perf_counter()
@@ -232,13 +260,15 @@ class ControlLoop:
         limits: frozenset[LimitReason] = frozenset()
         stage = self.freshness.stage
         if self.mode is LoopMode.PRESTREAM:
-            healthy = await self._send(command) and healthy
+            sent = await self._send(command)
+            if sent and self.prestream_since_s is None:
+                self.prestream_since_s = now
+            healthy = sent and healthy
         elif self.mode is LoopMode.ACTIVE:
             stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
             if stage is Escalation.FRESH and self.guard.may_command:
-                command = self._desired
-            limited = self.envelope.limit(command, tel, now)
-            command, limits = limited.command, limited.reasons
+                limited = self.envelope.limit(self._desired, tel, now)
+                command, limits = limited.command, limited.reasons
             if stage >= Escalation.HOLD:
                 self._escalate(stage, now)
             else:
@@ -248,6 +278,7 @@ class ControlLoop:
         elif self._escalated_to is Escalation.HOLD:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
+            # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
             if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD):
                 self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
                 stage = self.freshness.stage
@@ -288,6 +319,7 @@ class ControlLoop:
             self._event(self._clock(), "setpoint_failed", error=str(exc))
             return False
         self._sent += 1
+        self._send_t_s.append(time.perf_counter())
         return True
 
     def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:
@@ -315,34 +347,38 @@ class ControlLoop:
         self._output = output
         self._desired = decision.command
         self._good_capture_s = frame.t_capture_s
+        position = [tel.north_m, tel.east_m, -tel.relative_altitude_m]
+        where = [float(v) for v in position] if all(map(math.isfinite, position)) else None
         if output.committed_now:
-            self._event(now, "committed", eigenvalue=float(np.real(output.eigenvalue)))
+            self._event(
+                now,
+                "committed",
+                seq=frame.seq,
+                eigenvalue_re=float(np.real(output.eigenvalue)),
+                direction_body=list(output.direction_body) if output.direction_body else None,
+                position_ned_m=where,
+            )
         for event in decision.events:
-            self._event(now, event.value, targets_reached=self.behaviour.targets_reached)
+            self._event(
+                now,
+                event.value,
+                targets_reached=self.behaviour.targets_reached,
+                position_ned_m=where,
+            )
         if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
             self.guard.release()
             self.mode = LoopMode.IDLE
             self._request_action(
                 Action.HOLD if decision.request is MissionRequest.HOLD else Action.LAND
             )
-        self._recorder.log(
-            "controller",
-            now,
-            {
-                "seq": frame.seq,
-                "t_capture_s": frame.t_capture_s,
-                "phase": output.phase.value,
-                "eigenvalue_real": float(np.real(output.eigenvalue)),
-                "eigenvalue_imag": float(np.imag(output.eigenvalue)),
-                "direction_body": list(output.direction_body) if output.direction_body else None,
-                "target_share": float(output.target_share),
-                "behaviour": decision.state.value,
-            },
-        )
-        every = self._cfg.recorder.image_every_n_frames
-        if self._processed % every == 1 or every == 1:
-            self._recorder.log_array("evidence", now, evidence.astype(np.float32, copy=False))
-            self._recorder.log_image("frame", frame.t_capture_s, frame.image_bgr)
+        step = control_step_message(frame.seq, dt_s, output)
+        self._recorder.log(channels.CONTROL_STEP, now, step)
+        if self._processed % self._cfg.recorder.image_every_n == 0:
+            self._recorder.log_image(
+                channels.IMAGE, now, frame.image_bgr, seq=frame.seq, t_capture_s=frame.t_capture_s
+            )
+            peak = float(evidence.max())
+            self._recorder.log_array(channels.EVIDENCE, now, evidence, value_max=max(peak, 1e-6))
         if BehaviourEvent.MISSION_COMPLETE in decision.events:
             self._event(now, "mission_complete_request", request=decision.request.value)
 
@@ -383,25 +419,37 @@ class ControlLoop:
             last_event=self._last_event,
         )
         if self.mode is not LoopMode.IDLE:
+            reason = stage.name.lower()
+            if limits:
+                reason += ":" + ",".join(self.status.limits)
             self._recorder.log(
-                "command",
+                channels.SETPOINT,
                 now,
                 {
                     "forward_m_s": command.forward_m_s,
                     "right_m_s": command.right_m_s,
                     "down_m_s": command.down_m_s,
                     "yawspeed_deg_s": command.yawspeed_deg_s,
-                    "escalation": stage.name.lower(),
-                    "limits": list(self.status.limits),
+                    "reason": reason,
+                },
+            )
+            self._recorder.log(
+                channels.LATENCY,
+                now,
+                {
+                    "loop_s": latency_s,
                     "frame_age_s": frame_age if math.isfinite(frame_age) else None,
-                    "loop_latency_s": latency_s,
+                    "capture_to_setpoint_s": self._e2e_s[-1] if self._e2e_s else None,
                 },
             )
 
     # --- latency statistics and the scheduler -------------------------------------------------
 
     def latency_stats_ms(self) -> dict[str, float | None]:
-        """Median / p99 / mean loop latency and capture-to-setpoint latency, milliseconds."""
+        """Loop latency, capture-to-setpoint latency and setpoint intervals (jitter), ms.
+
+        Intervals are between consecutive sent setpoints (across pauses in streaming too).
+        """
 
         def stats(values: collections.deque[float]) -> tuple[float | None, ...]:
             if not values:
@@ -411,7 +459,12 @@ class ControlLoop:
 
         p50, p99, mean = stats(self._latencies_s)
         e50, e99, emean = stats(self._e2e_s)
+        gaps = collections.deque(np.diff(np.asarray(self._send_t_s)).tolist())
+        i50, i99, _ = stats(gaps)
         return {
+            "setpoint_interval_p50": i50,
+            "setpoint_interval_p99": i99,
+            "setpoint_interval_max": float(max(gaps) * 1e3) if gaps else None,
             "loop_p50": p50,
             "loop_p99": p99,
             "loop_mean": mean,
