@@ -41,6 +41,9 @@ from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
 from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 
+#: While escalated to hold but the heartbeat still shows offboard, ask for hold again this often.
+HOLD_RETRY_S = 2.0
+
 
 class Recorder(Protocol):
     def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None: ...
@@ -183,6 +186,7 @@ class ControlLoop:
         self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
+        self._hold_requested_s = -math.inf
         self.status = LoopStatus()
         self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
@@ -286,6 +290,16 @@ class ControlLoop:
                 stage = self.freshness.update(now, None, math.inf)
                 if stage > self._escalated_to:
                     self._escalate(stage, now)
+                elif (
+                    tel.flight_mode is FlightMode.OFFBOARD
+                    and now - tel.t_mode_s <= self._cfg.freshness.telemetry_deadline_s
+                    and now - self._hold_requested_s >= HOLD_RETRY_S
+                ):
+                    # Still in offboard with nobody streaming (the hold was lost or skipped
+                    # while the link was down): ask again.
+                    self._hold_requested_s = now
+                    self._event(now, "escalate_hold_retry")
+                    self._request_action(Action.HOLD)
 
         latency_s = time.perf_counter() - t0
         self._latencies_s.append(latency_s)
@@ -299,6 +313,7 @@ class ControlLoop:
         if stage <= self._escalated_to:
             return
         self._escalated_to = stage
+        self._hold_requested_s = now
         reason = self.freshness.reason.value if self.freshness.reason else None
         if self.mode is LoopMode.ACTIVE:
             self.guard.release()

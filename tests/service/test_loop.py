@@ -261,3 +261,20 @@ async def test_watchdog_is_fed_only_by_healthy_ticks(clock: FakeClock) -> None:
     await rig.step()
     await rig.step()
     assert rig.ticks_healthy == [True, False, True]
+
+
+async def test_a_lost_hold_is_asked_again_while_the_vehicle_stays_in_offboard(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.5, "escalate_after_s": 20.0})
+    await rig.fly()
+    while not rig.actions:
+        await rig.step(frame=False)
+    assert rig.actions == [Action.HOLD]  # ...but it never arrives: the vehicle stays OFFBOARD
+    for _ in range(45):  # 2.25 s
+        await rig.step(frame=False)
+    assert rig.actions == [Action.HOLD, Action.HOLD]
+    await rig.link.hold()
+    for _ in range(60):
+        await rig.step(frame=False)
+    assert rig.actions == [Action.HOLD, Action.HOLD]  # holding now: no more requests
