@@ -38,6 +38,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=Path, help="ground-truth JSON-lines file")
     p.add_argument("--seed", type=int, help="default: the scenario's")
     p.add_argument("--no-camera", action="store_true", help="vehicle only, no renderer/stream")
+    p.add_argument(
+        "--arming-delay", type=float, default=0.0, help="refuse arming for S s after start"
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -55,6 +58,7 @@ def options_from_args(args: argparse.Namespace) -> SitlOptions:
         truth_path=args.truth,
         seed=args.seed,
         camera=not args.no_camera,
+        arming_delay_s=args.arming_delay,
     )
 
 

@@ -17,6 +17,7 @@ import asyncio
 import collections
 import contextlib
 import logging
+import math
 import signal
 import time
 from collections.abc import AsyncIterator, Callable
@@ -62,8 +63,11 @@ class SitlOptions:
     truth_path: Path | None = None  # default out/sitl/truth-<instance>.jsonl
     seed: int | None = None  # None: the scenario's
     camera: bool = True
+    arming_delay_s: float = 0.0  # arming refused for this long after start
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.arming_delay_s) and self.arming_delay_s >= 0):
+            raise SitlError(f"arming_delay_s must be >= 0, got {self.arming_delay_s}")
         if not 0 <= self.instance <= 99:
             raise SitlError(f"instance must be 0-99, got {self.instance}")
         if self.autopilot not in (None, "px4", "ardupilot"):
@@ -221,6 +225,7 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
             wind_ned_m_s=tuple(v.wind_ned_m_s),
             velocity_noise_m_s=v.velocity_noise_m_s,
             battery_capacity_s=v.battery_capacity_s,
+            arming_delay_s=options.arming_delay_s,
         )
         box: list[MavlinkEndpoint] = []
         autopilot = SimulatedAutopilot(

@@ -33,6 +33,9 @@ def register(app: typer.Typer) -> None:
         no_camera: Annotated[
             bool, typer.Option("--no-camera", help="Vehicle only, no camera.")
         ] = False,
+        arming_delay: Annotated[
+            float, typer.Option(help="Refuse arming for this many seconds after start.")
+        ] = 0.0,
         duration: Annotated[
             float | None, typer.Option(help="Stop after this many seconds.")
         ] = None,
@@ -55,6 +58,7 @@ def register(app: typer.Typer) -> None:
                 truth_path=truth,
                 seed=seed,
                 camera=not no_camera,
+                arming_delay_s=arming_delay,
             )
             reason = asyncio.run(run_until_stopped(options, print_ready, duration))
         except SitlError as exc:

@@ -57,6 +57,9 @@ class AutopilotConfig:
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     velocity_noise_m_s: float = 0.0
     battery_capacity_s: float = 1200.0
+    # Arming is refused for this long after start (an estimator still converging; the real
+    # ArduCopter SITL needs ~40 s), while SYS_STATUS already reports pre-arm healthy.
+    arming_delay_s: float = 0.0
     step_hz: float = 100.0
     system_id: int = 1
     component_id: int = 1
@@ -305,6 +308,8 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
     def _arm(self, t: float) -> Refusal | None:
         if self.armed:
             return None
+        if t < self.config.arming_delay_s:
+            return Refusal(mavlink.MAV_RESULT_FAILED, "PreArm: EKF not ready (still converging)")
         refusal = self.flavour.arm_refusal(self.mode)
         if refusal is not None:
             return refusal

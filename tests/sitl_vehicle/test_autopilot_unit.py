@@ -398,3 +398,15 @@ def test_messages_for_other_systems_are_ignored():
     h.sent.clear()
     h.rx(GCS.command_long_encode(42, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     assert not h.sent and not h.ap.armed
+
+
+def test_arming_delay_refuses_arming_while_prearm_reads_healthy():
+    h = Harness("ardupilot")
+    h.ap.config = AutopilotConfig(arming_delay_s=2.0)
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_EXTENDED_STATUS, 2, 1))
+    h.run(1.0)
+    status = [m for m in h.sent if m.get_type() == "SYS_STATUS"][-1]
+    assert status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    h.run(1.1)
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
