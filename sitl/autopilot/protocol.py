@@ -91,7 +91,7 @@ class MavlinkHandlers:
             if p[0] == 1.0:
                 refusal = self._arm(t)
             elif p[0] == 0.0:
-                refusal = self._disarm(t, "command", force=int(p[1]) == FORCE_MAGIC)
+                refusal = self._disarm(t, "command", force=p[1] == FORCE_MAGIC)  # NaN: not forced
             else:
                 return M.MAV_RESULT_DENIED, f"arm/disarm: param1 must be 0 or 1, got {p[0]}"
             return ok if refusal is None else (refusal.result, refusal.reason)

@@ -254,6 +254,17 @@ def test_disarm_in_air_denied_unless_forced():
     h.fly_px4()
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_DENIED
     assert h.ap.armed
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
+    assert not h.ap.armed
+    h.run(3.0)
+    assert not h.ap.in_air  # motors off: it fell
+
+
+def test_disarm_on_the_ground_with_unset_params_as_mavsdk_sends_them():
+    h = Harness("px4")
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, math.nan) == M.MAV_RESULT_ACCEPTED
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, *[math.nan] * 6) == M.MAV_RESULT_ACCEPTED
+    assert not h.ap.armed
 
 
 def test_px4_lands_and_disarms_after_com_disarm_land():

@@ -42,6 +42,8 @@ async def test_offboard_forward_flight_moves_three_metres_along_heading(tmp_path
             await c.wait_flight_mode(FlightMode.HOLD)  # MAVSDK 4.1 shows BRAKE as HOLD too
             await c.action.land()
             await c.wait_in_air(False)
+            await c.action.disarm()  # PX4: before its auto-disarm; ArduCopter: already disarmed
+            armed = sitl.autopilot.armed
         on_ground = sitl.autopilot.state.on_ground
         records = read_truth(sitl.truth_path)
 
@@ -57,7 +59,7 @@ async def test_offboard_forward_flight_moves_three_metres_along_heading(tmp_path
     modes = [r["mode"] for r in events(records, "mode_change")]
     stop_mode = "HOLD" if flavour == "px4" else "BRAKE"
     assert modes[-2:] == [stop_mode, "LAND"]
-    assert events(records, "touchdown") and on_ground
+    assert events(records, "touchdown") and on_ground and not armed
 
 
 @pytest.mark.parametrize(("flavour", "timeout_s"), [("px4", 1.0), ("ardupilot", 3.0)])
