@@ -4,6 +4,8 @@ Faults come from the scenario's ``faults`` list (scheduled at scenario time ``at
 control endpoint at run time. Vehicle faults are applied here:
 
 - ``link_loss`` (``duration_s`` > 0): every MAVLink datagram in and out is dropped;
+  ``params.direction`` ``"out"`` drops only what the vehicle sends (it still hears setpoints),
+  ``"in"`` only what it receives (default ``"both"``);
 - ``mode_switch``: a pilot flips the mode switch; ``params.mode`` names the mode (default
   POSCTL on PX4, LOITER on ArduPilot); instantaneous;
 - ``low_battery``: the battery suddenly reads ``params.remaining_percent`` (default 6 %), and the
@@ -29,6 +31,7 @@ VEHICLE_FAULTS = ("link_loss", "mode_switch", "low_battery")
 CAMERA_FAULTS = ("camera_freeze", "frame_drop", "corrupt_frames", "camera_latency")
 ALL_FAULTS = VEHICLE_FAULTS + CAMERA_FAULTS
 DEFAULT_LOW_BATTERY_PERCENT = 6.0
+LINK_DIRECTIONS = ("both", "in", "out")
 
 
 class FaultError(ValueError):
@@ -47,7 +50,8 @@ class Fault:
 
 
 class LinkSwitch(Protocol):
-    link_up: bool
+    rx_up: bool  # the vehicle hears the ground
+    tx_up: bool  # the ground hears the vehicle
 
 
 class VehicleFaultTarget(Protocol):
@@ -82,7 +86,12 @@ def validate_fault(
     if kind == "link_loss":
         if duration_s <= 0:
             raise FaultError("link_loss: needs duration_s > 0")
-        _only(kind, params, ())
+        _only(kind, params, ("direction",))
+        if params.get("direction", "both") not in LINK_DIRECTIONS:
+            raise FaultError(
+                f"link_loss: direction {params.get('direction')!r} unknown; "
+                f"allowed: {list(LINK_DIRECTIONS)}"
+            )
     elif kind == "mode_switch":
         _only(kind, params, ("mode",))
         mode = params.get("mode")
@@ -126,7 +135,7 @@ class FaultInjector:
         ] = []  # (time, tiebreak, "begin"|"end", fault)
         self._counter = itertools.count()
         self._wake = asyncio.Event()
-        self._link_losses = 0
+        self._cuts = {"in": 0, "out": 0}  # active link losses per direction
         self.active: list[Fault] = []
 
     def schedule(self, fault: Fault) -> None:
@@ -187,8 +196,7 @@ class FaultInjector:
         self._record("fault_begin", fault)
         self.active.append(fault)
         if fault.kind == "link_loss":
-            self._link_losses += 1
-            self._link.link_up = False
+            self._cut(fault, +1)
         elif fault.kind == "mode_switch":
             self._vehicle.pilot_switch(fault.params.get("mode"))
         elif fault.kind == "low_battery":
@@ -203,7 +211,13 @@ class FaultInjector:
         if fault in self.active:
             self.active.remove(fault)
         if fault.kind == "link_loss":
-            self._link_losses -= 1
-            if self._link_losses == 0:
-                self._link.link_up = True
+            self._cut(fault, -1)
         self._record("fault_end", fault)
+
+    def _cut(self, fault: Fault, delta: int) -> None:
+        direction = fault.params.get("direction", "both")
+        for d in ("in", "out"):
+            if direction in (d, "both"):
+                self._cuts[d] += delta
+        self._link.rx_up = self._cuts["in"] == 0
+        self._link.tx_up = self._cuts["out"] == 0

@@ -1,4 +1,4 @@
-"""MAVLink 2 over UDP on loopback, with a switch that cuts the link both ways (link-loss fault).
+"""MAVLink 2 over UDP on loopback, with switches that cut either direction (link-loss fault).
 
 The endpoint binds ``bind_port`` and sends to ``peer_port`` on 127.0.0.1 (PX4 SITL's layout:
 bind 14580+N, send to 14540+N where MAVSDK listens with ``udpin://127.0.0.1:14540+N``). Each
@@ -49,8 +49,14 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         self._on_message = on_message
         self._codec = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._transport: asyncio.DatagramTransport | None = None
-        self.link_up = True
+        self.rx_up = True  # datagrams from the peer are processed
+        self.tx_up = True  # datagrams to the peer are sent
         self.stats = LinkStats()
+
+    @property
+    def link_up(self) -> bool:
+        """Both directions up."""
+        return self.rx_up and self.tx_up
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -68,7 +74,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
     # asyncio.DatagramProtocol
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.stats.datagrams_in += 1
-        if not self.link_up:
+        if not self.rx_up:
             self.stats.dropped_in += 1
             return
         parser = mavlink.MAVLink(None)
@@ -96,7 +102,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
 
     def send(self, msg: Any) -> None:
         """Pack and send one message to the peer (dropped while the link is down)."""
-        if not self.link_up or self._transport is None:
+        if not self.tx_up or self._transport is None:
             self.stats.dropped_out += 1
             return
         self._transport.sendto(msg.pack(self._codec), (self.host, self.peer_port))

@@ -23,7 +23,12 @@ class FakeClock:
 
 
 class FakeLink:
-    link_up = True
+    rx_up = True
+    tx_up = True
+
+    @property
+    def link_up(self):
+        return self.rx_up and self.tx_up
 
 
 class FakeVehicle:
@@ -85,6 +90,22 @@ async def test_scheduled_link_loss_cuts_and_restores_the_link():
         inj._process_due()
         assert link.link_up is up, t
     assert [n for n, _ in log] == ["fault_begin", "fault_begin", "fault_end", "fault_end"]
+
+
+def test_one_way_link_loss():
+    inj, clock, link, *_ = make()
+    inj.trigger("link_loss", 1.0, {"direction": "out"})
+    assert link.rx_up and not link.tx_up
+    inj.trigger("link_loss", 0.5, {"direction": "in"})
+    assert not link.rx_up and not link.tx_up
+    clock.t = 0.5
+    inj._process_due()
+    assert link.rx_up and not link.tx_up
+    clock.t = 1.0
+    inj._process_due()
+    assert link.link_up
+    with pytest.raises(FaultError, match="direction"):
+        inj.trigger("link_loss", 1.0, {"direction": "sideways"})
 
 
 async def test_vehicle_and_camera_faults_are_dispatched():

@@ -189,3 +189,21 @@ async def test_ardupilot_streams_little_until_rates_are_requested(tmp_path):
         status = await gcs.wait_for("SYS_STATUS", timeout_s=2.0, since=t)
     assert before == {"HEARTBEAT"}
     assert status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+
+
+async def test_one_way_link_loss_vehicle_keeps_hearing_setpoints(tmp_path):
+    async with sitl_and_gcs(tmp_path, "px4") as (sitl, gcs):
+        setpoints = asyncio.create_task(stream_setpoints(gcs, 0.0, 3.0))
+        await asyncio.sleep(0.3)
+        assert await gcs.command(M.MAV_CMD_DO_SET_MODE, 129, 6, 0) == M.MAV_RESULT_ACCEPTED
+        n0 = sitl.autopilot.setpoint_count
+        sitl.inject("link_loss", 1.5, {"direction": "out"})
+        t = time.monotonic()
+        await asyncio.sleep(1.4)
+        heard = [m for s, m in gcs.received if t + 0.3 < s < t + 1.4]
+        n1 = sitl.autopilot.setpoint_count
+        await setpoints
+        mode = sitl.autopilot.mode.name
+        records = read_truth(sitl.truth_path)
+    assert heard == [] and n1 - n0 >= 20  # silent, but still listening
+    assert mode == "OFFBOARD" and events(records, "failsafe") == []
