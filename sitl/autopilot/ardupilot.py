@@ -147,7 +147,7 @@ class ArduCopter:
     def land_disarm_delay_s(self, mode: Mode, params: ParamStore) -> float:
         if mode.name in ("LAND", "RTL"):
             return 0.0
-        return params.get("DISARM_DELAY")
+        return params.get("DISARM_DELAY") or math.inf  # 0: disabled
 
     def preflight_disarm_s(self, params: ParamStore) -> float:
         return params.get("DISARM_DELAY") or math.inf

@@ -47,9 +47,9 @@ PX4_PARAMS = (
     float_param("BAT_LOW_THR", 0.15, "low battery warning level (fraction)"),
     float_param("BAT_CRIT_THR", 0.07, "critical battery level (fraction)"),
     float_param("BAT_EMERGEN_THR", 0.05, "emergency battery level (fraction)"),
-    float_param("COM_DISARM_LAND", 2.0, "auto-disarm this long after landing (s)"),
+    float_param("COM_DISARM_LAND", 2.0, "auto-disarm this long after landing (s; < 0 off)"),
     float_param(
-        "COM_DISARM_PRFLT", 10.0, "auto-disarm if armed on the ground without taking off (s)"
+        "COM_DISARM_PRFLT", 10.0, "auto-disarm if armed on the ground and no takeoff (s; <= 0 off)"
     ),
     float_param("MIS_TAKEOFF_ALT", 2.5, "takeoff altitude above the takeoff point (m)"),
     float_param("MPC_LAND_SPEED", 0.7, "landing descent speed (m/s)"),
@@ -136,10 +136,12 @@ class Px4:
         return None
 
     def land_disarm_delay_s(self, mode: Mode, params: ParamStore) -> float:
-        return params.get("COM_DISARM_LAND")
+        delay = params.get("COM_DISARM_LAND")
+        return delay if delay >= 0 else math.inf  # negative: disabled
 
     def preflight_disarm_s(self, params: ParamStore) -> float:
-        return params.get("COM_DISARM_PRFLT")
+        delay = params.get("COM_DISARM_PRFLT")
+        return delay if delay > 0 else math.inf  # 0 or negative: disabled
 
     def land_speed_m_s(self, params: ParamStore) -> float:
         return max(0.1, params.get("MPC_LAND_SPEED"))

@@ -421,3 +421,16 @@ def test_arming_delay_refuses_arming_while_prearm_reads_healthy():
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
     h.run(1.1)
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize(
+    ("flavour", "param"), [("px4", "COM_DISARM_PRFLT"), ("ardupilot", "DISARM_DELAY")]
+)
+def test_auto_disarm_can_be_disabled(flavour, param):
+    h = Harness(flavour)
+    h.ap.params.set(param, 0)
+    if flavour == "ardupilot":
+        h.set_mode_ap(4)
+    h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    h.run(12.0)
+    assert h.ap.armed
