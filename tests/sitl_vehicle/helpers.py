@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import socket
 import time
 from pathlib import Path
@@ -108,3 +109,24 @@ class RawGcs(asyncio.DatagramProtocol):
 
     async def connected(self, timeout_s: float = 5.0) -> None:
         await self.wait_for("HEARTBEAT", timeout_s=timeout_s)
+
+
+async def take_off(gcs: RawGcs, flavour: str) -> None:
+    """Arm and take off with plain commands (ArduPilot: GUIDED first, 2.5 m)."""
+    ok = mavlink.MAV_RESULT_ACCEPTED
+    if flavour == "ardupilot":
+        assert await gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == ok
+    assert await gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
+    p7 = 2.5 if flavour == "ardupilot" else math.nan
+    assert await gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, p7) == ok
+
+
+async def stream_setpoints(gcs: RawGcs, forward_m_s: float, seconds: float) -> None:
+    """Body-velocity setpoints (frame 8, mask 1479) at 20 Hz, as MAVSDK sends them."""
+    for _ in range(int(seconds * 20)):
+        gcs.send(
+            gcs.mav.set_position_target_local_ned_encode(
+                0, 1, 1, 8, 1479, 0, 0, 0, forward_m_s, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        await asyncio.sleep(0.05)

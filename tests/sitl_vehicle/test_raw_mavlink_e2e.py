@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.autopilot.modes import px4_custom_mode
 from sitl.runner import Sitl, run_sitl
 from sitl.truth import events, read_truth
-from tests.sitl_vehicle.helpers import RawGcs, options, scenario
+from tests.sitl_vehicle.helpers import RawGcs, options, scenario, stream_setpoints, take_off
 
 pytestmark = pytest.mark.sitl
 M = mavlink
@@ -35,24 +35,6 @@ async def sitl_and_gcs(tmp_path, flavour: str) -> AsyncIterator[tuple[Sitl, RawG
             yield sitl, gcs
     finally:
         gcs.close()
-
-
-async def take_off(gcs: RawGcs, flavour: str) -> None:
-    if flavour == "ardupilot":
-        assert await gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
-    assert await gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    p7 = 2.5 if flavour == "ardupilot" else math.nan
-    assert await gcs.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, p7) == M.MAV_RESULT_ACCEPTED
-
-
-async def stream_setpoints(gcs: RawGcs, forward_m_s: float, seconds: float) -> None:
-    for _ in range(int(seconds * 20)):
-        gcs.send(
-            gcs.mav.set_position_target_local_ned_encode(
-                0, 1, 1, 8, 1479, 0, 0, 0, forward_m_s, 0, 0, 0, 0, 0, 0, 0
-            )
-        )
-        await asyncio.sleep(0.05)
 
 
 async def test_link_loss_drops_both_directions_for_its_duration(tmp_path):

@@ -11,8 +11,7 @@ from sitl.faults import validate_fault
 from sitl.runner import SitlError, SitlOptions, make_flavour, run_sitl
 from sitl.scenario import FaultSpec, TargetSpec, list_scenarios, load_scenario
 from sitl.truth import events, read_truth
-from tests.sitl_vehicle.helpers import RawGcs, free_udp_port, scenario
-from tests.sitl_vehicle.test_raw_mavlink_e2e import M, stream_setpoints, take_off
+from tests.sitl_vehicle.helpers import RawGcs, free_udp_port, scenario, stream_setpoints, take_off
 
 pytestmark = pytest.mark.sitl
 
@@ -129,4 +128,4 @@ async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_pat
     ]
     assert rates and 15 <= max(rates) <= 22
     assert {t["id"] for t in events(records, "targets")[-1]["targets"]} == {"beside", "far"}
-    assert M.MAV_CMD_NAV_TAKEOFF in [r["command"] for r in events(records, "command")]
+    assert 22 in [r["command"] for r in events(records, "command")]
