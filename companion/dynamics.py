@@ -42,6 +42,7 @@ __all__ = [
     "coarse_step",
     "coarse_tangent_jacobian",
     "coarse_vector_field",
+    "direction_products",
     "dominant_tangent_eigenvalue",
     "full_jacobian_dense",
     "paper_lambda1",
@@ -312,6 +313,7 @@ class NeuralPopulation:
         self._ua = np.empty(k, dtype=dt_)
         self._view = self._n.view()
         self._view.flags.writeable = False
+        self._PP: np.ndarray | None = None  # direction_products(P), built on first use
 
     @staticmethod
     def _check_substeps(substeps: int) -> int:
@@ -462,7 +464,11 @@ class NeuralPopulation:
 
     def dominant_tangent_eigenvalue(self) -> complex:
         """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence."""
-        return dominant_tangent_eigenvalue(self._n, self._u, self._P, self.a, self.alpha)
+        if self._PP is None:
+            self._PP = direction_products(self._P)
+        return dominant_tangent_eigenvalue(
+            self._n, self._u, self._P, self.a, self.alpha, PP=self._PP
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,12 +482,18 @@ def _pick_dominant(eigs: np.ndarray) -> complex:
 
 
 def dominant_tangent_eigenvalue(
-    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    PP: np.ndarray | None = None,
 ) -> complex:
     """Dominant decision eigenvalue at ``n``: largest-real-part eigenvalue of the Jacobian of
     :func:`vector_field` restricted to the tangent space ``{v : 1^T v = 0}`` of the simplex.
 
-    ``n`` (k,) on the simplex (sum 1 within 1e-6), ``u`` (k,) evidence >= 0, ``P`` (d, k).
+    ``n`` (k,) on the simplex (sum 1 within 1e-6; the formula needs only that), ``u`` (k,)
+    evidence >= 0, ``P`` (d, k).
     Units: 1 / model time. Positive real part = the current (undecided) state is unstable.
 
     O(k d + d^3): with ``z = W n``, ``s = S(z)``, ``D = diag(S'(z))``, ``beta = 1 + 1^T f`` and
@@ -490,7 +502,8 @@ def dominant_tangent_eigenvalue(
     tangent space, so the tangent spectrum is ``-beta + eig(M)`` (M the d x d matrix
     ``P diag(u^2 S') P^T - (P (u n)) (P (u S'))^T``) plus ``-beta`` repeated ``k - 1 - d`` times.
     For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
-    ``-inf`` is returned (nothing to decide).
+    ``-inf`` is returned (nothing to decide). ``PP``: optional :func:`direction_products` of
+    ``P``, precomputed once per geometry (saves a few microseconds per call).
     """
     if not (type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2):
         P = _directions(P)
@@ -506,24 +519,54 @@ def dominant_tangent_eigenvalue(
             return complex(-math.inf, 0.0)
         return _pick_dominant(tangent_eigenvalues_dense(n, u, P, a, alpha))
     # cheap checks; NaN/inf anywhere make M non-finite, then the full checks name the culprit
-    if not (u.min() >= 0.0 and n.min() >= -_SIMPLEX_ATOL and abs(n.sum() - 1.0) <= _SIMPLEX_ATOL):
+    # (the derivation needs 1^T n = 1 only, not n >= 0, so the state's sign is not checked here)
+    n_sum = float(n.sum())
+    if not (u.min() >= 0.0 and abs(n_sum - 1.0) <= _SIMPLEX_ATOL):
         _evidence(u, k)
         _state(n, k, simplex=True)
+    if PP is not None and (
+        not isinstance(PP, np.ndarray)
+        or PP.shape != (d * (d + 1) // 2, k)
+        or PP.dtype != np.float64
+    ):
+        raise InputError(f"PP must be direction_products(P), shape ({d * (d + 1) // 2}, {k})")
     with np.errstate(invalid="ignore", over="ignore"):
-        eigs, beta = _tangent_core(n, u, P, a, alpha)
-    if not (np.all(np.isfinite(eigs)) and math.isfinite(beta)):
+        eigs, beta = _tangent_core(n, u, P, a, alpha, PP, n_sum)
+    if not (all(cmath.isfinite(e) for e in eigs) and math.isfinite(beta)):
         _directions(P)
         _evidence(u, k)
         _state(n, k, simplex=True)
         raise InputError("non-finite Jacobian; inputs must be finite")
     if k - 1 > d:
-        return _pick_dominant(np.append(eigs, -beta))
-    return _pick_dominant(eigs)
+        eigs.append(complex(-beta))
+    return max(eigs, key=_dominance_key)
+
+
+def _dominance_key(z: complex) -> tuple[float, float]:
+    return (z.real, z.imag)
+
+
+def direction_products(P: np.ndarray) -> np.ndarray:
+    """``(d (d + 1) / 2, k)`` rows ``P[i] * P[j]`` for ``i <= j`` (row-major upper triangle).
+
+    Precompute once per geometry and pass to :func:`dominant_tangent_eigenvalue` as ``PP``:
+    the weighted Gram matrix ``sum_k w_k p_k p_k^T`` is then one matrix-vector product
+    (a (d, k) x (k, d) matrix product costs 5-10x more here).
+    """
+    P = _directions(P)
+    iu, ju = np.triu_indices(P.shape[0])
+    return np.ascontiguousarray(P[iu] * P[ju])
 
 
 def _tangent_core(
-    n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float
-) -> tuple[np.ndarray, float]:
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    a: float,
+    alpha: float,
+    PP: np.ndarray | None = None,
+    n_sum: float | None = None,
+) -> tuple[list[complex], float]:
     """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
 
     With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
@@ -537,34 +580,50 @@ def _tangent_core(
         np.exp(t, out=t)
     t += 1.0
     r = np.reciprocal(t, out=t)
-    beta = a * float(r.sum()) + 1.0 - float(n.sum())
+    beta = a * float(r.sum()) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
     v = r * r
     np.subtract(r, v, out=v)  # r (1 - r) = S' / (a alpha)
     v *= u
     Pv = P @ v  # P U S' / (a alpha)
     v *= u
-    M = (P * v) @ P.T - np.outer(y, Pv)
-    M *= a * alpha
-    if not np.all(np.isfinite(M)):
-        return np.full(M.shape[0], np.nan + 0j), beta
-    return _small_eigvals(M) - beta, beta
+    d = P.shape[0]
+    if PP is None:
+        Pw = P * v
+        G = np.empty((d, d))  # sum_k v_k p_k p_k^T
+        for i in range(d):  # d matrix-vector products: much cheaper here than one (d,k)x(k,d)
+            np.dot(P, Pw[i], out=G[i])
+        g = G.tolist()
+    else:
+        up = (PP @ v).tolist()  # upper triangle, row-major
+        g = [[0.0] * d for _ in range(d)]
+        pos = 0
+        for i in range(d):
+            for j in range(i, d):
+                g[i][j] = g[j][i] = up[pos]
+                pos += 1
+    # small d x d work in plain Python floats: numpy's per-call overhead dominates at this size
+    yl, pl, c = y.tolist(), Pv.tolist(), a * alpha
+    M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
+    if not all(math.isfinite(x) for row in M for x in row):
+        return [complex(math.nan)] * d, beta
+    return [e - beta for e in _small_eigvals(M)], beta
 
 
-def _small_eigvals(M: np.ndarray) -> np.ndarray:
+def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
     """Eigenvalues of a real d x d matrix; closed form for d <= 3 (numpy's eigvals costs tens of
     microseconds of overhead at this size), polished by Newton steps on the characteristic
     polynomial; ``numpy.linalg.eigvals`` for larger d."""
-    d = M.shape[0]
+    m = M.tolist() if isinstance(M, np.ndarray) else M
+    d = len(m)
     if d == 1:
-        return np.array([complex(M[0, 0])])
+        return [complex(m[0][0])]
     if d == 2:
-        tr = M[0, 0] + M[1, 1]
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        tr = m[0][0] + m[1][1]
+        det = m[0][0] * m[1][1] - m[0][1] * m[1][0]
         disc = cmath.sqrt(0.25 * tr * tr - det)
-        return np.array([0.5 * tr + disc, 0.5 * tr - disc])
+        return [0.5 * tr + disc, 0.5 * tr - disc]
     if d != 3:
-        return np.linalg.eigvals(M).astype(np.complex128)
-    m = M.tolist()
+        return [complex(e) for e in np.linalg.eigvals(np.asarray(m, dtype=np.float64))]
     tr = m[0][0] + m[1][1] + m[2][2]
     c2 = (
         m[0][0] * m[1][1]
@@ -608,7 +667,7 @@ def _small_eigvals(M: np.ndarray) -> np.ndarray:
                 break
             lam -= f / df
         out.append(lam)
-    return np.array(out, dtype=np.complex128)
+    return out
 
 
 def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:
