@@ -104,8 +104,13 @@ def _make_gym_env(settings: TrainSettings, env_seed: int) -> Any:
     return MultiGoalEnv()
 
 
-def train(settings: TrainSettings, out_path: Path, progress_bar: bool = False) -> Path:
-    """Train a PPO policy and write its actor weights as ``.npz`` to ``out_path``."""
+def train(
+    settings: TrainSettings, out_path: Path, progress_bar: bool = False, return_model: bool = False
+) -> Any:
+    """Train a PPO policy and write its actor weights as ``.npz`` to ``out_path``.
+
+    Returns ``out_path``, or the trained stable-baselines3 model when ``return_model``.
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -134,7 +139,7 @@ def train(settings: TrainSettings, out_path: Path, progress_bar: bool = False) -
     )
     model.learn(total_timesteps=settings.total_steps, progress_bar=progress_bar)
     export_weights(model, out_path, settings)
-    return out_path
+    return model if return_model else out_path
 
 
 def export_weights(model: Any, out_path: Path, settings: TrainSettings) -> None:

@@ -46,7 +46,10 @@ class TrialSpec:
 class TrialResult:
     """One run. ``goal``: layout index of the goal reached, or None when trapped.
 
-    ``step_s`` (steps,): wall time of each ``planner.act`` call (s, ``perf_counter``).
+    ``step_s`` (steps,): CPU time of each ``planner.act`` call (s, this thread's CPU clock,
+    ``time.thread_time``): on a shared machine a descheduled process does not count, so this is
+    close to the wall time the call would take on an idle CPU. ``step_wall_s``: wall time
+    (``perf_counter``) of the same calls, inflated by any preemption.
     ``trajectory_m`` (steps + 1, 2): positions from the start. ``variant``: see ``Planner``.
     """
 
@@ -58,6 +61,7 @@ class TrialResult:
     step_s: np.ndarray
     trajectory_m: np.ndarray
     variant: str = ""
+    step_wall_s: np.ndarray | None = None
 
     @property
     def trapped(self) -> bool:
@@ -79,14 +83,17 @@ def run_trial(spec: TrialSpec) -> TrialResult:
     planner = make_planner(spec.planner, spec.planners)
     planner.reset(layout.goals_m, planner_rng)
     step_s = np.empty(spec.env.max_steps)
+    wall_s = np.empty(spec.env.max_steps)
     traj = np.empty((spec.env.max_steps + 1, 2))
     traj[0] = position_m(env.z)
-    clock = time.perf_counter
+    cpu, wall = time.thread_time_ns, time.perf_counter_ns
     while not env.done:
         obs = env.observe()
-        t0 = clock()
+        w0, c0 = wall(), cpu()
         command = planner.act(obs)
-        step_s[env.steps] = clock() - t0
+        c1, w1 = cpu(), wall()
+        step_s[env.steps] = (c1 - c0) * 1e-9
+        wall_s[env.steps] = (w1 - w0) * 1e-9
         env.step(command)
         traj[env.steps] = position_m(env.z)
     n = env.steps
@@ -99,6 +106,7 @@ def run_trial(spec: TrialSpec) -> TrialResult:
         step_s[:n].copy(),
         traj[: n + 1].astype(np.float32),
         planner.variant,
+        wall_s[:n].copy(),
     )
 
 

@@ -4,7 +4,8 @@ Per (planner, layout) cell: how many runs reached each goal (layout order), how 
 trapped, the mean number of steps of the runs that reached a goal, and the per-step compute time
 pooled over every step of every run (mean and standard deviation, ms) with the mean total
 compute time to reach a goal over the runs that did (``None``, printed as infinity, if none did):
-the format of the paper's Tables S1-S2.
+the format of the paper's Tables S1-S2. Compute time is per-thread CPU time (see
+:class:`~companion.bench.runner.TrialResult`); the mean wall time per step is reported too.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ class CellSummary:
     step_ms_mean: float
     step_ms_std: float
     total_ms_mean: float | None
+    wall_ms_mean: float | None = None
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -62,6 +64,8 @@ def summarize(results: Sequence[TrialResult]) -> dict[tuple[str, str], CellSumma
                 goals[r.goal] += 1
         reached = [r for r in rs if r.goal is not None]
         step_ms = np.concatenate([r.step_s for r in rs]) * 1e3
+        walls = [r.step_wall_s for r in rs if r.step_wall_s is not None]
+        wall_ms = float(np.concatenate(walls).mean() * 1e3) if walls else None
         out[(planner, layout)] = CellSummary(
             planner=planner,
             layout=layout,
@@ -74,6 +78,7 @@ def summarize(results: Sequence[TrialResult]) -> dict[tuple[str, str], CellSumma
             total_ms_mean=float(np.mean([r.step_s.sum() * 1e3 for r in reached]))
             if reached
             else None,
+            wall_ms_mean=wall_ms,
         )
     return out
 
@@ -115,7 +120,14 @@ def outcome_rows(summaries: dict[tuple[str, str], CellSummary]) -> list[list[str
 
 
 OUTCOME_HEADER = ["Method", "Layout", "Runs", "Goals reached (layout order)", "Trapped", "Steps"]
-TIMING_HEADER = ["Method", "Layout", "Mean [ms]", "Std [ms]", "Total to reach [ms]"]
+TIMING_HEADER = [
+    "Method",
+    "Layout",
+    "Mean [ms]",
+    "Std [ms]",
+    "Total to reach [ms]",
+    "Wall mean [ms]",
+]
 
 
 def timing_rows(summaries: dict[tuple[str, str], CellSummary]) -> list[list[str]]:
@@ -128,6 +140,7 @@ def timing_rows(summaries: dict[tuple[str, str], CellSummary]) -> list[list[str]
                 _ms(cell.step_ms_mean),
                 _ms(cell.step_ms_std),
                 _ms(cell.total_ms_mean),
+                _ms(cell.wall_ms_mean),
             ]
         )
     return rows
