@@ -1,9 +1,9 @@
-"""Paper planner benchmarks (Fig. 2, Tables S1-S2): a thin wrapper over `companion bench paper`.
+"""Paper planner benchmarks: Fig. 2 outcomes and Tables S1-S2 compute time (ND, PF, MPC1/2, RL).
 
-    python benchmarks/bench_paper.py [--runs N] [--planners ...] [--layouts ...] [--json] ...
-
-Every option of `companion bench paper` is accepted; see docs/benchmarks.md for the commands
-that regenerate the published tables and figures.
+Under ``python -m benchmarks paper`` it runs every planner on every layout: 20 seeded runs
+(``--quick``: 2 runs, 300-step limit; ``--repeat N``: N runs) in this process, prints the tables
+and returns planner -> layout -> summary. Standalone, ``python benchmarks/bench_paper.py ARGS``
+is ``companion bench paper ARGS`` (see docs/benchmarks.md for the published runs).
 """
 
 from __future__ import annotations
@@ -12,10 +12,54 @@ import sys
 from pathlib import Path
 
 
-def main(argv: list[str] | None = None) -> None:
+def _repo_on_path() -> None:
     root = Path(__file__).resolve().parent.parent
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
+
+
+def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__main__
+    _repo_on_path()
+    from rich.table import Table
+
+    from companion.bench.env import EnvConfig
+    from companion.bench.layouts import LAYOUT_NAMES
+    from companion.bench.planners import PLANNER_NAMES
+    from companion.bench.runner import make_specs, run_trials
+    from companion.bench.tables import (
+        OUTCOME_HEADER,
+        TIMING_HEADER,
+        outcome_rows,
+        ratio_lines,
+        summarize,
+        timing_rows,
+        to_json,
+    )
+
+    quick = bool(getattr(args, "quick", False))
+    runs = getattr(args, "repeat", None) or (2 if quick else 20)
+    env = EnvConfig(max_steps=300 if quick else 600)
+    specs = make_specs(PLANNER_NAMES, LAYOUT_NAMES, runs, seed=0, env=env)
+    summaries = summarize(run_trials(specs, jobs=1))
+    console = args.console
+    for title, header, rows in (
+        ("paper: outcomes", OUTCOME_HEADER, outcome_rows(summaries)),
+        ("paper: per-step CPU time", TIMING_HEADER, timing_rows(summaries)),
+    ):
+        table = Table(title=title)
+        for h in header:
+            table.add_column(h)
+        for r in rows:
+            table.add_row(*r)
+        console.print(table)
+    lines = ratio_lines(summaries)
+    for line in lines:
+        console.print(line)
+    return {"runs": runs, "max_steps": env.max_steps, "cells": to_json(summaries), "ratios": lines}
+
+
+def main(argv: list[str] | None = None) -> None:
+    _repo_on_path()
     from companion.cli import app
 
     app(["bench", "paper", *(sys.argv[1:] if argv is None else argv)])
