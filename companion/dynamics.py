@@ -231,12 +231,14 @@ def step(
     with np.errstate(over="ignore", invalid="ignore"):
         x = u * n
         y = P @ x
-        if not (u.min() >= 0.0 and n.min() >= 0.0 and np.isfinite(y).all()):
+        yl = y.tolist()
+        if not (u.min() >= 0.0 and n.min() >= 0.0 and all(map(math.isfinite, yl))):
             _directions(P)
             _evidence(u, k)
             _state(n, k, simplex=False)
             raise InputError("state n must be >= 0 (a point of the simplex)")
-        y *= -alpha
+        for i, yi in enumerate(yl):  # y *= -alpha in Python floats (a ufunc call costs more)
+            y[i] = yi * -alpha
         t = np.dot(y, P, out=x)
         t *= u  # t = -alpha W n
         np.exp(t, out=t)
@@ -259,15 +261,18 @@ class NeuralPopulation:
     standard deviation of Gaussian noise added to the state after every sub-step (then clipped
     at 0 and renormalised, so the state stays on the simplex); needs ``rng``
     (a :class:`numpy.random.Generator`) when > 0. ``dtype``: ``float64`` (default) or
-    ``float32`` for the hot loop (about 1.5x faster at k = 2304; the state and the eigenvalue
-    are still reported in float64).
+    ``float32`` for the hot loop (faster ``exp``: about 1.5-2x per sub-step with evidence on
+    every neuron; the state and the eigenvalue are still reported in float64, agreement with
+    float64 about 1e-5 relative).
 
     The state starts uniform (``1/k``). :meth:`advance` validates the evidence once per call and
     runs the sub-steps with no allocation. Inside one call it carries the state unnormalised
     (``n_true = n / sigma``) and folds the ``1 - dt`` factor into the normalisation, which is
     exact algebra (the result equals repeated :func:`step` to rounding) and saves two passes
-    over the array per sub-step. :attr:`state` and the array returned by :meth:`advance` are
-    read-only *views*: they change on the next call; copy them to keep a history.
+    over the array per sub-step; ``sigma`` comes out of the same matrix-vector product as
+    ``P U n`` (a row of ones appended to ``P U``). :attr:`state` and the array returned by
+    :meth:`advance` are read-only *views*: they change on the next call; copy them to keep a
+    history.
     """
 
     def __init__(
@@ -284,6 +289,7 @@ class NeuralPopulation:
         self._P = _directions(P).copy()
         d, k = self._P.shape
         self.k = k
+        self._d = d
         self.a = _positive("a", a)
         self.alpha = _positive("alpha", alpha)
         self.dt = _positive("dt", dt, upper=1.0)
@@ -301,16 +307,25 @@ class NeuralPopulation:
         self.dtype = dt_
         self._n = np.full(k, 1.0 / k)  # float64 state, always normalised between calls
         self._u = np.zeros(k)
+        self._u_max = 0.0
+        self._mask = np.empty(k, dtype=bool)
+        self._active: np.ndarray | None = None  # neurons with evidence, if the last call was sparse
+        self._Pw = self._P.astype(dt_)  # P in the work dtype
         self._w = np.empty(k, dtype=dt_)  # work state (unnormalised inside advance)
-        self._Pu = np.empty((d, k), dtype=dt_)
-        self._y = np.empty(d, dtype=dt_)
         self._t = np.empty(k, dtype=dt_)
-        self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
-        # sparse path buffers (views [:m] of these are used for m neurons with evidence)
-        self._Pua = np.empty((d, k), dtype=dt_)
-        self._wa = np.empty(k, dtype=dt_)
-        self._ta = np.empty(k, dtype=dt_)
+        # (d + 1) x m blocks [P U; 1] for m neurons (m = k on the dense path), flat so that the
+        # first m columns are a contiguous block: one product gives P U w and sum(w)
+        self._A = np.empty((d + 1) * k, dtype=dt_)
+        self._y = np.empty(d + 1, dtype=dt_)
+        self._ys = np.empty(d, dtype=dt_)
         self._ua = np.empty(k, dtype=dt_)
+        self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
+        # |alpha (W n)_i| <= alpha max(u)^2 max|p|^2 on the simplex: below this bound exp cannot
+        # overflow (float64 above 709.8, float32 above 88.7) and no errstate is needed
+        self._p2max = float(np.max(np.einsum("ij,ij->j", self._P, self._P)))
+        self._exp_safe = 700.0 if dt_ == np.dtype(np.float64) else 80.0
+        # renormalise the unnormalised carry above this (far from the dtype's overflow)
+        self._sigma_max = 1e30 if dt_ == np.dtype(np.float64) else 1e15
         self._view = self._n.view()
         self._view.flags.writeable = False
         self._PP: np.ndarray | None = None  # direction_products(P), built on first use
@@ -368,28 +383,49 @@ class NeuralPopulation:
         u_arr = np.asarray(u)
         if u_arr.ndim == 2 and u_arr.size == self.k:
             u_arr = u_arr.reshape(self.k)
-        u_arr, _ = _evidence(u_arr, self.k)
-        self._u[:] = u_arr
+        u_arr, u_max = _evidence(u_arr, self.k)
+        np.copyto(self._u, u_arr)
+        self._u_max = u_max
         gain = self.a * self.dt / (1.0 - self.dt) if self.dt < 1.0 else self.a
-        with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
-            if self._noise is None:
-                active = np.flatnonzero(self._u)
-                if active.size <= self.SPARSE_FRACTION * self.k:
-                    self._advance_sparse(active, m, gain)
-                    return self._view
-            self._advance_dense(m, gain)
+        active = None
+        if self._noise is None:
+            mask = np.greater(self._u, 0.0, out=self._mask)
+            if np.count_nonzero(mask) <= self.SPARSE_FRACTION * self.k:
+                active = np.flatnonzero(mask)
+        self._active = active
+        if self.alpha * u_max * u_max * self._p2max < self._exp_safe:
+            self._run(active, m, gain)
+        else:
+            with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
+                self._run(active, m, gain)
         return self._view
 
+    def _run(self, active: np.ndarray | None, m: int, gain: float) -> None:
+        if active is None:
+            self._advance_dense(m, gain)
+        else:
+            self._advance_sparse(active, m, gain)
+
     def _advance_dense(self, m: int, gain: float) -> None:
-        Pu, w, t, y = self._Pu, self._w, self._t, self._y
-        np.multiply(self._P, self._u, out=Pu)  # P U, once per frame
-        w[:] = self._n
-        sigma = 1.0  # w = sigma * n_true
-        neg_alpha, full_step = -self.alpha, self.dt >= 1.0
+        d, k = self._d, self.k
+        A = self._A.reshape(d + 1, k)
+        B = A[:d]
+        np.multiply(self._Pw, self._u, out=B)  # P U, once per frame
+        A[d].fill(1.0)
+        w, t, y, ys, noise = self._w, self._t, self._y, self._ys, self._noise
+        np.copyto(w, self._n)
+        neg_alpha, full_step, sigma_max = -self.alpha, self.dt >= 1.0, self._sigma_max
         for _ in range(m):
-            np.dot(Pu, w, out=y)
-            y *= neg_alpha / sigma
-            np.dot(y, Pu, out=t)  # -alpha W n_true
+            np.dot(A, w, out=y)  # [P U w; sum(w)]
+            vals = y.tolist()
+            sigma = vals[d]
+            c = neg_alpha / sigma
+            if sigma > sigma_max:
+                w /= sigma
+                sigma = 1.0
+            for i in range(d):
+                ys[i] = vals[i] * c
+            np.dot(ys, B, out=t)  # -alpha W n_true
             np.exp(t, out=t)
             t += 1.0
             np.divide(gain * sigma, t, out=t)  # sigma * dt/(1-dt) * S
@@ -397,78 +433,97 @@ class NeuralPopulation:
                 w, t = t, w
             else:
                 w += t
-            if self._noise is not None:
-                sigma = float(w.sum())
-                self._rng.standard_normal(out=self._noise)  # type: ignore[union-attr]
-                self._noise *= self.noise_sigma * sigma
-                w += self._noise
+            if noise is not None:
+                s = float(w.sum())
+                self._rng.standard_normal(out=noise)  # type: ignore[union-attr]
+                noise *= self.noise_sigma * s
+                w += noise
                 np.maximum(w, 0.0, out=w)
-            sigma = float(w.sum())
-            if not sigma > 0.0:  # every neuron clipped to zero by noise: restart uniform
-                w.fill(1.0 / self.k)
-                sigma = 1.0
-            elif sigma > 1e30:
-                w /= sigma
-                sigma = 1.0
-        np.divide(w, sigma, out=self._n)
+                if not float(w.sum()) > 0.0:  # every neuron clipped to zero: restart uniform
+                    w.fill(1.0 / k)
+        n = self._n
+        np.copyto(n, w)
+        n /= n.sum()
         if w is not self._w:  # dt == 1 swapped the buffers an odd number of times
             self._w, self._t = w, t
 
     def _advance_sparse(self, active: np.ndarray, m: int, gain: float) -> None:
+        d, k = self._d, self.k
         n_act = active.size
-        n_rest = self.k - n_act
-        Pua, wa, ta, ua, y = (
-            self._Pua[:, :n_act],
-            self._wa[:n_act],
-            self._ta[:n_act],
-            self._ua[:n_act],
-            self._y,
-        )
-        np.take(self._P, active, axis=1, out=Pua)
+        n_rest = k - n_act
+        A = self._A[: (d + 1) * n_act].reshape(d + 1, n_act)
+        B = A[:d]
+        wa, ta, ua, y, ys = self._w[:n_act], self._t[:n_act], self._ua[:n_act], self._y, self._ys
+        n = self._n
+        np.take(self._Pw, active, axis=1, out=B)
         np.take(self._u, active, out=ua)
-        Pua *= ua
-        np.take(self._n, active, out=wa)
-        # inactive neurons: w_i = keep * n_i + off (same keep and off for all of them)
-        keep, off, sigma = 1.0, 0.0, 1.0
-        neg_alpha, full_step = -self.alpha, self.dt >= 1.0
+        B *= ua
+        A[d].fill(1.0)
+        np.take(n, active, out=wa)
+        # inactive neurons: w_i = keep * n_i + off (the same keep and off for all of them);
+        # their total is keep * rest + n_rest * off
+        rest = 1.0 - float(np.add.reduce(n[active])) if n_act else 1.0
+        keep, off = 1.0, 0.0
+        neg_alpha, full_step, sigma_max = -self.alpha, self.dt >= 1.0, self._sigma_max
         for _ in range(m):
-            np.dot(Pua, wa, out=y)
-            y *= neg_alpha / sigma
-            np.dot(y, Pua, out=ta)
+            np.dot(A, wa, out=y)  # [P U w; sum(w)] over the active neurons
+            vals = y.tolist()
+            sigma = vals[d] + keep * rest + n_rest * off
+            c = neg_alpha / sigma
+            if sigma > sigma_max:
+                wa /= sigma
+                keep, off, sigma = keep / sigma, off / sigma, 1.0
+            for i in range(d):
+                ys[i] = vals[i] * c
+            np.dot(ys, B, out=ta)
             np.exp(ta, out=ta)
             ta += 1.0
             np.divide(gain * sigma, ta, out=ta)
             inc = 0.5 * gain * sigma  # the same for every inactive neuron: S(0) = a/2
             if full_step:
-                wa[:] = ta
+                np.copyto(wa, ta)
                 keep, off = 0.0, inc
-                sigma = float(ta.sum()) + n_rest * inc
             else:
                 wa += ta
                 off += inc
-                sigma += float(ta.sum()) + n_rest * inc
-            if sigma > 1e30:
-                wa /= sigma
-                keep, off, sigma = keep / sigma, off / sigma, 1.0
-        n = self._n
         if keep != 1.0:
             n *= keep
         n += off
-        n /= sigma
-        wa /= sigma
         n[active] = wa
+        n /= n.sum()
 
     def vector_field(self) -> np.ndarray:
         """:func:`vector_field` at the current state under the last evidence."""
         return vector_field(self._n, self._u, self._P, self.a, self.alpha)
 
     def dominant_tangent_eigenvalue(self) -> complex:
-        """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence."""
+        """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence.
+
+        Same numbers (float64), without re-validating the state and evidence the population
+        already owns; after a sparse :meth:`advance` the sums run over the neurons with
+        evidence only (a neuron with ``u_i = 0`` adds ``S = a/2`` to ``beta`` and nothing to
+        ``M``): O(m) for m neurons with evidence.
+        """
         if self._PP is None:
             self._PP = direction_products(self._P)
-        return dominant_tangent_eigenvalue(
-            self._n, self._u, self._P, self.a, self.alpha, PP=self._PP
-        )
+        d, k = self._d, self.k
+        if k <= d + 1:
+            return dominant_tangent_eigenvalue(
+                self._n, self._u, self._P, self.a, self.alpha, PP=self._PP
+            )
+        active = self._active
+        if active is None:
+            n, u, P, PP, rest = self._n, self._u, self._P, self._PP, 0
+        else:
+            n, u = self._n[active], self._u[active]
+            P, PP, rest = self._P[:, active], self._PP[:, active], k - active.size
+        if self.alpha * self._u_max * self._u_max * self._p2max < 700.0:
+            eigs, beta = _tangent_core(n, u, P, self.a, self.alpha, PP, 1.0, rest)
+        else:
+            with np.errstate(over="ignore"):
+                eigs, beta = _tangent_core(n, u, P, self.a, self.alpha, PP, 1.0, rest)
+        eigs.append(complex(-beta))
+        return max(eigs, key=_dominance_key)
 
 
 # --------------------------------------------------------------------------------------------
@@ -566,21 +621,27 @@ def _tangent_core(
     alpha: float,
     PP: np.ndarray | None = None,
     n_sum: float | None = None,
+    rest: int = 0,
 ) -> tuple[list[complex], float]:
     """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
 
     With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
-    ``beta = 1 + 1^T S - 1^T n = a 1^T r`` on the simplex.
+    ``beta = 1 + 1^T S - 1^T n = a 1^T r`` on the simplex. ``n, u, P, PP`` may be restricted to
+    the neurons with evidence; ``rest`` neurons without evidence then add ``r = 1/2`` each to
+    ``beta`` and nothing to ``M``. The caller handles floating-point errors (``exp`` overflow
+    gives ``r = 0``, the correct limit).
     """
     x = u * n
     y = P @ x  # P U n
-    t = np.dot(y * -alpha, P, out=x)
+    yl = y.tolist()
+    for i, yi in enumerate(yl):  # y *= -alpha in Python floats (a ufunc call costs more)
+        y[i] = yi * -alpha
+    t = np.dot(y, P, out=x)
     t *= u  # -alpha z
-    with np.errstate(over="ignore"):
-        np.exp(t, out=t)
+    np.exp(t, out=t)
     t += 1.0
     r = np.reciprocal(t, out=t)
-    beta = a * float(r.sum()) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
+    beta = a * (float(r.sum()) + 0.5 * rest) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
     v = r * r
     np.subtract(r, v, out=v)  # r (1 - r) = S' / (a alpha)
     v *= u
@@ -602,7 +663,7 @@ def _tangent_core(
                 g[i][j] = g[j][i] = up[pos]
                 pos += 1
     # small d x d work in plain Python floats: numpy's per-call overhead dominates at this size
-    yl, pl, c = y.tolist(), Pv.tolist(), a * alpha
+    pl, c = Pv.tolist(), a * alpha
     M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
     if not all(math.isfinite(x) for row in M for x in row):
         return [complex(math.nan)] * d, beta
@@ -650,24 +711,27 @@ def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
         p2 = math.copysign(abs(-0.5 * B - sq) ** (1.0 / 3.0), -0.5 * B - sq)
         x1 = p1 + p2
         re, im = -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
-        roots = [complex(x1), complex(re, im), complex(re, -im)]
-    elif A * rad != 0.0:  # three real roots (A * rad underflows to 0 for a near-triple root)
+        # real Newton for the real root, complex Newton for one member of the pair only
+        pair = _newton_cubic(complex(re + sh, abs(im)), tr, c2, det)
+        return [complex(_newton_cubic(x1 + sh, tr, c2, det)), pair, pair.conjugate()]
+    if A * rad != 0.0:  # three real roots (A * rad underflows to 0 for a near-triple root)
         arg = max(-1.0, min(1.0, 3.0 * B / (A * rad)))
         phi = math.acos(arg) / 3.0
-        roots = [complex(rad * math.cos(phi - 2.0 * math.pi * j / 3.0)) for j in range(3)]
+        real = [rad * math.cos(phi - 2.0 * math.pi * j / 3.0) + sh for j in range(3)]
     else:  # triple root
-        roots = [complex(-math.copysign(abs(B) ** (1.0 / 3.0), B))] * 3
-    out = []
-    for x in roots:
-        lam = x + sh
-        for _ in range(2):  # Newton polish
-            f = ((lam - tr) * lam + c2) * lam - det
-            df = (3.0 * lam - 2.0 * tr) * lam + c2
-            if df == 0:
-                break
-            lam -= f / df
-        out.append(lam)
-    return out
+        real = [-math.copysign(abs(B) ** (1.0 / 3.0), B) + sh] * 3
+    return [complex(_newton_cubic(x, tr, c2, det)) for x in real]
+
+
+def _newton_cubic(lam, tr: float, c2: float, det: float):  # noqa: ANN001, ANN202 - float|complex
+    """Two Newton steps on ``lambda^3 - tr lambda^2 + c2 lambda - det`` (real stays real)."""
+    for _ in range(2):
+        f = ((lam - tr) * lam + c2) * lam - det
+        df = (3.0 * lam - 2.0 * tr) * lam + c2
+        if df == 0:
+            break
+        lam -= f / df
+    return lam
 
 
 def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:
