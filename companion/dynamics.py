@@ -329,6 +329,7 @@ class NeuralPopulation:
         self._view = self._n.view()
         self._view.flags.writeable = False
         self._PP: np.ndarray | None = None  # direction_products(P), built on first use
+        self._Q: np.ndarray | None = None  # [P; PP]
 
     @staticmethod
     def _check_substeps(substeps: int) -> int:
@@ -506,6 +507,7 @@ class NeuralPopulation:
         """
         if self._PP is None:
             self._PP = direction_products(self._P)
+            self._Q = np.concatenate([self._P, self._PP])  # [P; PP], constant
         d, k = self._d, self.k
         if k <= d + 1:
             return dominant_tangent_eigenvalue(
@@ -514,9 +516,10 @@ class NeuralPopulation:
         active = self._active
         if active is None:
             n, u, P, PP, rest = self._n, self._u, self._P, self._PP, 0
-        else:
-            n, u = self._n[active], self._u[active]
-            P, PP, rest = self._P[:, active], self._PP[:, active], k - active.size
+        else:  # neurons with evidence only; [P; PP] gathered in one call
+            Q = self._Q.take(active, axis=1)  # type: ignore[union-attr]
+            n, u, P, PP = self._n[active], self._u[active], Q[:d], Q[d:]
+            rest = k - active.size
         if self.alpha * self._u_max * self._u_max * self._p2max < 700.0:
             eigs, beta = _tangent_core(n, u, P, self.a, self.alpha, PP, 1.0, rest)
         else:
@@ -623,13 +626,13 @@ def _tangent_core(
     n_sum: float | None = None,
     rest: int = 0,
 ) -> tuple[list[complex], float]:
-    """The d eigenvalues ``-beta + eig(M)`` and ``beta``, for validated inputs, k > d.
+    """``[-beta + (dominant eigenvalue of M)]`` and ``beta``, for validated inputs, k > d.
 
     With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
     ``beta = 1 + 1^T S - 1^T n = a 1^T r`` on the simplex. ``n, u, P, PP`` may be restricted to
-    the neurons with evidence; ``rest`` neurons without evidence then add ``r = 1/2`` each to
-    ``beta`` and nothing to ``M``. The caller handles floating-point errors (``exp`` overflow
-    gives ``r = 0``, the correct limit).
+    the m neurons with evidence: each of the ``rest`` neurons without evidence adds ``r = 1/2``
+    to ``beta`` and nothing to ``M``. The caller handles floating-point errors (``exp``
+    overflow gives ``r = 0``, the correct limit).
     """
     x = u * n
     y = P @ x  # P U n
@@ -662,12 +665,70 @@ def _tangent_core(
             for j in range(i, d):
                 g[i][j] = g[j][i] = up[pos]
                 pos += 1
-    # small d x d work in plain Python floats: numpy's per-call overhead dominates at this size
-    pl, c = Pv.tolist(), a * alpha
+    return _tangent_tail(yl, Pv.tolist(), g, a, alpha, beta)
+
+
+def _tangent_tail(
+    yl: list[float], pl: list[float], g: list[list[float]], a: float, alpha: float, beta: float
+) -> tuple[list[complex], float]:
+    """``M = a alpha (G - y p^T)`` in plain Python floats (numpy's per-call overhead dominates
+    at this size); returns ``[-beta + dominant eig(M)]`` and ``beta``."""
+    d, c = len(yl), a * alpha
     M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
     if not all(math.isfinite(x) for row in M for x in row):
-        return [complex(math.nan)] * d, beta
-    return [e - beta for e in _small_eigvals(M)], beta
+        return [complex(math.nan)], beta
+    return [_dominant_small_eig(M) - beta], beta
+
+
+def _dominant_small_eig(m: list[list[float]]) -> complex:
+    """Largest-real-part eigenvalue of a real d x d matrix (positive imaginary part for a pair);
+    for d = 3 only the candidates for the maximum are computed and polished."""
+    if len(m) != 3:
+        return max(_small_eigvals(m), key=_dominance_key)
+    tr, c2, det, sh, A, B, disc, rad = _cubic_parts(m)
+    if disc > 0.0:  # one real root and a complex pair
+        x1, re, im = _cardano(A, B, disc)
+        lam1 = complex(_newton_cubic(x1 + sh, tr, c2, det))
+        pair = _newton_cubic(complex(re + sh, abs(im)), tr, c2, det)
+        return max(lam1, pair, key=_dominance_key)
+    if A * rad != 0.0:  # three real roots: the j = 0 one of the trigonometric form is the largest
+        arg = max(-1.0, min(1.0, 3.0 * B / (A * rad)))
+        return complex(_newton_cubic(rad * math.cos(math.acos(arg) / 3.0) + sh, tr, c2, det))
+    return complex(_newton_cubic(-math.copysign(abs(B) ** (1.0 / 3.0), B) + sh, tr, c2, det))
+
+
+def _cubic_parts(m: list[list[float]]) -> tuple[float, ...]:
+    """Coefficients of ``lambda^3 - tr lambda^2 + c2 lambda - det`` of a 3 x 3 matrix and of its
+    depressed form ``x^3 + A x + B`` (``lambda = x + sh``), discriminant and ``2 sqrt(-A/3)``."""
+    tr = m[0][0] + m[1][1] + m[2][2]
+    c2 = (
+        m[0][0] * m[1][1]
+        - m[0][1] * m[1][0]
+        + m[0][0] * m[2][2]
+        - m[0][2] * m[2][0]
+        + m[1][1] * m[2][2]
+        - m[1][2] * m[2][1]
+    )
+    det = (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+    sh = tr / 3.0
+    A = c2 - tr * tr / 3.0
+    B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
+    disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
+    rad = 2.0 * math.sqrt(-A / 3.0) if A < 0.0 else 0.0
+    return tr, c2, det, sh, A, B, disc, rad
+
+
+def _cardano(A: float, B: float, disc: float) -> tuple[float, float, float]:
+    """Real root and the complex pair ``re +- i im`` of ``x^3 + A x + B`` when ``disc > 0``."""
+    sq = math.sqrt(disc)
+    p1 = math.copysign(abs(-0.5 * B + sq) ** (1.0 / 3.0), -0.5 * B + sq)
+    p2 = math.copysign(abs(-0.5 * B - sq) ** (1.0 / 3.0), -0.5 * B - sq)
+    x1 = p1 + p2
+    return x1, -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
 
 
 def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
@@ -685,32 +746,9 @@ def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
         return [0.5 * tr + disc, 0.5 * tr - disc]
     if d != 3:
         return [complex(e) for e in np.linalg.eigvals(np.asarray(m, dtype=np.float64))]
-    tr = m[0][0] + m[1][1] + m[2][2]
-    c2 = (
-        m[0][0] * m[1][1]
-        - m[0][1] * m[1][0]
-        + m[0][0] * m[2][2]
-        - m[0][2] * m[2][0]
-        + m[1][1] * m[2][2]
-        - m[1][2] * m[2][1]
-    )
-    det = (
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    )
-    # lambda^3 - tr lambda^2 + c2 lambda - det = 0; shift lambda = x + tr/3
-    sh = tr / 3.0
-    A = c2 - tr * tr / 3.0
-    B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
-    disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
-    rad = 2.0 * math.sqrt(-A / 3.0) if A < 0.0 else 0.0
+    tr, c2, det, sh, A, B, disc, rad = _cubic_parts(m)
     if disc > 0.0:  # one real root and a complex pair
-        sq = math.sqrt(disc)
-        p1 = math.copysign(abs(-0.5 * B + sq) ** (1.0 / 3.0), -0.5 * B + sq)
-        p2 = math.copysign(abs(-0.5 * B - sq) ** (1.0 / 3.0), -0.5 * B - sq)
-        x1 = p1 + p2
-        re, im = -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
+        x1, re, im = _cardano(A, B, disc)
         # real Newton for the real root, complex Newton for one member of the pair only
         pair = _newton_cubic(complex(re + sh, abs(im)), tr, c2, det)
         return [complex(_newton_cubic(x1 + sh, tr, c2, det)), pair, pair.conjugate()]
