@@ -61,6 +61,20 @@ def _time_us(fn: Callable[[], object], reps: int, per_call: int = 1) -> dict[str
     }
 
 
+def _blas_info() -> str:
+    """BLAS library, kernel and thread count (threadpoolctl, if installed)."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return "unknown (threadpoolctl not installed)"
+    return "; ".join(
+        f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')} "
+        f"threads={i.get('num_threads')}"
+        for i in threadpool_info()
+        if i.get("user_api") == "blas"
+    )
+
+
 def _evidence(rows: int, cols: int, kind: str, rng: np.random.Generator) -> np.ndarray:
     if kind == "dense":
         return rng.uniform(0.1, 1.0, rows * cols)
@@ -114,6 +128,7 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             "cpu_count": os.cpu_count(),
             "loadavg_1min": os.getloadavg()[0],
             "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+            "blas": _blas_info(),
         },
         "targets": TARGETS,
     }
@@ -139,12 +154,20 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         for _ in range(3 if quick else 10):
             (P * u).T @ (P * u)
         w_build_us = (time.perf_counter_ns() - t0) / 1e3 / (3 if quick else 10)
-        pops = {}
+        pops, frames = {}, {}
         for dtype in (np.float64, np.float32):
             pop = NeuralPopulation(P, a, alpha, dt, dtype=dtype)
             pops[np.dtype(dtype).name] = _time_us(
                 lambda pop=pop, u=u: pop.advance(u, 10), reps(1500), per_call=10
             )
+            # what the controller does per camera frame (default 3 sub-steps, then the eigenvalue)
+            frames[np.dtype(dtype).name] = _time_us(
+                lambda pop=pop, u=u: (pop.advance(u, 3), pop.dominant_tangent_eigenvalue()),
+                reps(1500),
+            )
+        pop_eig = NeuralPopulation(P, a, alpha, dt)
+        pop_eig.advance(u, 200)
+        r_pop_eig = _time_us(pop_eig.dominant_tangent_eigenvalue, reps(3000))
         n_eq = np.full(k, 1.0 / k)
         for _ in range(200):
             n_eq = step(n_eq, u, P, a, alpha, dt)
@@ -168,6 +191,9 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             "speedup_substep_vs_dense": r_dense["median_us"] / pops["float64"]["median_us"],
             "tangent_eigenvalue": r_eig,
             "tangent_eigenvalue_precomputed_PP": r_eig_pp,
+            "population_tangent_eigenvalue": r_pop_eig,
+            "population_frame_3_substeps_plus_eigenvalue_float64": frames["float64"],
+            "population_frame_3_substeps_plus_eigenvalue_float32": frames["float32"],
             "paper_lambda1": r_paper,
         }
         res[f"k2304_{kind}"] = entry
@@ -182,7 +208,14 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             ),
             (f"{tag}: NeuralPopulation sub-step f32", pops["float32"], ""),
             (f"{tag}: tangent eigenvalue", r_eig, f"target <= {TARGETS['eig_k2304_us']:g}"),
-            (f"{tag}: tangent eigenvalue, PP given", r_eig_pp, "NeuralPopulation method"),
+            (f"{tag}: tangent eigenvalue, PP given", r_eig_pp, ""),
+            (
+                f"{tag}: NeuralPopulation.dominant_tangent_eigenvalue",
+                r_pop_eig,
+                f"target <= {TARGETS['eig_k2304_us']:g}",
+            ),
+            (f"{tag}: frame = advance(u, 3) + eigenvalue, f64", frames["float64"], "controller"),
+            (f"{tag}: frame = advance(u, 3) + eigenvalue, f32", frames["float32"], ""),
             (f"{tag}: paper lambda_1", r_paper, "comparison"),
         ]
 
@@ -266,6 +299,8 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         "eig_k2304_median_us": {
             "sparse": s["tangent_eigenvalue"]["median_us"],
             "dense": d["tangent_eigenvalue"]["median_us"],
+            "population_sparse": s["population_tangent_eigenvalue"]["median_us"],
+            "population_dense": d["population_tangent_eigenvalue"]["median_us"],
         },
         "full_res_steps_per_s": {
             "sparse_f64": fs["steps_per_s_float64"],
@@ -285,7 +320,8 @@ def _print(args, rows_out, res) -> None:  # noqa: ANN001
     table = Table(
         title=(
             f"neural dynamics (numpy {m['numpy']}, {m['cpu_count']} cores, "
-            f"load {m['loadavg_1min']:.1f}, OPENBLAS_CORETYPE={m['OPENBLAS_CORETYPE']})"
+            f"load {m['loadavg_1min']:.1f}, OPENBLAS_CORETYPE={m['OPENBLAS_CORETYPE']}, "
+            f"{m['blas']})"
         )
     )
     for col in ("what", "median us", "p90 us", "min us", "reps", "note"):
@@ -302,9 +338,13 @@ def _print(args, rows_out, res) -> None:  # noqa: ANN001
     console.print(table)
     sm = res["summary"]
     sp, fr = sm["speedup_step_vs_dense"], sm["full_res_steps_per_s"]
+    eg = sm["eig_k2304_median_us"]
     console.print(
         f"speed-up of step() over the dense W-cached step: sparse {sp['sparse']:.0f}x, "
         f"dense {sp['dense']:.0f}x (target >= {TARGETS['speedup_vs_dense']:g}x)\n"
+        f"tangent eigenvalue k=2304 (median us): pure sparse {eg['sparse']:.0f}, "
+        f"dense {eg['dense']:.0f}; NeuralPopulation sparse {eg['population_sparse']:.0f}, "
+        f"dense {eg['population_dense']:.0f} (target <= {TARGETS['eig_k2304_us']:g})\n"
         f"full resolution sub-steps/s: sparse f64 {fr['sparse_f64']:.0f}, "
         f"dense f64 {fr['dense_f64']:.0f}, dense f32 {fr['dense_f32']:.0f} "
         f"(target >= {TARGETS['full_res_steps_per_s']:g})"

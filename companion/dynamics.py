@@ -462,13 +462,16 @@ class NeuralPopulation:
         A[d].fill(1.0)
         np.take(n, active, out=wa)
         # inactive neurons: w_i = keep * n_i + off (the same keep and off for all of them);
-        # their total is keep * rest + n_rest * off
-        rest = 1.0 - float(np.add.reduce(n[active])) if n_act else 1.0
+        # their total is keep * rest + n_rest * off, rest = 1 - sum(n_active) (from the first
+        # product: n is normalised between calls)
+        rest = -1.0
         keep, off = 1.0, 0.0
         neg_alpha, full_step, sigma_max = -self.alpha, self.dt >= 1.0, self._sigma_max
         for _ in range(m):
             np.dot(A, wa, out=y)  # [P U w; sum(w)] over the active neurons
             vals = y.tolist()
+            if rest < 0.0:
+                rest = max(0.0, 1.0 - vals[d])
             sigma = vals[d] + keep * rest + n_rest * off
             c = neg_alpha / sigma
             if sigma > sigma_max:
