@@ -317,7 +317,7 @@ class NeuralPopulation:
         # first m columns are a contiguous block: one product gives P U w and sum(w)
         self._A = np.empty((d + 1) * k, dtype=dt_)
         self._y = np.empty(d + 1, dtype=dt_)
-        self._ys = np.empty(d, dtype=dt_)
+        self._ys = np.empty(d + 1, dtype=dt_)
         self._ua = np.empty(k, dtype=dt_)
         self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
         # |alpha (W n)_i| <= alpha max(u)^2 max|p|^2 on the simplex: below this bound exp cannot
@@ -394,7 +394,9 @@ class NeuralPopulation:
             if np.count_nonzero(mask) <= self.SPARSE_FRACTION * self.k:
                 active = np.flatnonzero(mask)
         self._active = active
-        if self.alpha * u_max * u_max * self._p2max < self._exp_safe:
+        # the exp argument is -alpha z - ln(gain sigma), sigma >= 1 without noise
+        bound = self.alpha * u_max * u_max * self._p2max + max(0.0, -math.log(gain))
+        if self._noise is None and bound < self._exp_safe:
             self._run(active, m, gain)
         else:
             with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
@@ -410,8 +412,7 @@ class NeuralPopulation:
     def _advance_dense(self, m: int, gain: float) -> None:
         d, k = self._d, self.k
         A = self._A.reshape(d + 1, k)
-        B = A[:d]
-        np.multiply(self._Pw, self._u, out=B)  # P U, once per frame
+        np.multiply(self._Pw, self._u, out=A[:d])  # P U, once per frame
         A[d].fill(1.0)
         w, t, y, ys, noise = self._w, self._t, self._y, self._ys, self._noise
         np.copyto(w, self._n)
@@ -426,10 +427,14 @@ class NeuralPopulation:
                 sigma = 1.0
             for i in range(d):
                 ys[i] = vals[i] * c
-            np.dot(ys, B, out=t)  # -alpha W n_true
+            gs = gain * sigma
+            ys[d] = -math.log(gs)
+            # g S = 1 / (1/g + exp(-alpha z - ln g)), g = sigma dt/(1-dt): the row of ones in
+            # A adds -ln g inside the same product, and a reciprocal is cheaper than a divide
+            np.dot(ys, A, out=t)
             np.exp(t, out=t)
-            t += 1.0
-            np.divide(gain * sigma, t, out=t)  # sigma * dt/(1-dt) * S
+            t += 1.0 / gs
+            np.reciprocal(t, out=t)  # sigma * dt/(1-dt) * S
             if full_step:
                 w, t = t, w
             else:
@@ -453,7 +458,7 @@ class NeuralPopulation:
         n_act = active.size
         n_rest = k - n_act
         A = self._A[: (d + 1) * n_act].reshape(d + 1, n_act)
-        B = A[:d]
+        B = A[:d]  # P U over the active neurons; A = [P U; 1]
         wa, ta, ua, y, ys = self._w[:n_act], self._t[:n_act], self._ua[:n_act], self._y, self._ys
         n = self._n
         np.take(self._Pw, active, axis=1, out=B)
@@ -479,11 +484,13 @@ class NeuralPopulation:
                 keep, off, sigma = keep / sigma, off / sigma, 1.0
             for i in range(d):
                 ys[i] = vals[i] * c
-            np.dot(ys, B, out=ta)
+            gs = gain * sigma
+            ys[d] = -math.log(gs)
+            np.dot(ys, A, out=ta)  # -alpha z - ln g (see _advance_dense)
             np.exp(ta, out=ta)
-            ta += 1.0
-            np.divide(gain * sigma, ta, out=ta)
-            inc = 0.5 * gain * sigma  # the same for every inactive neuron: S(0) = a/2
+            ta += 1.0 / gs
+            np.reciprocal(ta, out=ta)
+            inc = 0.5 * gs  # the same for every inactive neuron: S(0) = a/2
             if full_step:
                 np.copyto(wa, ta)
                 keep, off = 0.0, inc
