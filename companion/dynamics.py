@@ -684,18 +684,33 @@ def _tangent_tail(
     """``M = a alpha (G - y p^T)`` in plain Python floats (numpy's per-call overhead dominates
     at this size); returns ``[-beta + dominant eig(M)]`` and ``beta``."""
     d, c = len(yl), a * alpha
+    if d == 3:  # unrolled: only the characteristic polynomial is needed
+        y0, y1, y2 = yl
+        p0, p1, p2 = pl
+        (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = g
+        m00, m01, m02 = c * (g00 - y0 * p0), c * (g01 - y0 * p1), c * (g02 - y0 * p2)
+        m10, m11, m12 = c * (g10 - y1 * p0), c * (g11 - y1 * p1), c * (g12 - y1 * p2)
+        m20, m21, m22 = c * (g20 - y2 * p0), c * (g21 - y2 * p1), c * (g22 - y2 * p2)
+        tr = m00 + m11 + m22
+        c2 = m00 * m11 - m01 * m10 + m00 * m22 - m02 * m20 + m11 * m22 - m12 * m21
+        det = (
+            m00 * (m11 * m22 - m12 * m21)
+            - m01 * (m10 * m22 - m12 * m20)
+            + m02 * (m10 * m21 - m11 * m20)
+        )
+        if not math.isfinite(tr + c2 + det):  # a NaN/inf entry reaches c2 or det
+            return [complex(math.nan)], beta
+        return [_dominant_cubic_root(tr, c2, det) - beta], beta
     M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
     if not all(math.isfinite(x) for row in M for x in row):
         return [complex(math.nan)], beta
-    return [_dominant_small_eig(M) - beta], beta
+    return [max(_small_eigvals(M), key=_dominance_key) - beta], beta
 
 
-def _dominant_small_eig(m: list[list[float]]) -> complex:
-    """Largest-real-part eigenvalue of a real d x d matrix (positive imaginary part for a pair);
-    for d = 3 only the candidates for the maximum are computed and polished."""
-    if len(m) != 3:
-        return max(_small_eigvals(m), key=_dominance_key)
-    tr, c2, det, sh, A, B, disc, rad = _cubic_parts(m)
+def _dominant_cubic_root(tr: float, c2: float, det: float) -> complex:
+    """Largest-real-part root of ``lambda^3 - tr lambda^2 + c2 lambda - det`` (positive
+    imaginary part for a pair): only the candidates for the maximum are computed and polished."""
+    sh, A, B, disc, rad = _depressed_cubic(tr, c2, det)
     if disc > 0.0:  # one real root and a complex pair
         x1, re, im = _cardano(A, B, disc)
         lam1 = complex(_newton_cubic(x1 + sh, tr, c2, det))
@@ -707,29 +722,15 @@ def _dominant_small_eig(m: list[list[float]]) -> complex:
     return complex(_newton_cubic(-math.copysign(abs(B) ** (1.0 / 3.0), B) + sh, tr, c2, det))
 
 
-def _cubic_parts(m: list[list[float]]) -> tuple[float, ...]:
-    """Coefficients of ``lambda^3 - tr lambda^2 + c2 lambda - det`` of a 3 x 3 matrix and of its
-    depressed form ``x^3 + A x + B`` (``lambda = x + sh``), discriminant and ``2 sqrt(-A/3)``."""
-    tr = m[0][0] + m[1][1] + m[2][2]
-    c2 = (
-        m[0][0] * m[1][1]
-        - m[0][1] * m[1][0]
-        + m[0][0] * m[2][2]
-        - m[0][2] * m[2][0]
-        + m[1][1] * m[2][2]
-        - m[1][2] * m[2][1]
-    )
-    det = (
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    )
+def _depressed_cubic(tr: float, c2: float, det: float) -> tuple[float, float, float, float, float]:
+    """``lambda^3 - tr lambda^2 + c2 lambda - det`` as ``x^3 + A x + B`` (``lambda = x + sh``):
+    returns ``sh, A, B``, the discriminant and ``2 sqrt(-A/3)``."""
     sh = tr / 3.0
     A = c2 - tr * tr / 3.0
     B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
     disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
     rad = 2.0 * math.sqrt(-A / 3.0) if A < 0.0 else 0.0
-    return tr, c2, det, sh, A, B, disc, rad
+    return sh, A, B, disc, rad
 
 
 def _cardano(A: float, B: float, disc: float) -> tuple[float, float, float]:
@@ -756,7 +757,21 @@ def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
         return [0.5 * tr + disc, 0.5 * tr - disc]
     if d != 3:
         return [complex(e) for e in np.linalg.eigvals(np.asarray(m, dtype=np.float64))]
-    tr, c2, det, sh, A, B, disc, rad = _cubic_parts(m)
+    tr = m[0][0] + m[1][1] + m[2][2]
+    c2 = (
+        m[0][0] * m[1][1]
+        - m[0][1] * m[1][0]
+        + m[0][0] * m[2][2]
+        - m[0][2] * m[2][0]
+        + m[1][1] * m[2][2]
+        - m[1][2] * m[2][1]
+    )
+    det = (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+    sh, A, B, disc, rad = _depressed_cubic(tr, c2, det)
     if disc > 0.0:  # one real root and a complex pair
         x1, re, im = _cardano(A, B, disc)
         # real Newton for the real root, complex Newton for one member of the pair only
