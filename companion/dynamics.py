@@ -412,7 +412,11 @@ class NeuralPopulation:
     def _advance_dense(self, m: int, gain: float) -> None:
         d, k = self._d, self.k
         A = self._A.reshape(d + 1, k)
-        np.multiply(self._Pw, self._u, out=A[:d])  # P U, once per frame
+        u = self._u
+        if self._ua.dtype != u.dtype:  # a same-dtype multiply is much cheaper than a mixed one
+            u = self._ua
+            np.copyto(u, self._u)
+        np.multiply(self._Pw, u, out=A[:d])  # P U, once per frame
         A[d].fill(1.0)
         w, t, y, ys, noise = self._w, self._t, self._y, self._ys, self._noise
         np.copyto(w, self._n)
