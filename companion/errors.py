@@ -94,3 +94,7 @@ class RecorderError(CompanionError):
 
 class LogReadError(RecorderError):
     """A flight log could not be read (missing, not MCAP, no such channel)."""
+
+
+class MissionError(CompanionError):
+    """A mission run could not be carried out (the SITL did not start, a step failed)."""

@@ -1,0 +1,95 @@
+"""The service configuration for a mission in SITL: ``config/companion.yaml`` with the ports in.
+
+The shipped file is the base (when it exists); the mission fills in the link address and the
+camera URL of its SITL, puts the flight log under the run's output directory, disables the
+control socket (the mission drives the service in process) and applies the scenario profile's
+and the caller's overrides (nested mappings merged key by key). The result is validated by the
+service's own :func:`companion.config.parse_config`, so a bad override fails with its message.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.config import ServiceConfig, parse_config
+from companion.errors import ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG_PATH = REPO_ROOT / "config" / "companion.yaml"
+
+
+def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` updated by ``override``; nested mappings merge, everything else replaces."""
+    out = copy.deepcopy(dict(base))
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_base(path: Path | None) -> tuple[dict[str, Any], str]:
+    """The base mapping and its name for error messages (``{}`` when there is no file)."""
+    if path is None:
+        path = DEFAULT_CONFIG_PATH
+        if not path.is_file():
+            return {}, "<defaults>"
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: YAML syntax error: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return data, str(path)
+
+
+def mission_config_dict(
+    base: Mapping[str, Any],
+    *,
+    mavlink_url: str,
+    camera_url: str,
+    log_dir: Path,
+    overrides: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The mapping handed to ``parse_config`` (see the module docstring)."""
+    camera = dict(base.get("camera") or {})
+    if camera.get("kind", "mjpeg") != "mjpeg":
+        camera = {}
+    camera.update({"kind": "mjpeg", "url": camera_url})
+    link = dict(base.get("link") or {})
+    link["address"] = mavlink_url
+    data = deep_merge(base, {"camera": camera, "link": link})
+    data = deep_merge(
+        data,
+        {
+            "recorder": {"directory": str(log_dir)},
+            "control_socket": {"enabled": False},
+        },
+    )
+    return deep_merge(data, overrides or {})
+
+
+def build_service_config(
+    *,
+    mavlink_url: str,
+    camera_url: str,
+    log_dir: Path,
+    base_path: Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> ServiceConfig:
+    """A validated :class:`ServiceConfig` for one mission (ConfigError naming the key)."""
+    base, source = load_base(base_path)
+    data = mission_config_dict(
+        base, mavlink_url=mavlink_url, camera_url=camera_url, log_dir=log_dir, overrides=overrides
+    )
+    return parse_config(data, f"{source} + mission overrides")
