@@ -162,7 +162,9 @@ class Truth:
                 chosen = r
             else:
                 break
-        return {str(t["id"]): np.asarray(t["position_ned_m"], dtype=float) for t in chosen["targets"]}
+        return {
+            str(t["id"]): np.asarray(t["position_ned_m"], dtype=float) for t in chosen["targets"]
+        }
 
     def takeoff_wall_s(self) -> float | None:
         r = self.first("takeoff")

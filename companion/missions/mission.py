@@ -1,0 +1,375 @@
+"""One mission in SITL: the SITL subprocess, the in-process service, and the flight between.
+
+::
+
+    async with Flight(MissionSpec(scenario="sym2", out_dir=Path("out/demo"))) as flight:
+        await flight.takeoff_and_start()
+        await flight.wait_until(lambda f: len(f.truth().reached()) >= 1, timeout_s=60)
+        await flight.land()
+    result = flight.result()          # a MissionSummary (after the block: the log is closed)
+
+:func:`run_mission` is that sequence with the scenario's profile (how many targets end the
+mission, which evidence stage, how long it may take); ``companion demo``, the Monte-Carlo runs
+and the end-to-end tests all fly through :class:`Flight`. Leaving the block always shuts the
+service down first (zero velocity, hold, flush the log) and then the SITL (terminated, killed
+after a grace period), whatever happened inside.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from companion.errors import CompanionError, MissionError
+from companion.missions.config import build_service_config, deep_merge
+from companion.missions.ports import SitlPorts, free_ports
+from companion.missions.sitl_process import SitlProcess, SitlRequest
+from companion.missions.summary import MissionSummary, summarise
+from companion.missions.truth import Truth, TruthTail
+
+StatusObserver = Callable[[dict[str, Any]], None]
+
+# Settings every SITL mission uses: fly level at the targets' height, at a moderate speed.
+SITL_OVERRIDES: dict[str, Any] = {
+    "link": {"takeoff_altitude_m": 2.5, "health_timeout_s": 30.0, "connect_timeout_s": 20.0},
+}
+
+
+class ScenarioProfile(BaseModel):
+    """How a scenario is flown as a mission.
+
+    ``targets_to_reach``: the mission succeeds when the truth reports this many distinct targets
+    reached (0: a time-bounded mission, e.g. tracking); ``timeout_s``: seconds from the start of
+    the mission to give up; ``overrides``: service-config overrides for this scenario.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    targets_to_reach: int = Field(1, ge=0, le=100)
+    timeout_s: float = Field(90.0, gt=0.0, le=3600.0)
+    overrides: dict[str, Any] = Field(default_factory=dict)
+
+
+PROFILES: dict[str, ScenarioProfile] = {
+    "sym2": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
+    "asym2": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
+    "asym3": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
+    "six": ScenarioProfile(targets_to_reach=4, timeout_s=240.0),
+    "track3": ScenarioProfile(
+        targets_to_reach=0,
+        timeout_s=75.0,
+        overrides={"evidence": {"kind": "flow"}},
+    ),
+}
+
+
+def profile_for(scenario: str) -> ScenarioProfile:
+    """The profile of a scenario; ``faults-*`` variants fly like ``sym2``."""
+    name = Path(scenario).stem
+    if name in PROFILES:
+        return PROFILES[name]
+    if name.startswith("faults-"):
+        return PROFILES["sym2"]
+    return ScenarioProfile()
+
+
+class MissionSpec(BaseModel):
+    """One mission: which scenario, autopilot, seed, where its files go, and the limits."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    scenario: str = "sym2"
+    autopilot: Literal["px4", "ardupilot"] | None = None
+    seed: int | None = None
+    out_dir: Path = Path("out/demo")
+    timeout_s: float | None = Field(None, gt=0.0, le=3600.0)
+    targets_to_reach: int | None = Field(None, ge=0, le=100)
+    land: bool = True
+    config_path: Path | None = None
+    overrides: dict[str, Any] = Field(default_factory=dict)
+    sitl_ready_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
+
+    @property
+    def profile(self) -> ScenarioProfile:
+        return profile_for(self.scenario)
+
+    @property
+    def effective_timeout_s(self) -> float:
+        return self.timeout_s if self.timeout_s is not None else self.profile.timeout_s
+
+    @property
+    def effective_targets(self) -> int:
+        return (
+            self.targets_to_reach
+            if self.targets_to_reach is not None
+            else self.profile.targets_to_reach
+        )
+
+    def service_overrides(self) -> dict[str, Any]:
+        return deep_merge(deep_merge(SITL_OVERRIDES, self.profile.overrides), self.overrides)
+
+
+def _share_offboard_plugin(svc: Any) -> None:
+    """Work around a service bug: setpoints and ``offboard.start`` on one MAVSDK plugin.
+
+    ``MavsdkLink`` sends setpoints through ``Offboard(system._system)`` but starts offboard
+    through a second instance, ``OffboardAsync(system)`` (its own ``Offboard``); MAVSDK keeps the
+    setpoint per plugin instance, so ``start()`` fails with ``NO_SETPOINT_SET``. Point the
+    setpoint path at the async wrapper's plugin until the link does it itself.
+    """
+    link = getattr(svc, "_link", None)
+    plugin = getattr(getattr(link, "_offboard", None), "_plugin", None)
+    if plugin is not None and getattr(link, "_offboard_sync", None) is not plugin:
+        link._offboard_sync = plugin
+
+
+class Flight:
+    """A running SITL + service pair (see the module docstring)."""
+
+    def __init__(self, spec: MissionSpec, *, observer: StatusObserver | None = None) -> None:
+        self.spec = spec
+        self.observer = observer
+        self.out_dir = Path(spec.out_dir)
+        self.truth_path = self.out_dir / "truth.jsonl"
+        self.ports: SitlPorts | None = None
+        self.sitl: SitlProcess | None = None
+        self.svc: Any = None
+        self.tail = TruthTail(self.truth_path)
+        self.samples: list[tuple[float, dict[str, Any]]] = []  # (wall time, service status)
+        self.loop_events: list[tuple[float, str]] = []
+        self.log_path: Path | None = None
+        self.t_mission_start_s: float | None = None
+        self.t_mission_end_s: float | None = None
+        self.failure: str | None = None
+        self.latency_ms: dict[str, float | None] = {}
+        self._stack = contextlib.AsyncExitStack()
+        self._seen_events = 0
+        self._closed = False
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    async def __aenter__(self) -> Flight:
+        try:
+            await self.open()
+        except BaseException:
+            await self.close()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def open(self) -> None:
+        """Start the SITL on free ports (retrying a lost port race) and the service against it."""
+        from companion.service import run_service
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        last: Exception | None = None
+        for _attempt in range(3):
+            self.ports = free_ports()
+            request = SitlRequest(
+                scenario=self.spec.scenario,
+                truth_path=self.truth_path,
+                autopilot=self.spec.autopilot,
+                seed=self.spec.seed,
+                log_path=self.out_dir / "sitl.log",
+            )
+            sitl = SitlProcess(request, self.ports, ready_timeout_s=self.spec.sitl_ready_timeout_s)
+            try:
+                await sitl.start()
+            except MissionError as exc:
+                last = exc
+                if "cannot bind" in str(exc):
+                    continue
+                raise
+            self.sitl = sitl
+            self._stack.push_async_callback(sitl.close)
+            break
+        else:
+            raise MissionError(f"the SITL could not bind its ports three times: {last}")
+        ready = self.sitl.ready
+        config = build_service_config(
+            mavlink_url=ready.mavlink_url,
+            camera_url=ready.camera_url,
+            log_dir=self.out_dir / "logs",
+            base_path=self.spec.config_path,
+            overrides=self.spec.service_overrides(),
+        )
+        self.config = config
+        self.svc = await self._stack.enter_async_context(run_service(config))
+        self.log_path = self.svc.log_path
+        _share_offboard_plugin(self.svc)
+
+    async def close(self) -> None:
+        """Service first (zero velocity, hold, flush), then the SITL; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.svc is not None and self.svc.loop is not None:
+            with contextlib.suppress(Exception):
+                self.latency_ms = dict(self.svc.loop.latency_stats_ms())
+            self._collect_events()
+        try:
+            await self._stack.aclose()
+        finally:
+            if self.sitl is not None:
+                self.sitl.kill_now()
+            self.tail.poll()
+
+    # --- observing -----------------------------------------------------------------------------
+
+    def truth(self) -> Truth:
+        """The ground truth so far (reads what the SITL appended since the last call)."""
+        self.tail.poll()
+        return self.tail.truth()
+
+    def status(self) -> dict[str, Any]:
+        return self.svc.status() if self.svc is not None else {}
+
+    def _collect_events(self) -> None:
+        loop = getattr(self.svc, "loop", None)
+        if loop is None:
+            return
+        events = list(loop.events)
+        known = {(t, n) for t, n in self.loop_events[-len(events) - 1 :]}
+        for event in events:
+            if event not in known:
+                self.loop_events.append(event)
+
+    def sample(self) -> dict[str, Any]:
+        """Take one status sample (kept in :attr:`samples`, passed to the observer)."""
+        status = self.status()
+        self.samples.append((time.time(), status))
+        self._collect_events()
+        if self.observer is not None:
+            self.observer(status)
+        return status
+
+    def event_times(self, name: str) -> list[float]:
+        """Wall times of the service's loop events with this name (e.g. ``committed``)."""
+        self._collect_events()
+        return [t for t, n in self.loop_events if n == name]
+
+    async def wait_until(
+        self,
+        predicate: Callable[[Flight], bool],
+        timeout_s: float,
+        *,
+        poll_s: float = 0.1,
+        what: str = "condition",
+    ) -> bool:
+        """Poll (truth, status) until ``predicate(self)`` holds; False on timeout or when the
+        service stopped running."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.tail.poll()
+            self.sample()
+            if predicate(self):
+                return True
+            if self.svc is None or getattr(self.svc.phase, "value", "") != "running":
+                self.failure = self.failure or f"the service stopped while waiting for {what}"
+                return False
+            if time.monotonic() >= deadline:
+                return False
+            await asyncio.sleep(poll_s)
+
+    # --- the flight ----------------------------------------------------------------------------
+
+    async def takeoff_and_start(self) -> None:
+        """Arm, take off to the configured altitude, and start the mission (offboard/guided)."""
+        svc = self.svc
+        await svc.arm()
+        await svc.takeoff()
+        self.t_mission_start_s = time.time()
+        await svc.start()
+        self.sample()
+
+    async def land(self, timeout_s: float = 30.0) -> bool:
+        """Land and wait for the touchdown in the truth (False on timeout)."""
+        if self.t_mission_end_s is None:
+            self.t_mission_end_s = time.time()
+        t0 = time.time()
+        try:
+            await self.svc.land()
+        except CompanionError as exc:
+            self.failure = self.failure or f"land failed: {exc}"
+            return False
+        return await self.wait_until(
+            lambda f: f.truth().touchdown_wall_s(t0) is not None
+            or (f.truth().last_state() or {}).get("in_air") is False,
+            timeout_s,
+            poll_s=0.2,
+            what="touchdown",
+        )
+
+    def result(self, *, report_paths: tuple[Path, ...] = ()) -> MissionSummary:
+        """The mission's summary from truth, the service's events and its latencies."""
+        truth = self.truth()
+        return summarise(
+            spec_scenario=self.spec.scenario,
+            autopilot=self.sitl.ready.autopilot if self.sitl and self.sitl._ready else None,
+            seed=self.spec.seed,
+            truth=truth,
+            targets_to_reach=self.spec.effective_targets,
+            mission_start_wall_s=self.t_mission_start_s,
+            mission_end_wall_s=self.t_mission_end_s,
+            loop_events=self.loop_events,
+            samples=self.samples,
+            latency_ms=self.latency_ms,
+            log_path=self.log_path,
+            truth_path=self.truth_path,
+            report_paths=report_paths,
+            failure=self.failure,
+        )
+
+
+async def fly_mission(flight: Flight) -> None:
+    """The standard mission on an open flight: take off, start, wait, land (fills failure)."""
+    spec = flight.spec
+    await flight.takeoff_and_start()
+    wanted = spec.effective_targets
+    if wanted > 0:
+        ok = await flight.wait_until(
+            lambda f: len(set(f.truth().reached_ids())) >= wanted,
+            spec.effective_timeout_s,
+            what=f"{wanted} target(s) reached",
+        )
+        if not ok and flight.failure is None:
+            got = flight.truth().reached_ids()
+            flight.failure = (
+                f"{len(set(got))} of {wanted} target(s) reached within "
+                f"{spec.effective_timeout_s:g} s ({got})"
+            )
+    else:
+        await flight.wait_until(lambda f: False, spec.effective_timeout_s, what="the time limit")
+    flight.t_mission_end_s = time.time()
+    if spec.land and not await flight.land() and flight.failure is None:
+        flight.failure = "no touchdown within 30 s of the land command"
+
+
+async def run_mission(
+    spec: MissionSpec,
+    *,
+    observer: StatusObserver | None = None,
+    make_report: bool = True,
+) -> MissionSummary:
+    """Fly one mission end to end and return its summary (failures land in ``failure``)."""
+    flight = Flight(spec, observer=observer)
+    try:
+        async with flight:
+            await fly_mission(flight)
+    except CompanionError as exc:
+        flight.failure = flight.failure or f"{type(exc).__name__}: {exc}"
+    report_paths: tuple[Path, ...] = ()
+    if make_report:
+        from companion.missions.figures import write_figures
+
+        report_paths = tuple(write_figures(flight, spec.out_dir / "report"))
+    return flight.result(report_paths=report_paths)
+
