@@ -35,9 +35,13 @@ from companion.missions.truth import Truth, TruthTail
 
 StatusObserver = Callable[[dict[str, Any]], None]
 
-# Settings every SITL mission uses: fly level at the targets' height, at a moderate speed.
+# Settings every SITL mission uses: fly level at the targets' height (2.5 m in the shipped
+# scenarios); count a target reached (stop, turn away) only when it fills half the view, so the
+# vehicle gets inside the SITL's reach radius (target radius + 0.5 m) also for the larger targets
+# (at the service's default 0.35 it stops about 1.7 m from a 0.9 m sphere's centre, outside).
 SITL_OVERRIDES: dict[str, Any] = {
     "link": {"takeoff_altitude_m": 2.5, "health_timeout_s": 30.0, "connect_timeout_s": 20.0},
+    "behaviour": {"reached_share": 0.5},
 }
 
 
@@ -60,7 +64,12 @@ PROFILES: dict[str, ScenarioProfile] = {
     "sym2": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
     "asym2": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
     "asym3": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
-    "six": ScenarioProfile(targets_to_reach=4, timeout_s=240.0),
+    # sequential navigation: after the turn away, search (turn in place) for the next target
+    "six": ScenarioProfile(
+        targets_to_reach=4,
+        timeout_s=150.0,
+        overrides={"behaviour": {"evidence_loss": {"action": "search"}}},
+    ),
     "track3": ScenarioProfile(
         targets_to_reach=0,
         timeout_s=75.0,
@@ -112,7 +121,12 @@ class MissionSpec(BaseModel):
         )
 
     def service_overrides(self) -> dict[str, Any]:
-        return deep_merge(deep_merge(SITL_OVERRIDES, self.profile.overrides), self.overrides)
+        """SITL defaults, then the scenario profile, then the seed (the controller's noise),
+        then the caller's overrides."""
+        merged = deep_merge(SITL_OVERRIDES, self.profile.overrides)
+        if self.seed is not None:
+            merged = deep_merge(merged, {"controller": {"noise_seed": self.seed}})
+        return deep_merge(merged, self.overrides)
 
 
 def _share_offboard_plugin(svc: Any) -> None:
@@ -314,7 +328,7 @@ class Flight:
         return summarise(
             spec_scenario=self.spec.scenario,
             autopilot=self.sitl.ready.autopilot if self.sitl and self.sitl._ready else None,
-            seed=self.spec.seed,
+            seed=self.spec.seed if self.spec.seed is not None else _truth_seed(truth),
             truth=truth,
             targets_to_reach=self.spec.effective_targets,
             mission_start_wall_s=self.t_mission_start_s,
@@ -327,6 +341,12 @@ class Flight:
             report_paths=report_paths,
             failure=self.failure,
         )
+
+
+def _truth_seed(truth: Truth) -> int | None:
+    start = truth.first("start")
+    seed = None if start is None else start.get("seed")
+    return int(seed) if isinstance(seed, int) else None
 
 
 async def fly_mission(flight: Flight) -> None:

@@ -1,0 +1,111 @@
+"""The paper's scenarios flown end to end: real service, real MAVSDK over UDP, SITL vehicle and
+camera. Every outcome is judged from the SITL's ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.missions.mission import fly_mission
+from companion.missions.truth import Truth
+from sitl.truth import read_truth
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
+
+
+def visits(truth: Truth, radius_margin_m: float = 0.0) -> list[str]:
+    """The targets whose reach radius the vehicle entered, in order, from the true track and
+    the targets' first known positions (so a vanished target still counts if re-entered)."""
+    first = truth.events("targets")[0]["targets"]
+    positions = {t["id"]: np.asarray(t["position_ned_m"], dtype=float) for t in first}
+    reached = {r["id"]: r for r in truth.events("target_reached")}
+    radius = {tid: 1.1 + radius_margin_m for tid in positions}
+    for tid, r in reached.items():
+        radius[tid] = max(radius[tid], float(r["distance_m"]) + radius_margin_m)
+    sequence: list[str] = []
+    inside: str | None = None
+    for state in truth.states:
+        if not state["in_air"]:
+            continue
+        p = np.asarray(state["position_ned_m"], dtype=float)
+        now = None
+        for tid, c in positions.items():
+            if np.linalg.norm(p - c) <= radius[tid]:
+                now = tid
+        if now is not None and now != inside:
+            sequence.append(now)
+        inside = now
+    return sequence
+
+
+async def test_symmetric_two_targets_one_reached_after_a_decision(fly):
+    flight = await fly("sym2")
+    await fly_mission(flight)
+    truth = Truth(read_truth(flight.truth_path))
+    reached = truth.reached()
+    assert flight.failure is None, flight.failure
+    assert [r.target_id for r in reached][:1] in (["left"], ["right"])
+    commits = [t for t in flight.event_times("committed") if t >= flight.t_mission_start_s]
+    assert commits, "no decision event was recorded"
+    assert commits[0] < reached[0].wall_time_s, "the decision came only at arrival"
+    # the decision took the vehicle off the symmetry axis toward the chosen side
+    side = -1.0 if reached[0].target_id == "left" else 1.0
+    p = truth.position_at(reached[0].wall_time_s)
+    assert p is not None and side * p[1] > 2.0
+    assert truth.touchdown_wall_s(flight.t_mission_end_s) is not None
+
+
+async def test_asymmetric_two_targets_the_larger_is_reached(fly):
+    flight = await fly("asym2")
+    await fly_mission(flight)
+    truth = Truth(read_truth(flight.truth_path))
+    assert flight.failure is None, flight.failure
+    assert truth.reached_ids()[0] == "left_large"
+
+
+async def test_six_static_targets_in_sequence(fly):
+    flight = await fly(
+        "six",
+        targets_to_reach=4,
+        timeout_s=120.0,
+        overrides={"controller": {"speed_m_s": 1.5}},
+    )
+    await fly_mission(flight)
+    truth = Truth(read_truth(flight.truth_path))
+    reached = truth.reached_ids()
+    assert len(set(reached)) >= 4, (reached, flight.failure)
+    sequence = visits(truth)
+    assert len(set(sequence)) >= 4
+    assert all(a != b for a, b in zip(sequence, sequence[1:], strict=False)), sequence
+
+
+def _bearing_deg(p: np.ndarray, yaw_deg: float, q: np.ndarray) -> float:
+    d = q - p
+    return (math.degrees(math.atan2(d[1], d[0])) - yaw_deg + 180.0) % 360.0 - 180.0
+
+
+async def test_tracking_three_moving_targets_with_optical_flow(fly):
+    flight = await fly("track3", timeout_s=70.0, land=True)
+    await fly_mission(flight)
+    truth = Truth(read_truth(flight.truth_path))
+    assert flight.config.evidence.kind == "flow"
+    start = flight.t_mission_start_s
+    in_view = []
+    follow_ab = []
+    for state in truth.states_between(start, flight.t_mission_end_s):
+        w = float(state["wall_time_s"])
+        targets = truth.targets_at(w)
+        p = np.asarray(state["position_ned_m"], dtype=float)
+        yaw = float(state["yaw_deg"])
+        centroid = np.mean([targets[k] for k in ("a", "b", "c")], axis=0)
+        in_view.append(abs(_bearing_deg(p[:2], yaw, centroid[:2])) < 45.0)
+        t = float(state["t_s"])
+        if 50.0 <= t <= 60.0:  # c has left; a and b still fly together
+            ab = 0.5 * (targets["a"] + targets["b"])
+            follow_ab.append(
+                np.linalg.norm(p[:2] - ab[:2]) < np.linalg.norm(p[:2] - targets["c"][:2])
+            )
+    assert np.mean(in_view) > 0.7, f"group in view only {np.mean(in_view):.0%} of the time"
+    assert follow_ab and np.mean(follow_ab) > 0.8, "the larger subgroup (a, b) was not followed"
