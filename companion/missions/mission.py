@@ -50,13 +50,16 @@ class ScenarioProfile(BaseModel):
 
     ``targets_to_reach``: the mission succeeds when the truth reports this many distinct targets
     reached (0: a time-bounded mission, e.g. tracking); ``timeout_s``: seconds from the start of
-    the mission to give up; ``overrides``: service-config overrides for this scenario.
+    the mission to give up; ``start_at_sitl_s``: after take-off, wait (hovering) until this SITL
+    time before starting (scripted targets move on scenario time); ``overrides``:
+    service-config overrides for this scenario.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     targets_to_reach: int = Field(1, ge=0, le=100)
     timeout_s: float = Field(90.0, gt=0.0, le=3600.0)
+    start_at_sitl_s: float = Field(0.0, ge=0.0, le=3600.0)
     overrides: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -70,10 +73,12 @@ PROFILES: dict[str, ScenarioProfile] = {
         timeout_s=150.0,
         overrides={"behaviour": {"evidence_loss": {"action": "search"}}},
     ),
+    # tracking: optical-flow evidence, the targets' own cruise speed, start as they set off
     "track3": ScenarioProfile(
         targets_to_reach=0,
-        timeout_s=75.0,
-        overrides={"evidence": {"kind": "flow"}},
+        timeout_s=60.0,
+        start_at_sitl_s=18.0,
+        overrides={"evidence": {"kind": "flow"}, "controller": {"speed_m_s": 0.75}},
     ),
 }
 
@@ -300,6 +305,14 @@ class Flight:
         svc = self.svc
         await svc.arm()
         await svc.takeoff()
+        start_at = self.spec.profile.start_at_sitl_s
+        if start_at > 0.0:
+            await self.wait_until(
+                lambda f: float((f.truth().last_state() or {}).get("t_s") or 0.0) >= start_at,
+                start_at + 5.0,
+                poll_s=0.2,
+                what=f"SITL time {start_at:g} s",
+            )
         self.t_mission_start_s = time.time()
         await svc.start()
         self.sample()

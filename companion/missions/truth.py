@@ -96,9 +96,10 @@ class Truth:
     def events(self, kind: str) -> list[dict[str, Any]]:
         return [r for r in self.records if r.get("event") == kind]
 
-    def first(self, kind: str, **match: Any) -> dict[str, Any] | None:
+    def first(self, event: str, /, **match: Any) -> dict[str, Any] | None:
+        """The first record of kind ``event`` whose fields equal ``match``."""
         for r in self.records:
-            if r.get("event") == kind and all(r.get(k) == v for k, v in match.items()):
+            if r.get("event") == event and all(r.get(k) == v for k, v in match.items()):
                 return r
         return None
 
