@@ -328,8 +328,10 @@ class Flight:
             self.failure = self.failure or f"land failed: {exc}"
             return False
         return await self.wait_until(
-            lambda f: f.truth().touchdown_wall_s(t0) is not None
-            or (f.truth().last_state() or {}).get("in_air") is False,
+            lambda f: (
+                f.truth().touchdown_wall_s(t0) is not None
+                or (f.truth().last_state() or {}).get("in_air") is False
+            ),
             timeout_s,
             poll_s=0.2,
             what="touchdown",
@@ -405,4 +407,3 @@ async def run_mission(
 
         report_paths = tuple(write_figures(flight, spec.out_dir / "report"))
     return flight.result(report_paths=report_paths)
-

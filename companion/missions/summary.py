@@ -188,7 +188,8 @@ def summarise(
         reached_target=reached_ids[0] if reached_ids else None,
         targets_reached=reached_ids,
         targets_wanted=targets_to_reach,
-        decision_time_s=None if decision_wall is None or start is None
+        decision_time_s=None
+        if decision_wall is None or start is None
         else round(decision_wall - start, 3),
         decision_position_m=decision_position,
         decision_eigenvalue=eigenvalue,

@@ -86,8 +86,8 @@ class Truth:
         self._states = states
         self.state_wall_s = np.array([float(r["wall_time_s"]) for r in states])
         self.state_t_s = np.array([float(r.get("t_s") or 0.0) for r in states])
-        self.positions_ned_m = (
-            np.array([r["position_ned_m"] for r in states], dtype=float).reshape(-1, 3)
+        self.positions_ned_m = np.array([r["position_ned_m"] for r in states], dtype=float).reshape(
+            -1, 3
         )
         self._targets = [r for r in self.records if r.get("event") == "targets"]
 
@@ -141,9 +141,7 @@ class Truth:
         if not len(self.state_wall_s):
             return None
         w = self.state_wall_s
-        return np.array(
-            [np.interp(wall_time_s, w, self.positions_ned_m[:, i]) for i in range(3)]
-        )
+        return np.array([np.interp(wall_time_s, w, self.positions_ned_m[:, i]) for i in range(3)])
 
     def state_at(self, wall_time_s: float) -> dict[str, Any] | None:
         """The last state record at or before a wall time (the first one if none is)."""

@@ -49,10 +49,12 @@ async def wait_moving(flight: Flight, speed: float = 0.5, timeout_s: float = 20.
     faster than ``speed`` m/s."""
     start = flight.t_mission_start_s or 0.0
     ok = await flight.wait_until(
-        lambda f: (s := f.truth().last_state()) is not None
-        and float(s["wall_time_s"]) > start + 2.0
-        and s["mode"] in ("OFFBOARD", "GUIDED")
-        and speed_m_s(s) > speed,
+        lambda f: (
+            (s := f.truth().last_state()) is not None
+            and float(s["wall_time_s"]) > start + 2.0
+            and s["mode"] in ("OFFBOARD", "GUIDED")
+            and speed_m_s(s) > speed
+        ),
         timeout_s,
         what="the vehicle moving",
     )

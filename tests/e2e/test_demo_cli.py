@@ -23,8 +23,20 @@ def test_demo_cli_headless_json_symmetric_two_targets(tmp_path):
     env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "companion", "demo", "--headless", "--json", "--out", str(out),
-         "--seed", "3", "--timeout-s", "60"],
+        [
+            sys.executable,
+            "-m",
+            "companion",
+            "demo",
+            "--headless",
+            "--json",
+            "--out",
+            str(out),
+            "--seed",
+            "3",
+            "--timeout-s",
+            "60",
+        ],
         cwd=REPO_ROOT,
         env=env,
         capture_output=True,
@@ -36,8 +48,15 @@ def test_demo_cli_headless_json_symmetric_two_targets(tmp_path):
     assert lines, f"no output; stderr:\n{proc.stderr[-3000:]}"
     result = json.loads(lines[-1])
     assert proc.returncode == 0, (result, proc.stderr[-3000:])
-    for key in ("reached_target", "decision_time_s", "decision_position_m", "flight_time_s",
-                "loop_latency_ms", "log_path", "report_paths"):
+    for key in (
+        "reached_target",
+        "decision_time_s",
+        "decision_position_m",
+        "flight_time_s",
+        "loop_latency_ms",
+        "log_path",
+        "report_paths",
+    ):
         assert key in result
     # judged from the ground truth the SITL wrote
     truth = read_truth(result["truth_path"])
