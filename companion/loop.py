@@ -90,6 +90,17 @@ class Action(enum.Enum):
 
 
 @dataclass(frozen=True, slots=True)
+class LoopEvent:
+    """Something that happened: ``name`` (e.g. ``committed``, ``target_reached``,
+    ``pilot_override``, ``escalate_hold``, ``corrupt_frame``), wall time, and details.
+    Decision and target events carry ``position_ned_m`` (from telemetry, relative to home)."""
+
+    t_s: float
+    name: str
+    fields: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
 class LoopStatus:
     """What the loop knows, for ``status`` and the flight log."""
 
@@ -156,6 +167,8 @@ class ControlLoop:
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         self.mode = LoopMode.IDLE
+        #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
+        self.prestream_since_s: float | None = None
         self._last_seq: int | None = None
         self._last_capture_s: float | None = None
         self._good_capture_s: float | None = None  # capture time of the frame behind the command
@@ -168,10 +181,12 @@ class ControlLoop:
         self._last_event: str | None = None
         self._latencies_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
+        self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self.status = LoopStatus()
-        self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
+        self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
+        self.event_added = asyncio.Event()
 
     # --- commands from the service ---------------------------------------------------------
 
@@ -185,6 +200,7 @@ class ControlLoop:
         self._good_capture_s = None
         self._desired = VelocityCommand.zero()
         self.mode = LoopMode.PRESTREAM
+        self.prestream_since_s = None
         self._event(now_s, "prestream")
 
     def engage(self, now_s: float) -> None:
@@ -211,8 +227,10 @@ class ControlLoop:
 
     def _event(self, now_s: float, name: str, **fields: Any) -> None:
         self._last_event = name
-        self.events.append((now_s, name))
+        self.events.append(LoopEvent(now_s, name, fields))
         self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
+        self.event_added.set()
+        self.event_added.clear()
 
     async def tick(self, now_s: float | None = None) -> None:
         t0 = time.perf_counter()
@@ -242,7 +260,10 @@ class ControlLoop:
         limits: frozenset[LimitReason] = frozenset()
         stage = self.freshness.stage
         if self.mode is LoopMode.PRESTREAM:
-            healthy = await self._send(command) and healthy
+            sent = await self._send(command)
+            if sent and self.prestream_since_s is None:
+                self.prestream_since_s = now
+            healthy = sent and healthy
         elif self.mode is LoopMode.ACTIVE:
             stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
             if stage is Escalation.FRESH and self.guard.may_command:
@@ -257,6 +278,7 @@ class ControlLoop:
         elif self._escalated_to is Escalation.HOLD:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
+            # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
             if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD):
                 self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
                 stage = self.freshness.stage
@@ -297,6 +319,7 @@ class ControlLoop:
             self._event(self._clock(), "setpoint_failed", error=str(exc))
             return False
         self._sent += 1
+        self._send_t_s.append(time.perf_counter())
         return True
 
     def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:
@@ -324,6 +347,8 @@ class ControlLoop:
         self._output = output
         self._desired = decision.command
         self._good_capture_s = frame.t_capture_s
+        position = [tel.north_m, tel.east_m, -tel.relative_altitude_m]
+        where = [float(v) for v in position] if all(map(math.isfinite, position)) else None
         if output.committed_now:
             self._event(
                 now,
@@ -331,9 +356,15 @@ class ControlLoop:
                 seq=frame.seq,
                 eigenvalue_re=float(np.real(output.eigenvalue)),
                 direction_body=list(output.direction_body) if output.direction_body else None,
+                position_ned_m=where,
             )
         for event in decision.events:
-            self._event(now, event.value, targets_reached=self.behaviour.targets_reached)
+            self._event(
+                now,
+                event.value,
+                targets_reached=self.behaviour.targets_reached,
+                position_ned_m=where,
+            )
         if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
             self.guard.release()
             self.mode = LoopMode.IDLE
@@ -415,7 +446,10 @@ class ControlLoop:
     # --- latency statistics and the scheduler -------------------------------------------------
 
     def latency_stats_ms(self) -> dict[str, float | None]:
-        """Median / p99 / mean loop latency and capture-to-setpoint latency, milliseconds."""
+        """Loop latency, capture-to-setpoint latency and setpoint intervals (jitter), ms.
+
+        Intervals are between consecutive sent setpoints (across pauses in streaming too).
+        """
 
         def stats(values: collections.deque[float]) -> tuple[float | None, ...]:
             if not values:
@@ -425,7 +459,12 @@ class ControlLoop:
 
         p50, p99, mean = stats(self._latencies_s)
         e50, e99, emean = stats(self._e2e_s)
+        gaps = collections.deque(np.diff(np.asarray(self._send_t_s)).tolist())
+        i50, i99, _ = stats(gaps)
         return {
+            "setpoint_interval_p50": i50,
+            "setpoint_interval_p99": i99,
+            "setpoint_interval_max": float(max(gaps) * 1e3) if gaps else None,
             "loop_p50": p50,
             "loop_p99": p99,
             "loop_mean": mean,

@@ -162,6 +162,9 @@ def register(app: typer.Typer) -> None:
             raise _fail(f"--log-level {log_level!r}; allowed: debug, info, warning, error", 2)
         logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
         from companion.service import serve_config
+        from companion.vehicle.mavsdk_link import route_mavsdk_logs
+
+        route_mavsdk_logs()
 
         try:
             asyncio.run(serve_config(cfg))
@@ -242,10 +245,10 @@ def register(app: typer.Typer) -> None:
         socket: SocketOpt = None,
         config: ConfigOpt = None,
     ) -> None:
-        """Live status table (link, mode, armed, altitude, frame age, loop latency, decision...).
+        """Show the live status table of the running service (Ctrl-C leaves).
 
-        Shows: link, mode, armed, altitude, frame age, loop latency, decision state, chosen
-        direction, dominant eigenvalue, command. Ctrl-C leaves.
+        Rows: link, mode, armed, altitude, frame age, loop latency, decision state, chosen
+        direction, dominant eigenvalue, command, limits, events.
         """
         path = _socket_path(socket, config)
         if as_json or once:
