@@ -134,18 +134,13 @@ class MissionSpec(BaseModel):
         return deep_merge(merged, self.overrides)
 
 
-def _share_offboard_plugin(svc: Any) -> None:
-    """Work around a service bug: setpoints and ``offboard.start`` on one MAVSDK plugin.
-
-    ``MavsdkLink`` sends setpoints through ``Offboard(system._system)`` but starts offboard
-    through a second instance, ``OffboardAsync(system)`` (its own ``Offboard``); MAVSDK keeps the
-    setpoint per plugin instance, so ``start()`` fails with ``NO_SETPOINT_SET``. Point the
-    setpoint path at the async wrapper's plugin until the link does it itself.
-    """
-    link = getattr(svc, "_link", None)
-    plugin = getattr(getattr(link, "_offboard", None), "_plugin", None)
-    if plugin is not None and getattr(link, "_offboard_sync", None) is not plugin:
-        link._offboard_sync = plugin
+def _event_key(event: Any) -> tuple[float, str]:
+    """``(t_s, name)`` of a loop event (a ``LoopEvent`` or a plain ``(t_s, name)`` pair)."""
+    t = getattr(event, "t_s", None)
+    name = getattr(event, "name", None)
+    if t is None or name is None:
+        t, name = event[0], event[1]
+    return float(t), str(name)
 
 
 class Flight:
@@ -223,7 +218,6 @@ class Flight:
         self.config = config
         self.svc = await self._stack.enter_async_context(run_service(config))
         self.log_path = self.svc.log_path
-        _share_offboard_plugin(self.svc)
 
     async def close(self) -> None:
         """Service first (zero velocity, hold, flush), then the SITL; idempotent."""
@@ -252,11 +246,12 @@ class Flight:
         return self.svc.status() if self.svc is not None else {}
 
     def _collect_events(self) -> None:
+        """Copy the loop's new events (its deque is bounded) as ``(t_s, name)``."""
         loop = getattr(self.svc, "loop", None)
         if loop is None:
             return
-        events = list(loop.events)
-        known = {(t, n) for t, n in self.loop_events[-len(events) - 1 :]}
+        events = [_event_key(e) for e in list(loop.events)]
+        known = set(self.loop_events[-len(events) - 1 :])
         for event in events:
             if event not in known:
                 self.loop_events.append(event)
