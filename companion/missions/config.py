@@ -24,11 +24,20 @@ DEFAULT_CONFIG_PATH = REPO_ROOT / "config" / "companion.yaml"
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
-    """``base`` updated by ``override``; nested mappings merge, everything else replaces."""
+    """``base`` updated by ``override``; nested mappings merge, everything else replaces.
+
+    A mapping with a ``kind`` discriminator (``camera``, ``evidence``) is replaced, not merged,
+    when the override names another kind (the other kind's keys would not validate).
+    """
     out = copy.deepcopy(dict(base))
     for key, value in override.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = deep_merge(out[key], value)
+        old = out.get(key)
+        if (
+            isinstance(value, Mapping)
+            and isinstance(old, Mapping)
+            and not ("kind" in value and value["kind"] != old.get("kind", value["kind"]))
+        ):
+            out[key] = deep_merge(old, value)
         else:
             out[key] = copy.deepcopy(value)
     return out
