@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -167,7 +168,22 @@ def run_demo(spec: MissionSpec, *, headless: bool, as_json: bool) -> int:
     progress_out = sys.stderr if as_json else sys.stdout
     budget_s = spec.effective_timeout_s + SETUP_BUDGET_S
 
+    stop_signal: list[int] = []
+
     async def go(observer: Any) -> MissionSummary:
+        # SIGINT / SIGTERM cancel the mission; the cancellation unwinds through Flight.close():
+        # zero velocity, hold, flush the log, close MAVSDK, then terminate the SITL.
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+
+        def on_signal(sig: int) -> None:
+            stop_signal.append(sig)
+            task.cancel()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, on_signal, sig)
         async with asyncio.timeout(budget_s):
             return await run_mission(spec, observer=observer)
 
@@ -184,7 +200,7 @@ def run_demo(spec: MissionSpec, *, headless: bool, as_json: bool) -> int:
                 flush=True,
             )
             summary = asyncio.run(go(PlainProgress(progress_out)))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, asyncio.CancelledError):
         interrupted = True
     except TimeoutError:
         print(f"companion demo: gave up after {budget_s:g} s", file=sys.stderr)
