@@ -52,7 +52,8 @@ def summary_lines(s: MissionSummary) -> list[str]:
         )
         lines.append(
             f"  decision: {s.decision_time_s:.2f} s after start at {where}, "
-            f"eigenvalue {_fmt(s.decision_eigenvalue, 3)}{sep}"
+            f"eigenvalue {_fmt(s.decision_eigenvalue, 3)} "
+            f"(peak before it {_fmt(s.decision_eigenvalue_peak, 3)}){sep}"
         )
     else:
         lines.append("  decision: none recorded")

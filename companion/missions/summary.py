@@ -3,7 +3,9 @@
 Outcomes come from the ground truth (targets reached, positions, flight time, failsafes); the
 decision (its time and eigenvalue) comes from the service's flight log (``/decision/event``,
 ``committed``), or from its in-memory loop events when the log cannot be read; its position is
-the truth's vehicle position at that wall time. Latencies are the control loop's own numbers.
+the truth's vehicle position at that wall time; ``decision_eigenvalue_peak`` is the largest
+dominant eigenvalue the service's status showed in the 5 s before it (the instability the
+commitment resolved). Latencies are the control loop's own numbers.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ class MissionSummary(BaseModel):
     decision_time_s: float | None
     decision_position_m: list[float] | None
     decision_eigenvalue: float | None
+    decision_eigenvalue_peak: float | None
     decision_before_arrival: bool | None
     decision_geometry: DecisionGeometry | None
     flight_time_s: float | None
@@ -162,6 +165,15 @@ def summarise(
         after = [s for t, s in samples if t >= decision_wall]
         if after:
             eigenvalue = _finite_or_none((after[0].get("loop") or {}).get("eigenvalue"))
+    peak = None
+    if decision_wall is not None:
+        window = [
+            _finite_or_none((s.get("loop") or {}).get("eigenvalue"))
+            for t, s in samples
+            if decision_wall - 5.0 <= t <= decision_wall + 0.2
+        ]
+        window = [v for v in window if v is not None]
+        peak = max(window) if window else None
     decision_position = None
     geometry = None
     before_arrival = None
@@ -193,6 +205,7 @@ def summarise(
         else round(decision_wall - start, 3),
         decision_position_m=decision_position,
         decision_eigenvalue=eigenvalue,
+        decision_eigenvalue_peak=peak,
         decision_before_arrival=before_arrival,
         decision_geometry=geometry,
         flight_time_s=None if (ft := truth.flight_time_s()) is None else round(ft, 2),

@@ -12,7 +12,7 @@ scenarios=("$@")
 [ ${#scenarios[@]} -gt 0 ] || scenarios=(sym2 asym2 asym3 six track3 faults-freeze faults-corrupt faults-link faults-mode faults-battery)
 for s in "${scenarios[@]}"; do
     out="out/docs/$s"
-    rm -rf "$out"
+    rm -rf "$out"; mkdir -p "$out"
     extra=()
     case "$s" in faults-*) extra=(--timeout-s 40) ;; esac
     echo "== $s" >&2
