@@ -35,6 +35,13 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option("--timeout-s", help="Mission time limit after the start, seconds."),
         ] = None,
+        fault: Annotated[
+            list[str] | None,
+            typer.Option(
+                help="Inject a SITL fault during the mission: KIND@SECONDS or "
+                "KIND:DURATION@SECONDS after the start (repeatable), e.g. camera_freeze:3@6.",
+            ),
+        ] = None,
         config: Annotated[
             Path | None,
             typer.Option(help="Service config to start from (default: config/companion.yaml)."),
@@ -47,7 +54,7 @@ def register(app: typer.Typer) -> None:
         """
         from companion.errors import ConfigError
         from companion.missions.demo import default_out_dir, run_demo
-        from companion.missions.mission import MissionSpec
+        from companion.missions.mission import FaultAt, MissionSpec
 
         if autopilot not in (None, "px4", "ardupilot"):
             typer.echo(f"error: --autopilot {autopilot!r}; allowed: px4, ardupilot", err=True)
@@ -60,6 +67,7 @@ def register(app: typer.Typer) -> None:
                 out_dir=out or default_out_dir(scenario),
                 timeout_s=timeout_s,
                 config_path=config,
+                faults=tuple(FaultAt.parse(f) for f in fault or ()),
             )
         except ValueError as exc:
             typer.echo(f"error: {exc}", err=True)

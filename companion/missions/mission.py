@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -93,6 +94,42 @@ def profile_for(scenario: str) -> ScenarioProfile:
     return ScenarioProfile()
 
 
+class FaultAt(BaseModel):
+    """A fault injected through the SITL's control endpoint ``at_s`` seconds after the start
+    of the mission (``duration_s`` and ``params`` as the SITL takes them)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: str = Field(min_length=1)
+    at_s: float = Field(ge=0.0, le=3600.0)
+    duration_s: float = Field(0.0, ge=0.0, le=600.0)
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @classmethod
+    def parse(cls, text: str) -> FaultAt:
+        """``KIND@AT_S`` or ``KIND:DURATION_S@AT_S``, optionally followed by the params as a
+        JSON object, e.g. ``camera_freeze:3@6`` or ``corrupt_frames:60@2{"probability": 0.5}``."""
+        params: dict[str, Any] = {}
+        if "{" in text:
+            text, brace, raw = text.partition("{")
+            try:
+                params = json.loads(brace + raw)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"--fault params {brace + raw!r}: not JSON ({exc})") from None
+            if not isinstance(params, dict):
+                raise ValueError(f"--fault params {brace + raw!r}: must be a JSON object")
+        head, sep, at = text.partition("@")
+        kind, _, duration = head.partition(":")
+        try:
+            return cls(kind=kind, at_s=float(at) if sep else 0.0, params=params,
+                       duration_s=float(duration) if duration else 0.0)  # fmt: skip
+        except ValueError as exc:
+            raise ValueError(
+                f"--fault {text!r}: expected KIND@SECONDS or KIND:DURATION@SECONDS, e.g. "
+                f"camera_freeze:3@6 ({exc})"
+            ) from None
+
+
 class MissionSpec(BaseModel):
     """One mission: which scenario, autopilot, seed, where its files go, and the limits."""
 
@@ -107,6 +144,7 @@ class MissionSpec(BaseModel):
     land: bool = True
     config_path: Path | None = None
     overrides: dict[str, Any] = Field(default_factory=dict)
+    faults: tuple[FaultAt, ...] = ()
     sitl_ready_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
 
     @property
@@ -363,6 +401,30 @@ async def fly_mission(flight: Flight) -> None:
     """The standard mission on an open flight: take off, start, wait, land (fills failure)."""
     spec = flight.spec
     await flight.takeoff_and_start()
+    injector = asyncio.create_task(_inject_faults(flight), name="faults") if spec.faults else None
+    try:
+        await _fly_until_done(flight)
+    finally:
+        if injector is not None:
+            injector.cancel()
+            with contextlib.suppress(asyncio.CancelledError, CompanionError):
+                await injector
+
+
+async def _inject_faults(flight: Flight) -> None:
+    start = flight.t_mission_start_s or time.time()
+    for fault in sorted(flight.spec.faults, key=lambda f: f.at_s):
+        await asyncio.sleep(max(0.0, start + fault.at_s - time.time()))
+        assert flight.sitl is not None
+        try:
+            await flight.sitl.inject(fault.kind, fault.duration_s, fault.params or None)
+        except CompanionError as exc:
+            flight.failure = flight.failure or f"fault injection failed: {exc}"
+            raise
+
+
+async def _fly_until_done(flight: Flight) -> None:
+    spec = flight.spec
     wanted = spec.effective_targets
     if wanted > 0:
         ok = await flight.wait_until(
