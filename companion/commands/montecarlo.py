@@ -92,10 +92,16 @@ def _run_with_progress(go, runs: int, *, interactive: bool):  # noqa: ANN001, AN
     ) as progress:
         task = progress.add_task("", total=runs)
 
+        done = [0]
+
         def on_done(_index: int, result: dict) -> None:
+            done[0] += 1
             progress.advance(task)
             tag = result.get("reached_target") if result.get("success") else "failed"
             progress.update(task, description=f"seed {result.get('seed')}: {tag}")
+            if not console.is_terminal:  # no live bar without a terminal: one line per run
+                print(f"montecarlo: {done[0]}/{runs} seed {result.get('seed')}: {tag}",
+                      file=sys.stderr, flush=True)  # fmt: skip
 
         return go(on_done)
 
