@@ -18,7 +18,8 @@
     ├── ControlSocketError      the CLI could not talk to the running service
     ├── RecorderError           the flight recorder failed
     │   └── LogReadError        a flight log could not be read
-    └── OptionalDependencyError a feature needs an optional extra that is not installed
+    ├── OptionalDependencyError a feature needs an optional extra that is not installed
+    └── MissionError            a mission run could not be carried out
 
 Errors carry what was being done and with which input in their message.
 """
@@ -101,3 +102,7 @@ class LogReadError(RecorderError):
 
 class OptionalDependencyError(CompanionError):
     """A feature needs an optional extra that is not installed; the message names the extra."""
+
+
+class MissionError(CompanionError):
+    """A mission run could not be carried out (the SITL did not start, a step failed)."""

@@ -254,6 +254,17 @@ def test_disarm_in_air_denied_unless_forced():
     h.fly_px4()
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_DENIED
     assert h.ap.armed
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
+    assert not h.ap.armed
+    h.run(3.0)
+    assert not h.ap.in_air  # motors off: it fell
+
+
+def test_disarm_on_the_ground_with_unset_params_as_mavsdk_sends_them():
+    h = Harness("px4")
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, math.nan) == M.MAV_RESULT_ACCEPTED
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, *[math.nan] * 6) == M.MAV_RESULT_ACCEPTED
+    assert not h.ap.armed
 
 
 def test_px4_lands_and_disarms_after_com_disarm_land():
@@ -398,3 +409,28 @@ def test_messages_for_other_systems_are_ignored():
     h.sent.clear()
     h.rx(GCS.command_long_encode(42, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     assert not h.sent and not h.ap.armed
+
+
+def test_arming_delay_refuses_arming_while_prearm_reads_healthy():
+    h = Harness("ardupilot")
+    h.ap.config = AutopilotConfig(arming_delay_s=2.0)
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_EXTENDED_STATUS, 2, 1))
+    h.run(1.0)
+    status = [m for m in h.sent if m.get_type() == "SYS_STATUS"][-1]
+    assert status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    h.run(1.1)
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize(
+    ("flavour", "param"), [("px4", "COM_DISARM_PRFLT"), ("ardupilot", "DISARM_DELAY")]
+)
+def test_auto_disarm_can_be_disabled(flavour, param):
+    h = Harness(flavour)
+    h.ap.params.set(param, 0)
+    if flavour == "ardupilot":
+        h.set_mode_ap(4)
+    h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    h.run(12.0)
+    assert h.ap.armed

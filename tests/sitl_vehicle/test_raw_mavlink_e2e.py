@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.autopilot.modes import px4_custom_mode
 from sitl.runner import Sitl, run_sitl
 from sitl.truth import events, read_truth
-from tests.sitl_vehicle.helpers import RawGcs, options, scenario
+from tests.sitl_vehicle.helpers import RawGcs, options, scenario, stream_setpoints, take_off
 
 pytestmark = pytest.mark.sitl
 M = mavlink
@@ -35,24 +35,6 @@ async def sitl_and_gcs(tmp_path, flavour: str) -> AsyncIterator[tuple[Sitl, RawG
             yield sitl, gcs
     finally:
         gcs.close()
-
-
-async def take_off(gcs: RawGcs, flavour: str) -> None:
-    if flavour == "ardupilot":
-        assert await gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
-    assert await gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    p7 = 2.5 if flavour == "ardupilot" else math.nan
-    assert await gcs.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, p7) == M.MAV_RESULT_ACCEPTED
-
-
-async def stream_setpoints(gcs: RawGcs, forward_m_s: float, seconds: float) -> None:
-    for _ in range(int(seconds * 20)):
-        gcs.send(
-            gcs.mav.set_position_target_local_ned_encode(
-                0, 1, 1, 8, 1479, 0, 0, 0, forward_m_s, 0, 0, 0, 0, 0, 0, 0
-            )
-        )
-        await asyncio.sleep(0.05)
 
 
 async def test_link_loss_drops_both_directions_for_its_duration(tmp_path):
@@ -189,3 +171,21 @@ async def test_ardupilot_streams_little_until_rates_are_requested(tmp_path):
         status = await gcs.wait_for("SYS_STATUS", timeout_s=2.0, since=t)
     assert before == {"HEARTBEAT"}
     assert status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+
+
+async def test_one_way_link_loss_vehicle_keeps_hearing_setpoints(tmp_path):
+    async with sitl_and_gcs(tmp_path, "px4") as (sitl, gcs):
+        setpoints = asyncio.create_task(stream_setpoints(gcs, 0.0, 3.0))
+        await asyncio.sleep(0.3)
+        assert await gcs.command(M.MAV_CMD_DO_SET_MODE, 129, 6, 0) == M.MAV_RESULT_ACCEPTED
+        n0 = sitl.autopilot.setpoint_count
+        sitl.inject("link_loss", 1.5, {"direction": "out"})
+        t = time.monotonic()
+        await asyncio.sleep(1.4)
+        heard = [m for s, m in gcs.received if t + 0.3 < s < t + 1.4]
+        n1 = sitl.autopilot.setpoint_count
+        await setpoints
+        mode = sitl.autopilot.mode.name
+        records = read_truth(sitl.truth_path)
+    assert heard == [] and n1 - n0 >= 20  # silent, but still listening
+    assert mode == "OFFBOARD" and events(records, "failsafe") == []
