@@ -34,6 +34,17 @@ from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
 BRAKING_TIME_S = 1.0
 
 
+def age_within(age_s: float, deadline_s: float) -> bool:
+    """True when ``age_s`` (now minus a wall-clock time stamp) counts as fresh for ``deadline_s``.
+
+    Time stamps are wall-clock (``time.time()``: the camera's capture time crosses processes), so a
+    clock stepped backwards (NTP at boot on a Raspberry Pi, which has no RTC) makes old data look
+    younger than it is, even "from the future". A stamp more than ``deadline_s`` in the future is
+    therefore stale too: a frozen camera can never stay fresh by a clock step. NaN is stale.
+    """
+    return -deadline_s <= age_s <= deadline_s
+
+
 class LimitReason(enum.Enum):
     """Why the envelope changed a setpoint."""
 
@@ -85,7 +96,7 @@ class SafetyEnvelope:
         if (
             not tel.connected
             or not all(math.isfinite(v) for v in needed)
-            or tel.position_age_s(now_s) > self._telemetry_deadline_s
+            or not age_within(tel.position_age_s(now_s), self._telemetry_deadline_s)
         ):
             return Limited(VelocityCommand.zero(), frozenset({LimitReason.TELEMETRY_STALE}))
 
@@ -198,9 +209,9 @@ class FreshnessMonitor:
         reason: StaleReason | None = None
         if frame_capture_s is None:
             reason = StaleReason.NO_FRAME
-        elif now_s - frame_capture_s > cfg.deadline_s:
+        elif not age_within(now_s - frame_capture_s, cfg.deadline_s):
             reason = StaleReason.FRAME_STALE
-        elif telemetry_age_s > cfg.telemetry_deadline_s:
+        elif not age_within(telemetry_age_s, cfg.telemetry_deadline_s):
             reason = StaleReason.TELEMETRY_STALE
         if reason is None and self._stage <= Escalation.ZERO_VELOCITY:
             self._stale_since_s = None
@@ -311,6 +322,9 @@ def audit_failsafes(
         value = params.get(name)
         if value is None:
             problems.append(f"{name}: could not be read from the autopilot")
+        elif not math.isfinite(value):
+            problems.append(f"{name} = {value}: not a finite number")
+            return None
         return value
 
     if autopilot is Autopilot.PX4:

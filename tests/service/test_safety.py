@@ -294,3 +294,39 @@ def test_unknown_autopilot_fails_the_audit_unless_disabled() -> None:
     with pytest.raises(SafetyError, match="cannot audit"):
         check_failsafes(Autopilot.UNKNOWN, {}, AUDIT, 50.0)
     check_failsafes(Autopilot.UNKNOWN, {}, AUDIT.model_copy(update={"enabled": False}), 50.0)
+
+
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+@pytest.mark.parametrize("index", range(4))
+def test_any_non_finite_component_never_reaches_the_link(bad: float, index: int) -> None:
+    values = [1.0, 0.5, 0.2, 5.0]
+    values[index] = bad
+    out = limit(VelocityCommand(*values))
+    assert out.command.is_zero() and out.reasons == frozenset({LimitReason.INVALID_COMMAND})
+
+
+def test_telemetry_stamped_in_the_future_is_stale() -> None:
+    # The wall clock was stepped back after the last telemetry arrived (NTP): it is not fresh.
+    out = limit(VelocityCommand(1.0, 0.0, 0.0, 0.0), tel(t_position_s=NOW + 30.0,
+                                                       t_attitude_s=NOW + 30.0))
+    assert out.command.is_zero() and out.reasons == frozenset({LimitReason.TELEMETRY_STALE})
+
+
+def test_a_frame_captured_in_the_future_is_stale() -> None:
+    mon = FreshnessMonitor(FRESH_CFG)
+    assert mon.update(10.0, 10.2, 0.0) is Escalation.FRESH  # small skew, within the deadline
+    assert mon.update(10.0, 40.0, 0.0) is Escalation.ZERO_VELOCITY
+    assert mon.reason is StaleReason.FRAME_STALE
+    assert mon.update(10.0, 9.95, -30.0) is Escalation.ZERO_VELOCITY
+    assert mon.reason is StaleReason.TELEMETRY_STALE
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_failsafe_parameter_fails_the_audit_cleanly(bad: float) -> None:
+    params = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": bad, "COM_RC_OVERRIDE": bad}
+    with pytest.raises(SafetyError, match="COM_OBL_RC_ACT = .*not a finite number"):
+        check_failsafes(Autopilot.PX4, params, AUDIT, 50.0)
+    ardu = {"GUID_TIMEOUT": bad, "FENCE_ENABLE": bad, "FENCE_RADIUS": bad}
+    fence = AUDIT.model_copy(update={"ardupilot_require_fence": True})
+    problems = audit_failsafes(Autopilot.ARDUPILOT, ardu, fence, 50.0)
+    assert len(problems) == 3 and all("not a finite number" in p for p in problems)
