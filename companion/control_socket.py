@@ -153,9 +153,11 @@ class ControlServer:
         rid = request.get("id")
         cmd = request.get("cmd")
         args = request.get("args") or {}
-        if cmd not in DRIVING_COMMANDS | READ_COMMANDS or not isinstance(args, dict):
+        if not isinstance(cmd, str) or cmd not in DRIVING_COMMANDS | READ_COMMANDS:
             allowed = ", ".join(sorted(DRIVING_COMMANDS | READ_COMMANDS))
             return _error(rid, "ControlSocketError", f"unknown command {cmd!r}; allowed: {allowed}")
+        if not isinstance(args, dict):
+            return _error(rid, "ControlSocketError", f"{cmd}: 'args' must be a JSON object")
         if cmd in DRIVING_COMMANDS:
             if self._driver is None:
                 self._driver, self._driver_pid = me, pid
@@ -172,6 +174,8 @@ class ControlServer:
             return _error(rid, type(exc).__name__, str(exc))
         except (TypeError, ValueError) as exc:
             return _error(rid, "ControlSocketError", f"{cmd}: bad arguments: {exc}")
+        except Exception as exc:  # a bug must not silently drop the client's connection
+            return _error(rid, type(exc).__name__, f"{cmd}: internal error: {exc}")
         return {"id": rid, "ok": True, "result": result}
 
 

@@ -123,3 +123,35 @@ def test_world_accessible_modes_are_refused_in_config() -> None:
     with pytest.raises(ValidationError, match="every local user"):
         ControlSocketConfig(mode="0666")
     assert ControlSocketConfig(mode="0600").mode == 0o600
+
+
+async def test_malformed_requests_get_clear_errors_and_the_connection_survives(
+    tmp_path: Path,
+) -> None:
+    async def handler(cmd: str, args: dict[str, Any]) -> dict[str, Any]:
+        if cmd == "arm":
+            raise RuntimeError("bug in the handler")
+        return {"cmd": cmd}
+
+    srv = ControlServer(tmp_path / "c.sock", handler)
+    await srv.start()
+    try:
+        reader, writer = await asyncio.open_unix_connection(str(srv.path))
+
+        async def ask(line: bytes) -> dict[str, Any]:
+            writer.write(line + b"\n")
+            await writer.drain()
+            return json.loads(await asyncio.wait_for(reader.readline(), 5.0))
+
+        unhashable = await ask(b'{"id": 1, "cmd": ["arm"]}')
+        assert unhashable["error"]["type"] == "ControlSocketError"
+        assert "unknown command ['arm']; allowed:" in unhashable["error"]["message"]
+        bad_args = await ask(b'{"id": 2, "cmd": "takeoff", "args": [5]}')
+        assert "'args' must be a JSON object" in bad_args["error"]["message"]
+        internal = await ask(b'{"id": 3, "cmd": "arm"}')
+        assert internal == {"id": 3, "ok": False, "error": {
+            "type": "RuntimeError", "message": "arm: internal error: bug in the handler"}}
+        assert (await ask(b'{"id": 4, "cmd": "status"}'))["ok"] is True  # still connected
+        writer.close()
+    finally:
+        await srv.close()
