@@ -135,6 +135,8 @@ class LoopStatus:
 def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
     if not isinstance(evidence, np.ndarray) or evidence.ndim != 2 or evidence.size == 0:
         raise EvidenceError(f"frame {frame.seq}: evidence is not an H x W array")
+    if evidence.dtype.kind not in "fiub":  # complex or object maps cannot be judged
+        raise EvidenceError(f"frame {frame.seq}: evidence dtype {evidence.dtype} is not real")
     if not np.all(np.isfinite(evidence)) or evidence.min() < 0.0:
         raise EvidenceError(f"frame {frame.seq}: evidence has non-finite or negative values")
     return evidence
@@ -241,6 +243,8 @@ class ControlLoop:
         now = self._clock() if now_s is None else now_s
         tel = self._link.telemetry()
         healthy = True
+        was_active = self.mode is LoopMode.ACTIVE
+        zeroed = False  # a zero setpoint went out in this tick
 
         # 1. Pilot always wins: judged from the heartbeat's flight mode.
         if self.mode is LoopMode.ACTIVE:
@@ -249,11 +253,11 @@ class ControlLoop:
                 self.mode = LoopMode.IDLE
                 self._event(now, "pilot_override", mode=tel.flight_mode.value)
                 # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
-                healthy = await self._send(VelocityCommand.zero())
+                healthy = zeroed = await self._send(VelocityCommand.zero())
             elif state is GuardState.FAILED:
                 self.mode = LoopMode.IDLE
                 self._event(now, "offboard_not_confirmed", mode=tel.flight_mode.value)
-                healthy = await self._send(VelocityCommand.zero())
+                healthy = zeroed = await self._send(VelocityCommand.zero())
                 self._request_action(Action.HOLD)
 
         # 2. The newest frame, if it is new.
@@ -273,12 +277,15 @@ class ControlLoop:
             if stage is Escalation.FRESH and self.guard.may_command:
                 limited = self.envelope.limit(self._desired, tel, now)
                 command, limits = limited.command, limited.reasons
+            # Zero (or the command) goes out in this tick even when escalating: with
+            # hold_after_s = 0 the first stale tick is also the escalating one.
+            sent = await self._send(command)
+            healthy = sent and healthy
+            zeroed = sent and command.is_zero()
+            if sent and self._good_capture_s is not None:
+                self._e2e_s.append(self._clock() - self._good_capture_s)
             if stage >= Escalation.HOLD:
                 self._escalate(stage, now)
-            else:
-                healthy = await self._send(command) and healthy
-                if self._good_capture_s is not None:
-                    self._e2e_s.append(self._clock() - self._good_capture_s)
         elif self._escalated_to is Escalation.HOLD:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
@@ -300,6 +307,12 @@ class ControlLoop:
                     self._hold_requested_s = now
                     self._event(now, "escalate_hold_retry")
                     self._request_action(Action.HOLD)
+
+        # 4. The loop stopped commanding in this tick (mission end, escalation, override): the
+        #    last setpoint it sent must be zero, since MAVSDK keeps re-sending it on its own thread
+        #    until the hold / land the service asked for takes effect (or forever, if skipped).
+        if was_active and self.mode is not LoopMode.ACTIVE and not zeroed:
+            healthy = await self._send(VelocityCommand.zero()) and healthy
 
         latency_s = time.perf_counter() - t0
         self._latencies_s.append(latency_s)

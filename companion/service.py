@@ -39,7 +39,6 @@ from typing import Any
 from companion.config import ServiceConfig
 from companion.control_socket import ControlServer
 from companion.errors import (
-    CameraError,
     CameraStalledError,
     CompanionError,
     EndOfStream,
@@ -51,7 +50,7 @@ from companion.errors import (
 from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
 from companion.recorder import channels
 from companion.recorder.channels import telemetry_message
-from companion.safety import GuardState, audit_params, check_failsafes
+from companion.safety import GuardState, age_within, audit_params, check_failsafes
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
 from companion.types import Frame, VelocityCommand
@@ -113,7 +112,11 @@ class CompanionService:
         self.log_path: Path | None = None
         self._server: ControlServer | None = None
         self._frame: Frame | None = None
-        self._actions: asyncio.Queue[Action] = asyncio.Queue()
+        # Slow actions the loop asks for, each tagged with the operator epoch it was asked in.
+        self._actions: asyncio.Queue[tuple[Action, int]] = asyncio.Queue(maxsize=64)
+        #: Bumped by every operator command (arm, takeoff, start, stop, land, return): an action
+        #: the loop asked for before the operator acted is stale and is never performed.
+        self._epoch = 0
         self._command_lock = asyncio.Lock()
         self._exit = asyncio.Event()
         self._started = asyncio.Event()
@@ -180,7 +183,7 @@ class CompanionService:
             evidence=self._evidence,
             controller=self._controller,
             latest_frame=lambda: self._frame,
-            request_action=self._actions.put_nowait,
+            request_action=self._request_action,
             recorder=self._recorder,
             on_tick=self._on_tick,
             clock=self._clock,
@@ -227,7 +230,11 @@ class CompanionService:
                 task.cancel()
 
     async def shutdown(self) -> None:
-        """Zero velocity, leave offboard (hold), close socket and camera, flush log, close link."""
+        """Zero velocity, leave offboard (hold), close socket and camera, flush log, close link.
+
+        The closing phases run even if the vehicle phase is cancelled or fails (a second Ctrl-C,
+        a cancelled ``companion demo``): the log is always closed and the link always released.
+        """
         if self.phase in (Phase.STOPPING, Phase.STOPPED):
             return
         was_running = self.phase is Phase.RUNNING
@@ -235,33 +242,53 @@ class CompanionService:
         self._notifier.stopping()
         timeout_s = self.config.link.command_timeout_s
         loop, link = self.loop, self._link
-        if was_running and loop is not None and link is not None:
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "shutdown")
-            if commanding:
-                with contextlib.suppress(VehicleError, TimeoutError):
-                    async with asyncio.timeout(timeout_s):
-                        await link.set_velocity_body(VelocityCommand.zero())
-                with contextlib.suppress(VehicleError, TimeoutError):
-                    async with asyncio.timeout(timeout_s):
-                        await link.hold()
-                self._log_event("shutdown_hold")
-        if self._server is not None:
-            await self._server.close()
-        if self._camera is not None:
-            with contextlib.suppress(CameraError, OSError):
-                await self._camera.close()
-        if self._recorder is not None and self._owns_recorder:
-            with contextlib.suppress(Exception):
-                self._recorder.close()  # type: ignore[attr-defined]
-        if link is not None:
-            with contextlib.suppress(VehicleError, TimeoutError):
-                await link.close()
-        self._notifier.close()
-        self.phase = Phase.STOPPED
-        log.info("service stopped")
+        try:
+            if was_running and loop is not None and link is not None:
+                commanding = loop.mode is not LoopMode.IDLE
+                loop.disengage(self._clock(), "shutdown")
+                if commanding:
+                    with contextlib.suppress(VehicleError, TimeoutError):
+                        async with asyncio.timeout(timeout_s):
+                            await link.set_velocity_body(VelocityCommand.zero())
+                    with contextlib.suppress(VehicleError, TimeoutError):
+                        async with asyncio.timeout(timeout_s):
+                            await link.hold()
+                    self._log_event("shutdown_hold")
+        finally:
+            await self._close_all(link)
+
+    async def _close_all(self, link: VehicleLink | None) -> None:
+        try:
+            if self._server is not None:
+                with contextlib.suppress(Exception):
+                    await self._server.close()
+            if self._camera is not None:
+                with contextlib.suppress(Exception):
+                    await self._camera.close()
+        finally:
+            if self._recorder is not None and self._owns_recorder:
+                with contextlib.suppress(Exception):
+                    self._recorder.close()  # type: ignore[attr-defined]
+            try:
+                if link is not None:
+                    with contextlib.suppress(VehicleError, TimeoutError):
+                        await link.close()
+            finally:
+                self._notifier.close()
+                self.phase = Phase.STOPPED
+                log.info("service stopped")
 
     # --- tasks -------------------------------------------------------------------------------
+
+    def _request_action(self, action: Action) -> None:
+        try:
+            self._actions.put_nowait((action, self._epoch))
+        except asyncio.QueueFull:  # the runner is stuck on the link: a repeat adds nothing
+            self._log_event(f"action_{action.value}_dropped", why="action queue full")
+
+    def _operator_acts(self) -> None:
+        """An operator command arrived: actions the loop asked for before it are stale."""
+        self._epoch += 1
 
     def _on_tick(self, healthy: bool) -> None:
         if healthy:
@@ -294,32 +321,38 @@ class CompanionService:
     async def _action_task(self) -> None:
         assert self._link is not None
         while True:
-            action = await self._actions.get()
-            tel = self._link.telemetry()
-            mode_age_s = self._clock() - tel.t_mode_s
-            allowed = _ACTION_ALLOWED_FROM[action]
-            if not tel.connected or mode_age_s > self.config.freshness.telemetry_deadline_s:
-                # Link down: the autopilot's own failsafe acts; a late command could fight it.
-                self._log_event(f"action_{action.value}_skipped", why="link down")
-                continue
-            if tel.flight_mode not in allowed:
-                # Someone else (pilot, ground station, failsafe) flies now: they win.
-                self._log_event(
-                    f"action_{action.value}_skipped", why=f"vehicle in {tel.flight_mode.value}"
-                )
-                continue
-            operation = {
-                Action.HOLD: self._link.hold,
-                Action.LAND: self._link.land,
-                Action.RETURN: self._link.return_to_launch,
-            }[action]
-            try:
-                async with self._command_lock, asyncio.timeout(self.config.link.command_timeout_s):
-                    await operation()
-                self._log_event(f"action_{action.value}_done")
-            except (VehicleError, TimeoutError) as exc:
-                self._log_event(f"action_{action.value}_failed", error=str(exc))
-                log.error("%s failed: %s", action.value, exc)
+            action, epoch = await self._actions.get()
+            # Judged under the command lock: an operator command running now (start, stop, land)
+            # finishes first, and an action asked for before it is dropped, never performed late.
+            async with self._command_lock:
+                if epoch != self._epoch:
+                    self._log_event(f"action_{action.value}_skipped", why="operator acted since")
+                    continue
+                tel = self._link.telemetry()
+                mode_age_s = self._clock() - tel.t_mode_s
+                allowed = _ACTION_ALLOWED_FROM[action]
+                if not tel.connected or mode_age_s > self.config.freshness.telemetry_deadline_s:
+                    # Link down: the autopilot's own failsafe acts; a late command could fight it.
+                    self._log_event(f"action_{action.value}_skipped", why="link down")
+                    continue
+                if tel.flight_mode not in allowed:
+                    # Someone else (pilot, ground station, failsafe) flies now: they win.
+                    self._log_event(
+                        f"action_{action.value}_skipped", why=f"vehicle in {tel.flight_mode.value}"
+                    )
+                    continue
+                operation = {
+                    Action.HOLD: self._link.hold,
+                    Action.LAND: self._link.land,
+                    Action.RETURN: self._link.return_to_launch,
+                }[action]
+                try:
+                    async with asyncio.timeout(self.config.link.command_timeout_s):
+                        await operation()
+                    self._log_event(f"action_{action.value}_done")
+                except (VehicleError, TimeoutError) as exc:
+                    self._log_event(f"action_{action.value}_failed", error=str(exc))
+                    log.error("%s failed: %s", action.value, exc)
 
     async def _health_task(self) -> None:
         assert self._link is not None and self.loop is not None
@@ -374,6 +407,7 @@ class CompanionService:
         link, loop = self._require_running("arm")
         cfg = self.config.link
         async with self._command_lock:
+            self._operator_acts()
             tel = link.telemetry()
             if tel.armed:
                 return {"armed": True, "note": "already armed"}
@@ -400,6 +434,7 @@ class CompanionService:
                 f"({safety.altitude_ceiling_m:g})"
             )
         async with self._command_lock:
+            self._operator_acts()
             if not link.telemetry().armed:
                 raise SafetyError("takeoff: the vehicle is not armed (run `companion arm` first)")
             loop.cancel_escalation(self._clock())
@@ -413,6 +448,7 @@ class CompanionService:
         link, loop = self._require_running("start")
         cfg = self.config
         async with self._command_lock:
+            self._operator_acts()
             tel = link.telemetry()
             now = self._clock()
             if not tel.armed or not tel.in_air:
@@ -420,14 +456,14 @@ class CompanionService:
             if loop.mode is LoopMode.ACTIVE and loop.guard.may_command:
                 return {"mode": "active", "note": "already started"}
             frame = self._frame
-            if frame is None or now - frame.t_capture_s > cfg.freshness.deadline_s:
+            if frame is None or not age_within(now - frame.t_capture_s, cfg.freshness.deadline_s):
                 age = "no frame yet" if frame is None else f"{now - frame.t_capture_s:.2f} s old"
                 raise SafetyError(
                     f"start: the camera is not delivering fresh frames ({age}; "
                     f"freshness.deadline_s = {cfg.freshness.deadline_s:g})"
                     + (f"; camera: {self._camera_error}" if self._camera_error else "")
                 )
-            if tel.position_age_s(now) > cfg.freshness.telemetry_deadline_s:
+            if not age_within(tel.position_age_s(now), cfg.freshness.telemetry_deadline_s):
                 raise SafetyError("start: telemetry is stale; check the link")
             loop.cancel_escalation(now)
             loop.begin_prestream(now)
@@ -465,6 +501,7 @@ class CompanionService:
         """Stop commanding, zero velocity, hold."""
         link, loop = self._require_running("stop")
         async with self._command_lock:
+            self._operator_acts()
             commanding = loop.mode is not LoopMode.IDLE
             loop.disengage(self._clock(), "stop")
             loop.cancel_escalation(self._clock())
@@ -474,21 +511,34 @@ class CompanionService:
                     await link.hold()
             return {"mode": "idle", "held": commanding}
 
+    async def _zero_if(self, commanding: bool) -> None:
+        """Zero velocity before leaving offboard, so MAVSDK's re-sent setpoint is harmless even if
+        the mode change that follows is refused or lost."""
+        if commanding and self._link is not None:
+            with contextlib.suppress(VehicleError):
+                await self._link.set_velocity_body(VelocityCommand.zero())
+
     async def land(self) -> dict[str, Any]:
         link, loop = self._require_running("land")
         async with self._command_lock:
+            self._operator_acts()
+            commanding = loop.mode is not LoopMode.IDLE
             loop.disengage(self._clock(), "land")
             loop.cancel_escalation(self._clock())
             async with self._deadline("land", self.config.link.command_timeout_s + 1.0):
+                await self._zero_if(commanding)
                 await link.land()
             return {"landing": True}
 
     async def return_to_launch(self) -> dict[str, Any]:
         link, loop = self._require_running("return")
         async with self._command_lock:
+            self._operator_acts()
+            commanding = loop.mode is not LoopMode.IDLE
             loop.disengage(self._clock(), "return")
             loop.cancel_escalation(self._clock())
             async with self._deadline("return", self.config.link.command_timeout_s + 1.0):
+                await self._zero_if(commanding)
                 await link.return_to_launch()
             return {"returning": True}
 

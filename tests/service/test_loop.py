@@ -64,10 +64,12 @@ class Rig:
         self.seq += 1
         self.frame = make_frame(self.seq, self.clock(), **kw)
 
-    async def step(self, *, frame: bool = True, **kw: object) -> None:
-        """One tick after PERIOD; the vehicle keeps talking; optionally a new frame."""
+    async def step(self, *, frame: bool = True, telemetry: bool = True, **kw: object) -> None:
+        """One tick after PERIOD; the vehicle keeps talking (unless ``telemetry=False``: it
+        still receives setpoints but sends nothing); optionally a new frame."""
         self.clock.advance(PERIOD)
-        self.link.refresh()
+        if telemetry:
+            self.link.refresh()
         if frame:
             self.new_frame(**kw)
         await self.loop.tick()
@@ -244,10 +246,15 @@ async def test_stale_telemetry_gives_zero_velocity(clock: FakeClock) -> None:
 async def test_reached_target_with_on_reached_land_requests_landing(clock: FakeClock) -> None:
     rig = Rig(clock, behaviour={"reached_share": 0.5, "on_reached": "land"})
     await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
     await rig.step(target_cols=slice(0, 64))
     assert rig.actions == [Action.LAND]
     assert rig.loop.mode is LoopMode.IDLE
     assert "mission_complete" in rig.recorder.events()
+    # The loop stopped commanding: what MAVSDK keeps re-sending until the landing is under way
+    # (or forever, if the land is refused or skipped) is zero, not the last flying command.
+    assert rig.last_sent().is_zero()
 
 
 async def test_watchdog_is_fed_only_by_healthy_ticks(clock: FakeClock) -> None:
@@ -271,10 +278,111 @@ async def test_a_lost_hold_is_asked_again_while_the_vehicle_stays_in_offboard(
     while not rig.actions:
         await rig.step(frame=False)
     assert rig.actions == [Action.HOLD]  # ...but it never arrives: the vehicle stays OFFBOARD
-    for _ in range(45):  # 2.25 s
-        await rig.step(frame=False)
+    assert rig.last_sent().is_zero()
+    sent = len(rig.link.setpoints)
+    for _ in range(45):  # 2.25 s, frames back (ArduPilot after GUID_TIMEOUT: GUIDED, stopped)
+        await rig.step()
     assert rig.actions == [Action.HOLD, Action.HOLD]
+    assert len(rig.link.setpoints) == sent  # it never takes control back by itself
     await rig.link.hold()
     for _ in range(60):
         await rig.step(frame=False)
     assert rig.actions == [Action.HOLD, Action.HOLD]  # holding now: no more requests
+
+
+async def test_one_way_telemetry_loss_zeroes_at_once_then_holds(clock: FakeClock) -> None:
+    # The vehicle stops transmitting but still receives (AUTOPILOT_NOTES): frames stay fresh,
+    # setpoints still arrive, only telemetry ages.
+    rig = Rig(clock, freshness={"telemetry_deadline_s": 0.5, "hold_after_s": 0.5})
+    await rig.fly()
+    last_tel = rig.link.telemetry().t_position_s
+    while clock() + PERIOD - last_tel <= 0.5:
+        await rig.step(telemetry=False)
+        assert not rig.last_sent().is_zero()
+    await rig.step(telemetry=False)  # the first tick past the telemetry deadline: zero at once
+    stale_at = clock()
+    assert rig.last_sent().is_zero()
+    assert rig.loop.status.stale_reason == "telemetry_stale"
+    assert rig.actions == []
+    while not rig.actions:
+        await rig.step(telemetry=False)
+        assert rig.last_sent().is_zero()
+    assert rig.actions == [Action.HOLD]
+    assert clock() - stale_at == pytest.approx(0.5, abs=PERIOD + 1e-9)
+
+
+async def test_escalating_without_a_grace_period_still_zeroes_in_the_same_tick(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.0})
+    await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
+    while not rig.actions:
+        await rig.step(frame=False)
+    # The first stale tick is the escalating one: its zero must still go out.
+    assert rig.actions == [Action.HOLD]
+    assert rig.last_sent().is_zero()
+
+
+async def test_a_frame_from_the_future_is_stale(clock: FakeClock) -> None:
+    # The wall clock is stepped back (NTP at boot; a Pi has no RTC) while the camera freezes: the
+    # last frame now looks younger than it is. It must not stay "fresh" for the size of the step.
+    rig = Rig(clock)
+    await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
+    clock.advance(-60.0)
+    await rig.step(frame=False)
+    assert rig.last_sent().is_zero()
+    assert rig.loop.status.stale_reason == "frame_stale"
+
+
+async def test_pilot_override_during_a_link_loss_is_seen_on_return_and_sticks(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 5.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(4):
+        await rig.step(telemetry=False)
+    rig.link.pilot_sets_mode(FlightMode.POSCTL)  # the autopilot's offboard-loss failsafe
+    rig.link.restore_link()
+    await rig.step()
+    assert rig.loop.status.guard is GuardState.OVERRIDDEN
+    assert rig.last_sent().is_zero()
+    sent = len(rig.link.setpoints)
+    rig.link.pilot_sets_mode(FlightMode.OFFBOARD)
+    for _ in range(40):
+        await rig.step()
+    assert len(rig.link.setpoints) == sent
+    assert rig.actions == []
+
+
+async def test_corrupt_evidence_of_any_kind_never_reaches_the_setpoint_stream(
+    clock: FakeClock,
+) -> None:
+    import numpy as np
+
+    from .conftest import H, W
+
+    bad_maps = [
+        np.full((H, W), np.nan, dtype=np.float32),
+        -np.ones((H, W), dtype=np.float32),
+        np.ones((H, W), dtype=np.complex64),
+        np.ones(W, dtype=np.float32),
+        "not an array",
+    ]
+    rig = Rig(clock)
+    await rig.fly()
+    await rig.step(target_cols=slice(0, 10))
+    good = rig.last_sent()
+    updates = len(rig.controller.updates)
+    real_process = rig.loop._evidence.process
+    for bad in bad_maps:
+        rig.loop._evidence.process = lambda frame, bad=bad: bad
+        await rig.step()
+        assert rig.last_sent() == good
+    rig.loop._evidence.process = real_process
+    assert len(rig.controller.updates) == updates
+    assert rig.loop.status.corrupt_frames == len(bad_maps)

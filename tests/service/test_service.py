@@ -268,3 +268,79 @@ async def test_single_target_mission_lands_and_reports_where(parts: Parts) -> No
         assert event.fields["position_ned_m"] == [3.0, 4.0, -5.0]
         await wait_until(lambda: "land" in parts.link.calls)
         assert svc.status()["loop"]["targets_reached"] == 1
+
+
+async def test_an_action_asked_for_before_an_operator_command_is_never_performed_late(
+    parts: Parts,
+) -> None:
+    from companion.loop import Action
+
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)  # the fake holds after takeoff: LAND would be allowed from there
+        await frames_flowing(svc)
+        assert svc.loop is not None
+        before_start = svc._epoch
+        starting = asyncio.create_task(svc.start())
+        await wait_until(lambda: svc.loop.mode is LoopMode.PRESTREAM)
+        # An escalation's LAND, asked for just before the operator's start, reaches the action
+        # runner while start holds the command lock (the runner was busy with a slow command).
+        svc._actions.put_nowait((Action.LAND, before_start))
+        await starting
+        await asyncio.sleep(0.3)  # the action runner has had its turn
+        assert "land" not in parts.link.calls
+        assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD
+        assert svc.loop.guard.state is GuardState.ENGAGED
+        assert "action_land_skipped" in parts.recorder.events()
+
+
+async def test_land_and_return_from_offboard_zero_the_setpoint_first(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        for command, call in ((svc.land, "land"), (svc.return_to_launch, "return_to_launch")):
+            await svc.start()
+            await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
+            # The mode change is refused: MAVSDK keeps re-sending the last setpoint.
+            parts.link.inject(call, VehicleRejectedError(call, "denied", "COMMAND_DENIED"))
+            with pytest.raises(VehicleRejectedError):
+                await command()
+            assert parts.link.setpoints[-1].command.is_zero()
+            assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD
+
+
+async def test_a_cancelled_shutdown_still_closes_the_log_camera_and_link(
+    parts: Parts, tmp_path
+) -> None:
+    from companion.recorder.reader import read_log
+
+    cfg = service_config(recorder={"enabled": True, "directory": str(tmp_path)})
+    kwargs = parts.kwargs()
+    del kwargs["recorder"]  # the service opens (and owns) a real flight recorder
+    svc = CompanionService(cfg, **kwargs)
+    serving = asyncio.create_task(svc.serve(install_signal_handlers=False))
+    await svc.wait_started()
+    await svc.arm()
+    await svc.takeoff(5.0)
+    await frames_flowing(svc)
+    await svc.start()
+    holding = asyncio.Event()
+
+    async def stuck_hold() -> None:  # the autopilot never acknowledges
+        holding.set()
+        await asyncio.sleep(3600)
+
+    parts.link.hold = stuck_hold  # type: ignore[method-assign]
+    svc.request_exit()
+    await asyncio.wait_for(holding.wait(), 5.0)
+    serving.cancel()  # e.g. a second Ctrl-C, or `companion demo` cancelled
+    with pytest.raises(asyncio.CancelledError):
+        await serving
+    assert svc.phase is Phase.STOPPED
+    assert parts.camera.closed
+    assert parts.link.calls[-1] == "close"
+    assert svc.log_path is not None
+    records = list(read_log(svc.log_path))
+    assert any(r.channel == "/setpoint" or "setpoint" in r.channel for r in records)
+
