@@ -16,7 +16,9 @@ from __future__ import annotations
 import asyncio
 import collections
 import enum
+import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,8 +43,14 @@ from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
 from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 
+log = logging.getLogger(__name__)
+
 #: While escalated to hold but the heartbeat still shows offboard, ask for hold again this often.
 HOLD_RETRY_S = 2.0
+
+#: The setpoint watchdog lets the loop this many setpoint periods past the freshness deadline to
+#: send its own zero before it zeroes the setpoint itself.
+WATCHDOG_GRACE_PERIODS = 2.0
 
 
 class Recorder(Protocol):
@@ -142,6 +150,88 @@ def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
     return evidence
 
 
+class SetpointWatchdog:
+    """Bounds what MAVSDK re-sends on its own thread when the control loop hangs.
+
+    MAVSDK re-sends the last setpoint at 20 Hz while our event loop may be stuck (a blocking call,
+    a hung native call, a runaway computation). The systemd watchdog kills such a process only
+    after ``WatchdogSec`` (2 s), and the autopilot's offboard-loss failsafe never fires while the
+    stream continues: seconds of flight on an old picture. This watchdog runs in its own thread:
+    every non-zero setpoint the loop sends arms it with an expiry (the freshness deadline of the
+    frame behind it, plus :data:`WATCHDOG_GRACE_PERIODS` setpoint periods); a zero setpoint
+    disarms it. If the expiry passes with no newer setpoint, it sends a zero setpoint itself
+    through the link's thread-safe ``zero_velocity_threadsafe()``, so what MAVSDK keeps re-sending
+    is zero. A healthy loop never lets it fire: it sends its own zero at the first tick past the
+    deadline. :meth:`check` takes the time explicitly (tests drive it with a fake clock); the
+    thread (:meth:`start`, :meth:`stop`) calls it every half setpoint period.
+    """
+
+    def __init__(
+        self,
+        zero: Callable[[], None] | None,
+        *,
+        grace_s: float,
+        period_s: float,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._zero = zero
+        self._grace_s = grace_s
+        self._period_s = period_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._expires_s: float | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        #: How many times it had to zero the setpoint (read by the loop to log an event).
+        self.fired = 0
+
+    @property
+    def armed(self) -> bool:
+        return self._expires_s is not None
+
+    def sent(self, command: VelocityCommand, fresh_until_s: float | None) -> None:
+        """The loop sent ``command``, fresh until ``fresh_until_s`` (None: no frame behind it)."""
+        with self._lock:
+            if command.is_zero():
+                self._expires_s = None
+            else:
+                # A non-zero command with no frame behind it cannot be judged: expire at once.
+                base = fresh_until_s if fresh_until_s is not None else self._clock()
+                self._expires_s = base + self._grace_s
+
+    def check(self, now_s: float) -> bool:
+        """Zero the setpoint if the last non-zero one outlived its deadline; True if it did."""
+        with self._lock:
+            if self._expires_s is None or now_s <= self._expires_s:
+                return False
+            self._expires_s = None
+        if self._zero is not None:
+            try:
+                self._zero()
+            except Exception as exc:  # never let the watchdog thread die
+                log.error("setpoint watchdog could not zero the setpoint: %s", exc)
+        self.fired += 1
+        return True
+
+    def start(self) -> None:
+        if self._zero is None or self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="setpoint-watchdog", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Idempotent; joins the thread."""
+        thread, self._thread = self._thread, None
+        self._stop.set()
+        if thread is not None:
+            thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s / 2.0):
+            self.check(self._clock())
+
+
 class ControlLoop:
     """One owner of the setpoint stream (see the module docstring)."""
 
@@ -171,6 +261,15 @@ class ControlLoop:
         self.freshness = FreshnessMonitor(config.freshness)
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
+        period_s = 1.0 / config.loop.setpoint_rate_hz
+        #: Zeroes the setpoint from its own thread if this loop hangs (the service starts it).
+        self.watchdog = SetpointWatchdog(
+            getattr(link, "zero_velocity_threadsafe", None),
+            grace_s=WATCHDOG_GRACE_PERIODS * period_s,
+            period_s=period_s,
+            clock=clock,
+        )
+        self._watchdog_fired = 0
         self.mode = LoopMode.IDLE
         #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
         self.prestream_since_s: float | None = None
@@ -245,6 +344,9 @@ class ControlLoop:
         healthy = True
         was_active = self.mode is LoopMode.ACTIVE
         zeroed = False  # a zero setpoint went out in this tick
+        if self.watchdog.fired != self._watchdog_fired:
+            self._watchdog_fired = self.watchdog.fired
+            self._event(now, "setpoint_watchdog_zeroed", count=self._watchdog_fired)
 
         # 1. Pilot always wins: judged from the heartbeat's flight mode.
         if self.mode is LoopMode.ACTIVE:
@@ -348,6 +450,10 @@ class ControlLoop:
             return False
         self._sent += 1
         self._send_t_s.append(time.perf_counter())
+        fresh_until_s = None
+        if self._good_capture_s is not None:
+            fresh_until_s = self._good_capture_s + self._cfg.freshness.deadline_s
+        self.watchdog.sent(command, fresh_until_s)
         return True
 
     def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:

@@ -194,6 +194,10 @@ class CompanionService:
             )
             await self._server.start()
         await self._link.connect()
+        if getattr(self._link, "zero_velocity_threadsafe", None) is None:
+            log.warning("the vehicle link cannot zero the setpoint from a thread; the setpoint "
+                        "watchdog is off (only systemd's watchdog guards a hung loop)")
+        self.loop.watchdog.start()
         await self._camera.open()
         self.phase = Phase.RUNNING
         self._started.set()
@@ -266,6 +270,8 @@ class CompanionService:
                 with contextlib.suppress(Exception):
                     await self._camera.close()
         finally:
+            if self.loop is not None:
+                self.loop.watchdog.stop()
             if self._recorder is not None and self._owns_recorder:
                 with contextlib.suppress(Exception):
                     self._recorder.close()  # type: ignore[attr-defined]

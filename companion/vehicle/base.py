@@ -112,6 +112,13 @@ class VehicleLink(Protocol):
     async def set_velocity_body(self, command: VelocityCommand) -> None:
         """Send one body-frame (FRD) velocity + yaw-rate setpoint."""
 
+    def zero_velocity_threadsafe(self) -> None:
+        """Replace the last setpoint with zero velocity, from ANY thread, without blocking.
+
+        The setpoint watchdog calls it from its own thread when the event loop hangs, so that
+        what MAVSDK keeps re-sending is harmless. Must not touch asyncio objects.
+        """
+
     async def start_offboard(self) -> None:
         """Enter OFFBOARD (PX4) / GUIDED (ArduPilot). The caller pre-streams setpoints first."""
 

@@ -162,6 +162,15 @@ class FakeLink:
         self._last_setpoint_s = now
         self.setpoints.append(SentSetpoint(now, command, self._tel.flight_mode))
 
+    def zero_velocity_threadsafe(self) -> None:
+        """Record a zero setpoint (``calls`` gets ``zero_velocity_threadsafe``); any thread."""
+        self.calls.append("zero_velocity_threadsafe")
+        if self._closed or not self._linked:
+            return
+        now = self._clock()
+        self._last_setpoint_s = now
+        self.setpoints.append(SentSetpoint(now, VelocityCommand.zero(), self._tel.flight_mode))
+
     async def start_offboard(self) -> None:
         self._enter("start_offboard")
         now = self._clock()

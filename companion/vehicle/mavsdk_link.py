@@ -392,6 +392,14 @@ class MavsdkLink:
         except OffboardError as exc:
             raise self._typed("set_velocity_body", exc) from None
 
+    def zero_velocity_threadsafe(self) -> None:
+        # Called from the setpoint watchdog's thread while the event loop may be stuck: the
+        # native call only stores the setpoint (MAVSDK's C++ side locks) and sends one message.
+        offboard = self._offboard
+        if offboard is None or self._closed:
+            return
+        offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+
     async def start_offboard(self) -> None:
         offboard = self._offboard
         assert offboard is not None

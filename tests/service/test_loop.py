@@ -359,6 +359,40 @@ async def test_pilot_override_during_a_link_loss_is_seen_on_return_and_sticks(
     assert rig.actions == []
 
 
+async def test_setpoint_watchdog_zeroes_what_mavsdk_resends_when_the_loop_hangs(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock)  # deadline 0.3 s, grace 2 periods
+    await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
+    captured = rig.frame.t_capture_s
+    # The loop hangs right after a non-zero setpoint: no more ticks, MAVSDK re-sends it.
+    clock.t_s = captured + 0.3 + 2 * PERIOD - 0.01  # just before the deadline + grace
+    assert not rig.loop.watchdog.check(clock())
+    assert not rig.last_sent().is_zero()
+    clock.advance(0.02)
+    assert rig.loop.watchdog.check(clock())
+    assert rig.last_sent().is_zero()
+    assert rig.link.calls[-1] == "zero_velocity_threadsafe"
+    assert not rig.loop.watchdog.check(clock() + 10.0)  # once per stall
+    # When the loop wakes up it says so, and its own deadline keeps the vehicle stopped.
+    await rig.step(frame=False)
+    assert "setpoint_watchdog_zeroed" in rig.recorder.events()
+    assert rig.last_sent().is_zero()
+
+
+async def test_setpoint_watchdog_never_fires_on_a_healthy_loop(clock: FakeClock) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 1.0})
+    await rig.fly()
+    for i in range(60):  # fresh frames, then a frozen camera through to the escalation
+        await rig.step(frame=i < 20)
+        assert not rig.loop.watchdog.check(clock() + PERIOD)  # even just before the next tick
+    assert rig.actions == [Action.HOLD]
+    assert rig.loop.watchdog.fired == 0
+    assert "zero_velocity_threadsafe" not in rig.link.calls
+
+
 async def test_corrupt_evidence_of_any_kind_never_reaches_the_setpoint_stream(
     clock: FakeClock,
 ) -> None:

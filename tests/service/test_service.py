@@ -344,3 +344,32 @@ async def test_a_cancelled_shutdown_still_closes_the_log_camera_and_link(
     records = list(read_log(svc.log_path))
     assert any(r.channel == "/setpoint" or "setpoint" in r.channel for r in records)
 
+
+async def test_a_hung_event_loop_gets_its_setpoint_zeroed_by_the_watchdog_thread(
+    parts: Parts,
+) -> None:
+    hang = asyncio.Event()
+
+    class HangingEvidence(FakeEvidence):
+        def process(self, frame):
+            if hang.is_set():
+                hang.clear()
+                time.sleep(1.0)  # blocks the whole event loop, as a stuck native call would
+            return super().process(frame)
+
+    kwargs = {**parts.kwargs(), "evidence": HangingEvidence()}
+    async with run_service(service_config(), **kwargs) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
+        hang.set()
+        await wait_until(lambda: not hang.is_set())
+        await asyncio.sleep(0)  # the loop is back
+        # While the event loop was blocked, the watchdog thread replaced the flying setpoint
+        # (which MAVSDK would have kept re-sending) with zero.
+        assert "zero_velocity_threadsafe" in parts.link.calls
+        index = parts.link.calls.index("zero_velocity_threadsafe")
+        assert parts.link.calls[index - 1] == "set_velocity_body"
+        await wait_until(lambda: "setpoint_watchdog_zeroed" in parts.recorder.events())
