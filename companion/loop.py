@@ -38,6 +38,8 @@ from companion.safety import (
     LimitReason,
     ModeGuard,
     SafetyEnvelope,
+    age_within,
+    mode_is_fresh,
 )
 from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
@@ -288,6 +290,8 @@ class ControlLoop:
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self._hold_requested_s = -math.inf
+        #: After a telemetry loss, the flight mode counts only from heartbeats received later.
+        self._heartbeat_after_s = -math.inf
         self.status = LoopStatus()
         self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
@@ -303,6 +307,7 @@ class ControlLoop:
         self.freshness.reset()
         self._escalated_to = Escalation.FRESH
         self._good_capture_s = None
+        self._heartbeat_after_s = -math.inf
         self._desired = VelocityCommand.zero()
         self.mode = LoopMode.PRESTREAM
         self.prestream_since_s = None
@@ -375,7 +380,18 @@ class ControlLoop:
                 self.prestream_since_s = now
             healthy = sent and healthy
         elif self.mode is LoopMode.ACTIVE:
-            stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
+            telemetry_age_s = tel.position_age_s(now)
+            tel_deadline_s = self._cfg.freshness.telemetry_deadline_s
+            if not tel.connected or not age_within(telemetry_age_s, tel_deadline_s):
+                # Telemetry lost: once it is back, the flight mode must come from a heartbeat
+                # received after that. Positions (20 Hz) return before the next heartbeat (1 Hz)
+                # says whether the pilot or the autopilot's failsafe changed the mode meanwhile.
+                self._heartbeat_after_s = now
+            elif tel.t_mode_s < self._heartbeat_after_s or not mode_is_fresh(
+                tel, now, tel_deadline_s
+            ):
+                telemetry_age_s = math.inf  # the mode is not known: "judged from the heartbeat"
+            stage = self.freshness.update(now, self._good_capture_s, telemetry_age_s)
             if stage is Escalation.FRESH and self.guard.may_command:
                 limited = self.envelope.limit(self._desired, tel, now)
                 command, limits = limited.command, limited.reasons
@@ -401,7 +417,7 @@ class ControlLoop:
                     self._escalate(stage, now)
                 elif (
                     tel.flight_mode is FlightMode.OFFBOARD
-                    and now - tel.t_mode_s <= self._cfg.freshness.telemetry_deadline_s
+                    and mode_is_fresh(tel, now, self._cfg.freshness.telemetry_deadline_s)
                     and now - self._hold_requested_s >= HOLD_RETRY_S
                 ):
                     # Still in offboard with nobody streaming (the hold was lost or skipped

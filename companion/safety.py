@@ -34,6 +34,18 @@ from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
 BRAKING_TIME_S = 1.0
 
 
+#: MAVLink heartbeats (which carry the flight mode) come at 1 Hz: MAVSDK's flight-mode stream is
+#: up to one period old in normal flight (measured against the SITL: max 1.0 s, median 0.55 s).
+HEARTBEAT_PERIOD_S = 1.0
+
+
+def mode_is_fresh(tel: TelemetrySnapshot, now_s: float, telemetry_deadline_s: float) -> bool:
+    """Whether the heartbeat's flight mode in ``tel`` is recent enough to act on: at most
+    ``telemetry_deadline_s`` plus two heartbeat periods old (one lost heartbeat on a radio link is
+    normal), and not from the future."""
+    return age_within(now_s - tel.t_mode_s, telemetry_deadline_s + 2.0 * HEARTBEAT_PERIOD_S)
+
+
 def age_within(age_s: float, deadline_s: float) -> bool:
     """True when ``age_s`` (now minus a wall-clock time stamp) counts as fresh for ``deadline_s``.
 

@@ -50,7 +50,13 @@ from companion.errors import (
 from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
 from companion.recorder import channels
 from companion.recorder.channels import telemetry_message
-from companion.safety import GuardState, age_within, audit_params, check_failsafes
+from companion.safety import (
+    GuardState,
+    age_within,
+    audit_params,
+    check_failsafes,
+    mode_is_fresh,
+)
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
 from companion.types import Frame, VelocityCommand
@@ -335,9 +341,9 @@ class CompanionService:
                     self._log_event(f"action_{action.value}_skipped", why="operator acted since")
                     continue
                 tel = self._link.telemetry()
-                mode_age_s = self._clock() - tel.t_mode_s
                 allowed = _ACTION_ALLOWED_FROM[action]
-                if not tel.connected or mode_age_s > self.config.freshness.telemetry_deadline_s:
+                deadline_s = self.config.freshness.telemetry_deadline_s
+                if not tel.connected or not mode_is_fresh(tel, self._clock(), deadline_s):
                     # Link down: the autopilot's own failsafe acts; a late command could fight it.
                     self._log_event(f"action_{action.value}_skipped", why="link down")
                     continue

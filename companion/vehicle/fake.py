@@ -89,27 +89,25 @@ class FakeLink:
         self._linked = False
         self._tel = replace(self._tel, connected=False)
 
-    def restore_link(self) -> None:
+    def restore_link(self, *, heartbeat: bool = True) -> None:
         self._linked = True
-        self._set(connected=True)
+        self._set(connected=True, heartbeat=heartbeat)
 
-    def refresh(self) -> None:
-        """Mark every telemetry part as just received (the vehicle keeps talking)."""
+    def refresh(self, *, heartbeat: bool = True) -> None:
+        """Mark every telemetry part as just received (the vehicle keeps talking); with
+        ``heartbeat=False`` all but the flight mode (heartbeats come at 1 Hz, positions faster)."""
         if self._linked:
-            self._set()
+            self._set(heartbeat=heartbeat)
 
     # --- VehicleLink -----------------------------------------------------------------------
 
-    def _set(self, **fields: object) -> None:
+    def _set(self, *, heartbeat: bool = True, **fields: object) -> None:
         now = self._clock()
         stamps = {}
         if self._linked:
-            stamps = {
-                "t_connection_s": now,
-                "t_mode_s": now,
-                "t_position_s": now,
-                "t_attitude_s": now,
-            }
+            stamps = {"t_connection_s": now, "t_position_s": now, "t_attitude_s": now}
+            if heartbeat:
+                stamps["t_mode_s"] = now
         self._tel = replace(self._tel, **stamps, **fields)  # type: ignore[arg-type]
 
     def _enter(self, operation: str) -> None:

@@ -420,3 +420,43 @@ async def test_corrupt_evidence_of_any_kind_never_reaches_the_setpoint_stream(
     rig.loop._evidence.process = real_process
     assert len(rig.controller.updates) == updates
     assert rig.loop.status.corrupt_frames == len(bad_maps)
+
+
+async def test_after_a_link_loss_commanding_waits_for_a_new_heartbeat(clock: FakeClock) -> None:
+    # Positions (20 Hz) come back before the next heartbeat (1 Hz): the mode the loop still holds
+    # (OFFBOARD) dates from before the loss, when the autopilot's failsafe may have acted since.
+    rig = Rig(clock, freshness={"hold_after_s": 5.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(30):  # 1.5 s: past the telemetry deadline
+        await rig.step(telemetry=False)
+    rig.link.restore_link(heartbeat=False)
+    for _ in range(10):  # positions fresh, fresh frames, no heartbeat yet
+        clock.advance(PERIOD)
+        rig.link.refresh(heartbeat=False)
+        rig.new_frame()
+        await rig.loop.tick()
+        assert rig.last_sent().is_zero()
+    assert rig.loop.status.stale_reason == "telemetry_stale"
+    await rig.step()  # the heartbeat: still OFFBOARD, nobody took over; flying resumes
+    assert rig.last_sent().forward_m_s == pytest.approx(2.0)
+    assert rig.actions == []
+
+
+async def test_commanding_stops_when_heartbeats_stop_although_positions_come(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock)  # telemetry deadline 1 s: the mode may be 1 s + 2 heartbeat periods old
+    await rig.fly()
+    last_heartbeat = rig.link.telemetry().t_mode_s
+    while clock() + PERIOD - last_heartbeat <= 3.0:
+        clock.advance(PERIOD)
+        rig.link.refresh(heartbeat=False)
+        rig.new_frame()
+        await rig.loop.tick()
+        assert not rig.last_sent().is_zero()  # one or two lost heartbeats are normal
+    clock.advance(PERIOD)
+    rig.link.refresh(heartbeat=False)
+    rig.new_frame()
+    await rig.loop.tick()
+    assert rig.last_sent().is_zero()

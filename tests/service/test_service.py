@@ -43,6 +43,7 @@ class Parts:
         self.camera = FakeCamera()
         self.recorder = ListRecorder()
         self.seq = 0
+        self.heartbeat = True  # False: positions keep coming, heartbeats (flight mode) do not
         self._feeding: asyncio.Task[None] | None = None
 
     def kwargs(self) -> dict[str, object]:
@@ -59,7 +60,7 @@ class Parts:
         while True:
             self.seq += 1
             self.camera.push(make_frame(self.seq, time.time()))
-            self.link.refresh()
+            self.link.refresh(heartbeat=self.heartbeat)
             await asyncio.sleep(1 / 30)
 
 
@@ -373,3 +374,21 @@ async def test_a_hung_event_loop_gets_its_setpoint_zeroed_by_the_watchdog_thread
         index = parts.link.calls.index("zero_velocity_threadsafe")
         assert parts.link.calls[index - 1] == "set_velocity_body"
         await wait_until(lambda: "setpoint_watchdog_zeroed" in parts.recorder.events())
+
+
+async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Parts) -> None:
+    # Heartbeats come at 1 Hz, so MAVSDK's flight mode is routinely ~1 s old (measured against the
+    # SITL); one lost on a radio link makes it 2 s. That is not "link down": the hold must happen.
+    cfg = service_config(freshness={"hold_after_s": 0.2, "escalate_after_s": 30.0})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.heartbeat = False
+        await asyncio.sleep(1.0)
+        parts.camera.push = lambda frame: None  # the camera freezes: hold ~0.5 s later
+        await wait_until(lambda: "action_hold_done" in parts.recorder.events()
+                         or "action_hold_skipped" in parts.recorder.events())
+        assert "action_hold_done" in parts.recorder.events()
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
