@@ -425,6 +425,20 @@ class ControlLoop:
                     self._hold_requested_s = now
                     self._event(now, "escalate_hold_retry")
                     self._request_action(Action.HOLD)
+        elif (
+            # Escalated to land / return: if that was skipped (link down at the time) and the
+            # link is back with the vehicle still ours (OFFBOARD, or the HOLD we asked for), ask
+            # again. Any other mode (landing, returning, the pilot's) is left alone.
+            self._escalated_to in (Escalation.LAND, Escalation.RETURN)
+            and tel.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
+            and tel.connected
+            and mode_is_fresh(tel, now, self._cfg.freshness.telemetry_deadline_s)
+            and now - self._hold_requested_s >= HOLD_RETRY_S
+        ):
+            action = Action.LAND if self._escalated_to is Escalation.LAND else Action.RETURN
+            self._hold_requested_s = now
+            self._event(now, f"escalate_{action.value}_retry")
+            self._request_action(action)
 
         # 4. The loop stopped commanding in this tick (mission end, escalation, override): the
         #    last setpoint it sent must be zero, since MAVSDK keeps re-sending it on its own thread

@@ -460,3 +460,40 @@ async def test_commanding_stops_when_heartbeats_stop_although_positions_come(
     rig.new_frame()
     await rig.loop.tick()
     assert rig.last_sent().is_zero()
+
+
+async def test_a_land_skipped_while_the_link_was_down_is_asked_again_when_it_returns(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.5, "escalate_after_s": 1.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(60):  # 3 s: stale, hold, land: all skipped by the runner (link down)
+        await rig.step(telemetry=False)
+    assert rig.actions == [Action.HOLD, Action.LAND]
+    # ArduPilot after GUID_TIMEOUT: the link returns, the vehicle still in GUIDED, stopped.
+    rig.link.restore_link()
+    sent = len(rig.link.setpoints)
+    for _ in range(45):  # retried at most every 2 s
+        await rig.step()
+    assert rig.actions == [Action.HOLD, Action.LAND, Action.LAND]
+    assert len(rig.link.setpoints) == sent  # and it never streams again on its own
+    await rig.link.land()  # now it lands
+    for _ in range(60):
+        await rig.step()
+    assert rig.actions == [Action.HOLD, Action.LAND, Action.LAND]  # landing: left alone
+
+
+async def test_an_escalated_land_is_not_repeated_to_a_pilot_who_took_over(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.5, "escalate_after_s": 1.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(60):
+        await rig.step(telemetry=False)
+    rig.link.pilot_sets_mode(FlightMode.POSCTL)
+    rig.link.restore_link()
+    for _ in range(60):
+        await rig.step()
+    assert rig.actions == [Action.HOLD, Action.LAND]
