@@ -43,6 +43,7 @@ class Parts:
         self.camera = FakeCamera()
         self.recorder = ListRecorder()
         self.seq = 0
+        self.heartbeat = True  # False: positions keep coming, heartbeats (flight mode) do not
         self._feeding: asyncio.Task[None] | None = None
 
     def kwargs(self) -> dict[str, object]:
@@ -59,7 +60,7 @@ class Parts:
         while True:
             self.seq += 1
             self.camera.push(make_frame(self.seq, time.time()))
-            self.link.refresh()
+            self.link.refresh(heartbeat=self.heartbeat)
             await asyncio.sleep(1 / 30)
 
 
@@ -268,3 +269,126 @@ async def test_single_target_mission_lands_and_reports_where(parts: Parts) -> No
         assert event.fields["position_ned_m"] == [3.0, 4.0, -5.0]
         await wait_until(lambda: "land" in parts.link.calls)
         assert svc.status()["loop"]["targets_reached"] == 1
+
+
+async def test_an_action_asked_for_before_an_operator_command_is_never_performed_late(
+    parts: Parts,
+) -> None:
+    from companion.loop import Action
+
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)  # the fake holds after takeoff: LAND would be allowed from there
+        await frames_flowing(svc)
+        assert svc.loop is not None
+        before_start = svc._epoch
+        starting = asyncio.create_task(svc.start())
+        await wait_until(lambda: svc.loop.mode is LoopMode.PRESTREAM)
+        # An escalation's LAND, asked for just before the operator's start, reaches the action
+        # runner while start holds the command lock (the runner was busy with a slow command).
+        svc._actions.put_nowait((Action.LAND, before_start))
+        await starting
+        await asyncio.sleep(0.3)  # the action runner has had its turn
+        assert "land" not in parts.link.calls
+        assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD
+        assert svc.loop.guard.state is GuardState.ENGAGED
+        assert "action_land_skipped" in parts.recorder.events()
+
+
+async def test_land_and_return_from_offboard_zero_the_setpoint_first(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        for command, call in ((svc.land, "land"), (svc.return_to_launch, "return_to_launch")):
+            await svc.start()
+            await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
+            # The mode change is refused: MAVSDK keeps re-sending the last setpoint.
+            parts.link.inject(call, VehicleRejectedError(call, "denied", "COMMAND_DENIED"))
+            with pytest.raises(VehicleRejectedError):
+                await command()
+            assert parts.link.setpoints[-1].command.is_zero()
+            assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD
+
+
+async def test_a_cancelled_shutdown_still_closes_the_log_camera_and_link(
+    parts: Parts, tmp_path
+) -> None:
+    from companion.recorder.reader import read_log
+
+    cfg = service_config(recorder={"enabled": True, "directory": str(tmp_path)})
+    kwargs = parts.kwargs()
+    del kwargs["recorder"]  # the service opens (and owns) a real flight recorder
+    svc = CompanionService(cfg, **kwargs)
+    serving = asyncio.create_task(svc.serve(install_signal_handlers=False))
+    await svc.wait_started()
+    await svc.arm()
+    await svc.takeoff(5.0)
+    await frames_flowing(svc)
+    await svc.start()
+    holding = asyncio.Event()
+
+    async def stuck_hold() -> None:  # the autopilot never acknowledges
+        holding.set()
+        await asyncio.sleep(3600)
+
+    parts.link.hold = stuck_hold  # type: ignore[method-assign]
+    svc.request_exit()
+    await asyncio.wait_for(holding.wait(), 5.0)
+    serving.cancel()  # e.g. a second Ctrl-C, or `companion demo` cancelled
+    with pytest.raises(asyncio.CancelledError):
+        await serving
+    assert svc.phase is Phase.STOPPED
+    assert parts.camera.closed
+    assert parts.link.calls[-1] == "close"
+    assert svc.log_path is not None
+    records = list(read_log(svc.log_path))
+    assert any(r.channel == "/setpoint" or "setpoint" in r.channel for r in records)
+
+
+async def test_a_hung_event_loop_gets_its_setpoint_zeroed_by_the_watchdog_thread(
+    parts: Parts,
+) -> None:
+    hang = asyncio.Event()
+
+    class HangingEvidence(FakeEvidence):
+        def process(self, frame):
+            if hang.is_set():
+                hang.clear()
+                time.sleep(1.0)  # blocks the whole event loop, as a stuck native call would
+            return super().process(frame)
+
+    kwargs = {**parts.kwargs(), "evidence": HangingEvidence()}
+    async with run_service(service_config(), **kwargs) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
+        hang.set()
+        await wait_until(lambda: not hang.is_set())
+        await asyncio.sleep(0)  # the loop is back
+        # While the event loop was blocked, the watchdog thread replaced the flying setpoint
+        # (which MAVSDK would have kept re-sending) with zero.
+        assert "zero_velocity_threadsafe" in parts.link.calls
+        index = parts.link.calls.index("zero_velocity_threadsafe")
+        assert parts.link.calls[index - 1] == "set_velocity_body"
+        await wait_until(lambda: "setpoint_watchdog_zeroed" in parts.recorder.events())
+
+
+async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Parts) -> None:
+    # Heartbeats come at 1 Hz, so MAVSDK's flight mode is routinely ~1 s old (measured against the
+    # SITL); one lost on a radio link makes it 2 s. That is not "link down": the hold must happen.
+    cfg = service_config(freshness={"hold_after_s": 0.2, "escalate_after_s": 30.0})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.heartbeat = False
+        await asyncio.sleep(1.0)
+        parts.camera.push = lambda frame: None  # the camera freezes: hold ~0.5 s later
+        await wait_until(lambda: "action_hold_done" in parts.recorder.events()
+                         or "action_hold_skipped" in parts.recorder.events())
+        assert "action_hold_done" in parts.recorder.events()
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
