@@ -201,7 +201,6 @@ class Flight:
         self.failure: str | None = None
         self.latency_ms: dict[str, float | None] = {}
         self._stack = contextlib.AsyncExitStack()
-        self._seen_events = 0
         self._closed = False
 
     # --- lifecycle ---------------------------------------------------------------------------

@@ -16,8 +16,8 @@ pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 OFFBOARD = "OFFBOARD"
 
 
-async def _flying(fly, scenario: str = "sym2") -> Flight:
-    flight = await fly(scenario)
+async def _flying(fly, scenario: str = "sym2", autopilot: str = "px4") -> Flight:
+    flight = await fly(scenario, autopilot=autopilot)
     await flight.takeoff_and_start()
     await wait_moving(flight)
     return flight
@@ -83,9 +83,20 @@ async def test_corrupted_frames_mission_still_completes(fly):
     await _land(flight)
 
 
-async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly):
-    flight = await _flying(fly)
-    begin = await _inject(flight, "link_loss", 2.0)
+# PX4: COM_OF_LOSS_T 1 s, then COM_OBL_RC_ACT's mode (POSCTL). ArduCopter: GUID_TIMEOUT 3 s,
+# after which the velocity target lapses and the vehicle stops and holds, staying in GUIDED
+# (so the link must stay down longer than 3 s).
+LINK_LOSS = {
+    "px4": (2.0, "offboard_loss", "POSCTL", (0.9, 1.6)),
+    "ardupilot": (4.0, "guided_timeout", "stop_and_hold", (2.9, 3.6)),
+}
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly, autopilot):
+    duration_s, kind, action, (lo, hi) = LINK_LOSS[autopilot]
+    flight = await _flying(fly, autopilot=autopilot)
+    begin = await _inject(flight, "link_loss", duration_s)
     t0 = float(begin["wall_time_s"])
     ok = await flight.wait_until(
         lambda f: f.truth().first("fault_end", kind="link_loss") is not None, 5.0, what="link up"
@@ -94,12 +105,13 @@ async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly)
     t_back = float(flight.truth().first("fault_end", kind="link_loss")["wall_time_s"])
     truth = await _settle(flight, 5.0)
     failsafes = [f for f in truth.failsafes() if float(f["wall_time_s"]) >= t0]
-    assert failsafes and failsafes[0]["kind"] == "offboard_loss"
+    assert failsafes and failsafes[0]["kind"] == kind and failsafes[0]["action"] == action
     t_fs = float(failsafes[0]["wall_time_s"])
-    assert 0.9 < t_fs - t0 < 1.6
-    # the failsafe's mode holds after the link is back: no return to offboard, no motion
-    assert all(m["mode"] != OFFBOARD for m in _modes_after(truth, t_fs))
-    assert truth.last_state()["mode"] != OFFBOARD
+    assert lo < t_fs - t0 < hi
+    # the failsafe holds after the link is back: no return to offboard (PX4), no motion
+    if autopilot == "px4":
+        assert all(m["mode"] != OFFBOARD for m in _modes_after(truth, t_fs))
+        assert truth.last_state()["mode"] != OFFBOARD
     after = truth.states_between(t_back + 1.0)
     assert after and max(speed_m_s(s) for s in after) < 0.2
     assert flight.status()["loop"]["mode"] == "idle"

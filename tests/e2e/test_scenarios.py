@@ -40,12 +40,14 @@ def visits(truth: Truth, radius_margin_m: float = 0.0) -> list[str]:
     return sequence
 
 
-async def test_symmetric_two_targets_one_reached_after_a_decision(fly):
-    flight = await fly("sym2")
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_symmetric_two_targets_one_reached_after_a_decision(fly, autopilot):
+    flight = await fly("sym2", autopilot=autopilot)
     await fly_mission(flight)
     truth = Truth(read_truth(flight.truth_path))
     reached = truth.reached()
     assert flight.failure is None, flight.failure
+    assert truth.first("start")["autopilot"] == autopilot
     assert [r.target_id for r in reached][:1] in (["left"], ["right"])
     commits = [t for t in flight.event_times("committed") if t >= flight.t_mission_start_s]
     assert commits, "no decision event was recorded"
