@@ -94,7 +94,7 @@ def _bearing_deg(p: np.ndarray, yaw_deg: float, q: np.ndarray) -> float:
     "the vehicle does not follow the group (see docs/scenarios/track3.md)",
 )
 async def test_tracking_three_moving_targets_with_optical_flow(fly):
-    flight = await fly("track3")
+    flight = await fly("track3", timeout_s=45.0)  # SITL t = 18-63 s: the formation and c leaving
     await fly_mission(flight)
     truth = Truth(read_truth(flight.truth_path))
     assert flight.config.evidence.kind == "flow"
