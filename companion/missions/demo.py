@@ -136,7 +136,7 @@ class LiveProgress:
 
         header = Text(
             f"companion demo: {self.spec.scenario}, {time.time() - self.t0:5.1f} s "
-            "(Ctrl-C lands nothing: it stops the mission, holds, and shuts down)",
+            "(Ctrl-C: stop the mission, hold, shut down)",
             style="bold",
         )
         self.live.update(Group(header, status_table(status)))
