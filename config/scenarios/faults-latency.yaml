@@ -1,5 +1,5 @@
 # sym2 with 300 ms of added camera latency for 20 s (frames keep their true capture time).
 base: sym2
-description: sym2 with frames delivered 0.3 s late (true capture time kept) from t = 18 s for 20 s.
+description: sym2 with frames delivered 0.3 s late (true capture time kept) from t = 8 s for 20 s.
 faults:
-  - {kind: camera_latency, at_s: 18, duration_s: 20, params: {latency_s: 0.3}}
+  - {kind: camera_latency, at_s: 8, duration_s: 20, params: {latency_s: 0.3}}
