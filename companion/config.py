@@ -176,12 +176,15 @@ class EvidenceLossConfig(BaseModel):
     For up to ``memory_s`` the controller's own output is used (the neural state decays slowly,
     so a short dropout keeps the chosen direction); after that the service commands ``action``:
     ``hover`` (zero velocity) or ``search`` (turn in place at ``search_yaw_rate_deg_s``).
+    ``search`` is the default because sequential navigation (``on_reached: next``) needs it:
+    after a reached target is suppressed the next one is often outside the view, and ``hover``
+    would wait there for ever.
     """
 
     model_config = _FROZEN
 
     memory_s: float = Field(1.0, ge=0.0, le=30.0)
-    action: Literal["hover", "search"] = "hover"
+    action: Literal["hover", "search"] = "search"
     search_yaw_rate_deg_s: float = Field(15.0, ge=0.0, le=90.0)
 
 
@@ -211,7 +214,7 @@ class BehaviourConfig(BaseModel):
 
     model_config = _FROZEN
 
-    reached_share: float = Field(0.35, gt=0.0, le=1.0)
+    reached_share: float = Field(0.5, gt=0.0, le=1.0)
     stop_s: float = Field(1.0, ge=0.0, le=30.0)
     turn_away_deg: float = Field(90.0, ge=0.0, le=180.0)
     turn_rate_deg_s: float = Field(30.0, gt=0.0, le=180.0)

@@ -110,7 +110,7 @@ safety:                       # the envelope on every setpoint, enforced from te
   recovery_speed_m_s: 0.5     # speed of those corrections
 
 behaviour:
-  reached_share: 0.35         # a target is reached when this share of the view is target
+  reached_share: 0.5          # a target is reached when this share of the view is target
   stop_s: 1.0                 # then stop for this long,
   turn_away_deg: 90.0         # turn away this far
   turn_rate_deg_s: 30.0       # at this rate,
@@ -120,7 +120,7 @@ behaviour:
     half_width_deg: 30.0
   evidence_loss:
     memory_s: 1.0             # no evidence for up to this long: keep the model's own output
-    action: hover             # then: hover | search (turn in place)
+    action: search            # then: search (turn in place) | hover (wait; strands `next`)
     search_yaw_rate_deg_s: 15.0
 
 recorder:                     # the flight log (MCAP, opens in Foxglove)

@@ -37,12 +37,10 @@ from companion.missions.truth import Truth, TruthTail
 StatusObserver = Callable[[dict[str, Any]], None]
 
 # Settings every SITL mission uses: fly level at the targets' height (2.5 m in the shipped
-# scenarios); count a target reached (stop, turn away) only when it fills half the view, so the
-# vehicle gets inside the SITL's reach radius (target radius + 0.5 m) also for the larger targets
-# (at the service's default 0.35 it stops about 1.7 m from a 0.9 m sphere's centre, outside).
+# scenarios). (The service's default `behaviour.reached_share` 0.5 brings the vehicle inside the
+# SITL's reach radius, target radius + 0.5 m; at 0.35 it stopped 1.7 m from a 0.9 m sphere.)
 SITL_OVERRIDES: dict[str, Any] = {
     "link": {"takeoff_altitude_m": 2.5, "health_timeout_s": 30.0, "connect_timeout_s": 20.0},
-    "behaviour": {"reached_share": 0.5},
 }
 
 
