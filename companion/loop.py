@@ -16,7 +16,9 @@ from __future__ import annotations
 import asyncio
 import collections
 import enum
+import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,13 +38,21 @@ from companion.safety import (
     LimitReason,
     ModeGuard,
     SafetyEnvelope,
+    age_within,
+    mode_is_fresh,
 )
 from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
 from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 
+log = logging.getLogger(__name__)
+
 #: While escalated to hold but the heartbeat still shows offboard, ask for hold again this often.
 HOLD_RETRY_S = 2.0
+
+#: The setpoint watchdog lets the loop this many setpoint periods past the freshness deadline to
+#: send its own zero before it zeroes the setpoint itself.
+WATCHDOG_GRACE_PERIODS = 2.0
 
 
 class Recorder(Protocol):
@@ -135,9 +145,93 @@ class LoopStatus:
 def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
     if not isinstance(evidence, np.ndarray) or evidence.ndim != 2 or evidence.size == 0:
         raise EvidenceError(f"frame {frame.seq}: evidence is not an H x W array")
+    if evidence.dtype.kind not in "fiub":  # complex or object maps cannot be judged
+        raise EvidenceError(f"frame {frame.seq}: evidence dtype {evidence.dtype} is not real")
     if not np.all(np.isfinite(evidence)) or evidence.min() < 0.0:
         raise EvidenceError(f"frame {frame.seq}: evidence has non-finite or negative values")
     return evidence
+
+
+class SetpointWatchdog:
+    """Bounds what MAVSDK re-sends on its own thread when the control loop hangs.
+
+    MAVSDK re-sends the last setpoint at 20 Hz while our event loop may be stuck (a blocking call,
+    a hung native call, a runaway computation). The systemd watchdog kills such a process only
+    after ``WatchdogSec`` (2 s), and the autopilot's offboard-loss failsafe never fires while the
+    stream continues: seconds of flight on an old picture. This watchdog runs in its own thread:
+    every non-zero setpoint the loop sends arms it with an expiry (the freshness deadline of the
+    frame behind it, plus :data:`WATCHDOG_GRACE_PERIODS` setpoint periods); a zero setpoint
+    disarms it. If the expiry passes with no newer setpoint, it sends a zero setpoint itself
+    through the link's thread-safe ``zero_velocity_threadsafe()``, so what MAVSDK keeps re-sending
+    is zero. A healthy loop never lets it fire: it sends its own zero at the first tick past the
+    deadline. :meth:`check` takes the time explicitly (tests drive it with a fake clock); the
+    thread (:meth:`start`, :meth:`stop`) calls it every half setpoint period.
+    """
+
+    def __init__(
+        self,
+        zero: Callable[[], None] | None,
+        *,
+        grace_s: float,
+        period_s: float,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._zero = zero
+        self._grace_s = grace_s
+        self._period_s = period_s
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._expires_s: float | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        #: How many times it had to zero the setpoint (read by the loop to log an event).
+        self.fired = 0
+
+    @property
+    def armed(self) -> bool:
+        return self._expires_s is not None
+
+    def sent(self, command: VelocityCommand, fresh_until_s: float | None) -> None:
+        """The loop sent ``command``, fresh until ``fresh_until_s`` (None: no frame behind it)."""
+        with self._lock:
+            if command.is_zero():
+                self._expires_s = None
+            else:
+                # A non-zero command with no frame behind it cannot be judged: expire at once.
+                base = fresh_until_s if fresh_until_s is not None else self._clock()
+                self._expires_s = base + self._grace_s
+
+    def check(self, now_s: float) -> bool:
+        """Zero the setpoint if the last non-zero one outlived its deadline; True if it did."""
+        with self._lock:
+            if self._expires_s is None or now_s <= self._expires_s:
+                return False
+            self._expires_s = None
+        if self._zero is not None:
+            try:
+                self._zero()
+            except Exception as exc:  # never let the watchdog thread die
+                log.error("setpoint watchdog could not zero the setpoint: %s", exc)
+        self.fired += 1
+        return True
+
+    def start(self) -> None:
+        if self._zero is None or self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="setpoint-watchdog", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Idempotent; joins the thread."""
+        thread, self._thread = self._thread, None
+        self._stop.set()
+        if thread is not None:
+            thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s / 2.0):
+            self.check(self._clock())
 
 
 class ControlLoop:
@@ -169,6 +263,15 @@ class ControlLoop:
         self.freshness = FreshnessMonitor(config.freshness)
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
+        period_s = 1.0 / config.loop.setpoint_rate_hz
+        #: Zeroes the setpoint from its own thread if this loop hangs (the service starts it).
+        self.watchdog = SetpointWatchdog(
+            getattr(link, "zero_velocity_threadsafe", None),
+            grace_s=WATCHDOG_GRACE_PERIODS * period_s,
+            period_s=period_s,
+            clock=clock,
+        )
+        self._watchdog_fired = 0
         self.mode = LoopMode.IDLE
         #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
         self.prestream_since_s: float | None = None
@@ -187,6 +290,8 @@ class ControlLoop:
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self._hold_requested_s = -math.inf
+        #: After a telemetry loss, the flight mode counts only from heartbeats received later.
+        self._heartbeat_after_s = -math.inf
         self.status = LoopStatus()
         self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
@@ -202,6 +307,7 @@ class ControlLoop:
         self.freshness.reset()
         self._escalated_to = Escalation.FRESH
         self._good_capture_s = None
+        self._heartbeat_after_s = -math.inf
         self._desired = VelocityCommand.zero()
         self.mode = LoopMode.PRESTREAM
         self.prestream_since_s = None
@@ -241,6 +347,11 @@ class ControlLoop:
         now = self._clock() if now_s is None else now_s
         tel = self._link.telemetry()
         healthy = True
+        was_active = self.mode is LoopMode.ACTIVE
+        zeroed = False  # a zero setpoint went out in this tick
+        if self.watchdog.fired != self._watchdog_fired:
+            self._watchdog_fired = self.watchdog.fired
+            self._event(now, "setpoint_watchdog_zeroed", count=self._watchdog_fired)
 
         # 1. Pilot always wins: judged from the heartbeat's flight mode.
         if self.mode is LoopMode.ACTIVE:
@@ -249,11 +360,11 @@ class ControlLoop:
                 self.mode = LoopMode.IDLE
                 self._event(now, "pilot_override", mode=tel.flight_mode.value)
                 # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
-                healthy = await self._send(VelocityCommand.zero())
+                healthy = zeroed = await self._send(VelocityCommand.zero())
             elif state is GuardState.FAILED:
                 self.mode = LoopMode.IDLE
                 self._event(now, "offboard_not_confirmed", mode=tel.flight_mode.value)
-                healthy = await self._send(VelocityCommand.zero())
+                healthy = zeroed = await self._send(VelocityCommand.zero())
                 self._request_action(Action.HOLD)
 
         # 2. The newest frame, if it is new.
@@ -269,16 +380,30 @@ class ControlLoop:
                 self.prestream_since_s = now
             healthy = sent and healthy
         elif self.mode is LoopMode.ACTIVE:
-            stage = self.freshness.update(now, self._good_capture_s, tel.position_age_s(now))
+            telemetry_age_s = tel.position_age_s(now)
+            tel_deadline_s = self._cfg.freshness.telemetry_deadline_s
+            if not tel.connected or not age_within(telemetry_age_s, tel_deadline_s):
+                # Telemetry lost: once it is back, the flight mode must come from a heartbeat
+                # received after that. Positions (20 Hz) return before the next heartbeat (1 Hz)
+                # says whether the pilot or the autopilot's failsafe changed the mode meanwhile.
+                self._heartbeat_after_s = now
+            elif tel.t_mode_s < self._heartbeat_after_s or not mode_is_fresh(
+                tel, now, tel_deadline_s
+            ):
+                telemetry_age_s = math.inf  # the mode is not known: "judged from the heartbeat"
+            stage = self.freshness.update(now, self._good_capture_s, telemetry_age_s)
             if stage is Escalation.FRESH and self.guard.may_command:
                 limited = self.envelope.limit(self._desired, tel, now)
                 command, limits = limited.command, limited.reasons
+            # Zero (or the command) goes out in this tick even when escalating: with
+            # hold_after_s = 0 the first stale tick is also the escalating one.
+            sent = await self._send(command)
+            healthy = sent and healthy
+            zeroed = sent and command.is_zero()
+            if sent and self._good_capture_s is not None:
+                self._e2e_s.append(self._clock() - self._good_capture_s)
             if stage >= Escalation.HOLD:
                 self._escalate(stage, now)
-            else:
-                healthy = await self._send(command) and healthy
-                if self._good_capture_s is not None:
-                    self._e2e_s.append(self._clock() - self._good_capture_s)
         elif self._escalated_to is Escalation.HOLD:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
@@ -292,7 +417,7 @@ class ControlLoop:
                     self._escalate(stage, now)
                 elif (
                     tel.flight_mode is FlightMode.OFFBOARD
-                    and now - tel.t_mode_s <= self._cfg.freshness.telemetry_deadline_s
+                    and mode_is_fresh(tel, now, self._cfg.freshness.telemetry_deadline_s)
                     and now - self._hold_requested_s >= HOLD_RETRY_S
                 ):
                     # Still in offboard with nobody streaming (the hold was lost or skipped
@@ -300,6 +425,26 @@ class ControlLoop:
                     self._hold_requested_s = now
                     self._event(now, "escalate_hold_retry")
                     self._request_action(Action.HOLD)
+        elif (
+            # Escalated to land / return: if that was skipped (link down at the time) and the
+            # link is back with the vehicle still ours (OFFBOARD, or the HOLD we asked for), ask
+            # again. Any other mode (landing, returning, the pilot's) is left alone.
+            self._escalated_to in (Escalation.LAND, Escalation.RETURN)
+            and tel.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
+            and tel.connected
+            and mode_is_fresh(tel, now, self._cfg.freshness.telemetry_deadline_s)
+            and now - self._hold_requested_s >= HOLD_RETRY_S
+        ):
+            action = Action.LAND if self._escalated_to is Escalation.LAND else Action.RETURN
+            self._hold_requested_s = now
+            self._event(now, f"escalate_{action.value}_retry")
+            self._request_action(action)
+
+        # 4. The loop stopped commanding in this tick (mission end, escalation, override): the
+        #    last setpoint it sent must be zero, since MAVSDK keeps re-sending it on its own thread
+        #    until the hold / land the service asked for takes effect (or forever, if skipped).
+        if was_active and self.mode is not LoopMode.ACTIVE and not zeroed:
+            healthy = await self._send(VelocityCommand.zero()) and healthy
 
         latency_s = time.perf_counter() - t0
         self._latencies_s.append(latency_s)
@@ -335,6 +480,10 @@ class ControlLoop:
             return False
         self._sent += 1
         self._send_t_s.append(time.perf_counter())
+        fresh_until_s = None
+        if self._good_capture_s is not None:
+            fresh_until_s = self._good_capture_s + self._cfg.freshness.deadline_s
+        self.watchdog.sent(command, fresh_until_s)
         return True
 
     def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:

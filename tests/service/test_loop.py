@@ -64,10 +64,12 @@ class Rig:
         self.seq += 1
         self.frame = make_frame(self.seq, self.clock(), **kw)
 
-    async def step(self, *, frame: bool = True, **kw: object) -> None:
-        """One tick after PERIOD; the vehicle keeps talking; optionally a new frame."""
+    async def step(self, *, frame: bool = True, telemetry: bool = True, **kw: object) -> None:
+        """One tick after PERIOD; the vehicle keeps talking (unless ``telemetry=False``: it
+        still receives setpoints but sends nothing); optionally a new frame."""
         self.clock.advance(PERIOD)
-        self.link.refresh()
+        if telemetry:
+            self.link.refresh()
         if frame:
             self.new_frame(**kw)
         await self.loop.tick()
@@ -244,10 +246,15 @@ async def test_stale_telemetry_gives_zero_velocity(clock: FakeClock) -> None:
 async def test_reached_target_with_on_reached_land_requests_landing(clock: FakeClock) -> None:
     rig = Rig(clock, behaviour={"reached_share": 0.5, "on_reached": "land"})
     await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
     await rig.step(target_cols=slice(0, 64))
     assert rig.actions == [Action.LAND]
     assert rig.loop.mode is LoopMode.IDLE
     assert "mission_complete" in rig.recorder.events()
+    # The loop stopped commanding: what MAVSDK keeps re-sending until the landing is under way
+    # (or forever, if the land is refused or skipped) is zero, not the last flying command.
+    assert rig.last_sent().is_zero()
 
 
 async def test_watchdog_is_fed_only_by_healthy_ticks(clock: FakeClock) -> None:
@@ -271,10 +278,222 @@ async def test_a_lost_hold_is_asked_again_while_the_vehicle_stays_in_offboard(
     while not rig.actions:
         await rig.step(frame=False)
     assert rig.actions == [Action.HOLD]  # ...but it never arrives: the vehicle stays OFFBOARD
-    for _ in range(45):  # 2.25 s
-        await rig.step(frame=False)
+    assert rig.last_sent().is_zero()
+    sent = len(rig.link.setpoints)
+    for _ in range(45):  # 2.25 s, frames back (ArduPilot after GUID_TIMEOUT: GUIDED, stopped)
+        await rig.step()
     assert rig.actions == [Action.HOLD, Action.HOLD]
+    assert len(rig.link.setpoints) == sent  # it never takes control back by itself
     await rig.link.hold()
     for _ in range(60):
         await rig.step(frame=False)
     assert rig.actions == [Action.HOLD, Action.HOLD]  # holding now: no more requests
+
+
+async def test_one_way_telemetry_loss_zeroes_at_once_then_holds(clock: FakeClock) -> None:
+    # The vehicle stops transmitting but still receives (AUTOPILOT_NOTES): frames stay fresh,
+    # setpoints still arrive, only telemetry ages.
+    rig = Rig(clock, freshness={"telemetry_deadline_s": 0.5, "hold_after_s": 0.5})
+    await rig.fly()
+    last_tel = rig.link.telemetry().t_position_s
+    while clock() + PERIOD - last_tel <= 0.5:
+        await rig.step(telemetry=False)
+        assert not rig.last_sent().is_zero()
+    await rig.step(telemetry=False)  # the first tick past the telemetry deadline: zero at once
+    stale_at = clock()
+    assert rig.last_sent().is_zero()
+    assert rig.loop.status.stale_reason == "telemetry_stale"
+    assert rig.actions == []
+    while not rig.actions:
+        await rig.step(telemetry=False)
+        assert rig.last_sent().is_zero()
+    assert rig.actions == [Action.HOLD]
+    assert clock() - stale_at == pytest.approx(0.5, abs=PERIOD + 1e-9)
+
+
+async def test_escalating_without_a_grace_period_still_zeroes_in_the_same_tick(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.0})
+    await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
+    while not rig.actions:
+        await rig.step(frame=False)
+    # The first stale tick is the escalating one: its zero must still go out.
+    assert rig.actions == [Action.HOLD]
+    assert rig.last_sent().is_zero()
+
+
+async def test_a_frame_from_the_future_is_stale(clock: FakeClock) -> None:
+    # The wall clock is stepped back (NTP at boot; a Pi has no RTC) while the camera freezes: the
+    # last frame now looks younger than it is. It must not stay "fresh" for the size of the step.
+    rig = Rig(clock)
+    await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
+    clock.advance(-60.0)
+    await rig.step(frame=False)
+    assert rig.last_sent().is_zero()
+    assert rig.loop.status.stale_reason == "frame_stale"
+
+
+async def test_pilot_override_during_a_link_loss_is_seen_on_return_and_sticks(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 5.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(4):
+        await rig.step(telemetry=False)
+    rig.link.pilot_sets_mode(FlightMode.POSCTL)  # the autopilot's offboard-loss failsafe
+    rig.link.restore_link()
+    await rig.step()
+    assert rig.loop.status.guard is GuardState.OVERRIDDEN
+    assert rig.last_sent().is_zero()
+    sent = len(rig.link.setpoints)
+    rig.link.pilot_sets_mode(FlightMode.OFFBOARD)
+    for _ in range(40):
+        await rig.step()
+    assert len(rig.link.setpoints) == sent
+    assert rig.actions == []
+
+
+async def test_setpoint_watchdog_zeroes_what_mavsdk_resends_when_the_loop_hangs(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock)  # deadline 0.3 s, grace 2 periods
+    await rig.fly()
+    await rig.step()
+    assert not rig.last_sent().is_zero()
+    captured = rig.frame.t_capture_s
+    # The loop hangs right after a non-zero setpoint: no more ticks, MAVSDK re-sends it.
+    clock.t_s = captured + 0.3 + 2 * PERIOD - 0.01  # just before the deadline + grace
+    assert not rig.loop.watchdog.check(clock())
+    assert not rig.last_sent().is_zero()
+    clock.advance(0.02)
+    assert rig.loop.watchdog.check(clock())
+    assert rig.last_sent().is_zero()
+    assert rig.link.calls[-1] == "zero_velocity_threadsafe"
+    assert not rig.loop.watchdog.check(clock() + 10.0)  # once per stall
+    # When the loop wakes up it says so, and its own deadline keeps the vehicle stopped.
+    await rig.step(frame=False)
+    assert "setpoint_watchdog_zeroed" in rig.recorder.events()
+    assert rig.last_sent().is_zero()
+
+
+async def test_setpoint_watchdog_never_fires_on_a_healthy_loop(clock: FakeClock) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 1.0})
+    await rig.fly()
+    for i in range(60):  # fresh frames, then a frozen camera through to the escalation
+        await rig.step(frame=i < 20)
+        assert not rig.loop.watchdog.check(clock() + PERIOD)  # even just before the next tick
+    assert rig.actions == [Action.HOLD]
+    assert rig.loop.watchdog.fired == 0
+    assert "zero_velocity_threadsafe" not in rig.link.calls
+
+
+async def test_corrupt_evidence_of_any_kind_never_reaches_the_setpoint_stream(
+    clock: FakeClock,
+) -> None:
+    import numpy as np
+
+    from .conftest import H, W
+
+    bad_maps = [
+        np.full((H, W), np.nan, dtype=np.float32),
+        -np.ones((H, W), dtype=np.float32),
+        np.ones((H, W), dtype=np.complex64),
+        np.ones(W, dtype=np.float32),
+        "not an array",
+    ]
+    rig = Rig(clock)
+    await rig.fly()
+    await rig.step(target_cols=slice(0, 10))
+    good = rig.last_sent()
+    updates = len(rig.controller.updates)
+    real_process = rig.loop._evidence.process
+    for bad in bad_maps:
+        rig.loop._evidence.process = lambda frame, bad=bad: bad
+        await rig.step()
+        assert rig.last_sent() == good
+    rig.loop._evidence.process = real_process
+    assert len(rig.controller.updates) == updates
+    assert rig.loop.status.corrupt_frames == len(bad_maps)
+
+
+async def test_after_a_link_loss_commanding_waits_for_a_new_heartbeat(clock: FakeClock) -> None:
+    # Positions (20 Hz) come back before the next heartbeat (1 Hz): the mode the loop still holds
+    # (OFFBOARD) dates from before the loss, when the autopilot's failsafe may have acted since.
+    rig = Rig(clock, freshness={"hold_after_s": 5.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(30):  # 1.5 s: past the telemetry deadline
+        await rig.step(telemetry=False)
+    rig.link.restore_link(heartbeat=False)
+    for _ in range(10):  # positions fresh, fresh frames, no heartbeat yet
+        clock.advance(PERIOD)
+        rig.link.refresh(heartbeat=False)
+        rig.new_frame()
+        await rig.loop.tick()
+        assert rig.last_sent().is_zero()
+    assert rig.loop.status.stale_reason == "telemetry_stale"
+    await rig.step()  # the heartbeat: still OFFBOARD, nobody took over; flying resumes
+    assert rig.last_sent().forward_m_s == pytest.approx(2.0)
+    assert rig.actions == []
+
+
+async def test_commanding_stops_when_heartbeats_stop_although_positions_come(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock)  # telemetry deadline 1 s: the mode may be 1 s + 2 heartbeat periods old
+    await rig.fly()
+    last_heartbeat = rig.link.telemetry().t_mode_s
+    while clock() + PERIOD - last_heartbeat <= 3.0:
+        clock.advance(PERIOD)
+        rig.link.refresh(heartbeat=False)
+        rig.new_frame()
+        await rig.loop.tick()
+        assert not rig.last_sent().is_zero()  # one or two lost heartbeats are normal
+    clock.advance(PERIOD)
+    rig.link.refresh(heartbeat=False)
+    rig.new_frame()
+    await rig.loop.tick()
+    assert rig.last_sent().is_zero()
+
+
+async def test_a_land_skipped_while_the_link_was_down_is_asked_again_when_it_returns(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.5, "escalate_after_s": 1.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(60):  # 3 s: stale, hold, land: all skipped by the runner (link down)
+        await rig.step(telemetry=False)
+    assert rig.actions == [Action.HOLD, Action.LAND]
+    # ArduPilot after GUID_TIMEOUT: the link returns, the vehicle still in GUIDED, stopped.
+    rig.link.restore_link()
+    sent = len(rig.link.setpoints)
+    for _ in range(45):  # retried at most every 2 s
+        await rig.step()
+    assert rig.actions == [Action.HOLD, Action.LAND, Action.LAND]
+    assert len(rig.link.setpoints) == sent  # and it never streams again on its own
+    await rig.link.land()  # now it lands
+    for _ in range(60):
+        await rig.step()
+    assert rig.actions == [Action.HOLD, Action.LAND, Action.LAND]  # landing: left alone
+
+
+async def test_an_escalated_land_is_not_repeated_to_a_pilot_who_took_over(
+    clock: FakeClock,
+) -> None:
+    rig = Rig(clock, freshness={"hold_after_s": 0.5, "escalate_after_s": 1.0})
+    await rig.fly()
+    rig.link.lose_link()
+    for _ in range(60):
+        await rig.step(telemetry=False)
+    rig.link.pilot_sets_mode(FlightMode.POSCTL)
+    rig.link.restore_link()
+    for _ in range(60):
+        await rig.step()
+    assert rig.actions == [Action.HOLD, Action.LAND]
