@@ -1025,3 +1025,55 @@ def coarse_dominant_tangent_eigenvalue(
     if J.shape[0] == 0:
         return complex(-math.inf, 0.0)
     return _pick_dominant(np.linalg.eigvals(J))
+
+
+class CoarseModel:
+    """The coarse-grained model with its constants checked once, for planners that step it every
+    control cycle (the paper's 2-D benchmarks, K = 2-3 goals).
+
+    ``C`` (K,) > 0 cluster weights, ``a``, ``alpha`` > 0, ``dt`` in (0, 1]. :meth:`step` computes
+    what :func:`coarse_step` computes (to rounding: it forms ``P^T (P n)`` instead of
+    ``(P^T P) n``) without re-validating the constants; it still checks the shapes of ``n`` and
+    ``P_bar``, which change every call. ``P_bar`` (d, K) must hold unit vectors (the caller builds
+    them). At this size numpy's per-call overhead (a few microseconds) is the whole cost, so the
+    update runs on plain Python floats.
+    """
+
+    def __init__(self, C: np.ndarray, a: float, alpha: float, dt: float) -> None:
+        C = np.asarray(C)
+        if C.ndim != 1 or C.shape[0] < 1:
+            raise InputError(f"C must be a non-empty 1-D array of cluster weights, got {C.shape}")
+        C = C.astype(np.float64)
+        if not (np.all(np.isfinite(C)) and float(C.min()) > 0.0):
+            raise InputError("cluster weights C must be finite and > 0")
+        self._C = C.tolist()
+        self._a = _positive("a", a)
+        self._alpha = _positive("alpha", alpha)
+        self._dt = _positive("dt", dt, upper=1.0)
+
+    @property
+    def K(self) -> int:
+        return len(self._C)
+
+    def step(self, n: np.ndarray, P_bar: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
+        """One update of the (K,) state ``n``; see :func:`coarse_step`. Returns a new array."""
+        K = len(self._C)
+        if n.shape != (K,) or P_bar.ndim != 2 or P_bar.shape[1] != K:
+            raise InputError(
+                f"n must have shape ({K},) and P_bar shape (d, {K}), got {n.shape}, {P_bar.shape}"
+            )
+        nl = n.tolist()
+        rows = P_bar.tolist()
+        q = [math.fsum(r * m for r, m in zip(row, nl, strict=True)) for row in rows]  # P n
+        a, alpha, dt = self._a, self._alpha, self._dt
+        n_hat = []
+        for j in range(K):
+            z = sum(row[j] * qi for row, qi in zip(rows, q, strict=True))  # (P^T P n)_j
+            x = min(max(-alpha * z, -_EXP_LIMIT), _EXP_LIMIT)
+            n_hat.append((1.0 - dt) * nl[j] + dt * self._C[j] * (a / (1.0 + math.exp(x))))
+        if noise is not None:
+            n_hat = [max(v + e, 0.0) for v, e in zip(n_hat, noise.tolist(), strict=True)]
+        total = sum(n_hat)
+        if total <= 0.0:
+            return np.full(K, 1.0 / K)
+        return np.array(n_hat) / total

@@ -265,3 +265,41 @@ def test_float32_population_agrees_on_sparse_and_dense_evidence() -> None:
         p64 = NeuralPopulation(P, 4.0 / k, 4.0, 0.1, substeps=10)
         for _ in range(5):
             np.testing.assert_allclose(p32.advance(u), p64.advance(u), rtol=1e-4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    K=st.integers(1, 5),
+    alpha=st.floats(0.5, 20.0),
+    dt=st.floats(0.01, 1.0),
+    noisy=st.booleans(),
+    data=st.data(),
+)
+def test_coarse_model_step_is_coarse_step(K, alpha, dt, noisy, data) -> None:
+    from companion.dynamics import CoarseModel, coarse_step
+
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    angles = rng.uniform(-np.pi, np.pi, K)
+    P_bar = np.stack([np.cos(angles), np.sin(angles)])
+    C = rng.uniform(0.5, 2.0, K)
+    n = rng.dirichlet(np.ones(K))
+    noise = 0.01 * rng.standard_normal(K) if noisy else None
+    model = CoarseModel(C, 2.0, alpha, dt)
+    np.testing.assert_allclose(
+        model.step(n, P_bar, noise),
+        coarse_step(n, P_bar, C, 2.0, alpha, dt, noise),
+        rtol=1e-12,
+        atol=1e-15,
+    )
+
+
+def test_coarse_model_checks_its_constants_once_and_shapes_every_step() -> None:
+    from companion.dynamics import CoarseModel
+
+    with pytest.raises(InputError, match="cluster weights"):
+        CoarseModel(np.array([1.0, -1.0]), 2.0, 6.0, 0.1)
+    with pytest.raises(InputError, match="dt"):
+        CoarseModel(np.ones(2), 2.0, 6.0, 1.5)
+    model = CoarseModel(np.ones(2), 2.0, 6.0, 0.1)
+    with pytest.raises(InputError, match="shape"):
+        model.step(np.full(3, 1 / 3), np.eye(2))

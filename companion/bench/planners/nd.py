@@ -3,6 +3,7 @@
 One neural population per goal, state ``n`` (K,) on the simplex, initially uniform. Every
 environment step the unit vectors ``P`` (2, K) from the robot to the goals are recomputed and the
 neural state advances ``substeps`` discrete steps of :func:`companion.dynamics.coarse_step`
+(through :class:`companion.dynamics.CoarseModel`, which checks the constants once)
 (``a = 2``, ``alpha = 6``, equal weights ``C = 1``), each with additive Gaussian noise of
 standard deviation ``noise_sigma`` on the neural state. The command is the paper's velocity
 ``v = v0 P n`` (m/s), tracked by the environment's low-level controller. No threshold is
@@ -16,7 +17,7 @@ import numpy as np
 from companion.bench.env import Command, CommandKind, Observation
 from companion.bench.planners.base import unit_vectors_to_goals
 from companion.bench.planners.config import NDConfig
-from companion.dynamics import coarse_step
+from companion.dynamics import CoarseModel
 
 
 class NeuralDynamicsPlanner:
@@ -25,10 +26,14 @@ class NeuralDynamicsPlanner:
     def __init__(self, config: NDConfig | None = None) -> None:
         self.config = config or NDConfig()
         self.n = np.ones(1)
-        self._c = np.ones(1)
+        self._model = self._coarse_model(1)
         self._noise = np.zeros((0, 1))
         self._next = 0
         self._rng = np.random.default_rng(0)
+
+    def _coarse_model(self, k: int) -> CoarseModel:
+        cfg = self.config
+        return CoarseModel(np.ones(k), cfg.a, cfg.alpha, cfg.neural_dt)
 
     @property
     def variant(self) -> str:
@@ -37,7 +42,7 @@ class NeuralDynamicsPlanner:
     def reset(self, goals_m: np.ndarray, rng: np.random.Generator) -> None:
         k = int(np.asarray(goals_m).shape[0])
         self.n = np.full(k, 1.0 / k)
-        self._c = np.ones(k)
+        self._model = self._coarse_model(k)
         self._rng = rng
         self._noise = np.zeros((0, k))
         self._next = 0
@@ -58,6 +63,6 @@ class NeuralDynamicsPlanner:
         p_bar = unit_vectors_to_goals(obs.z[0::2], obs.goals_m)  # z[0::2] = [x, y]
         n = self.n
         for _ in range(cfg.substeps):
-            n = coarse_step(n, p_bar, self._c, cfg.a, cfg.alpha, cfg.neural_dt, self._draw_noise())
+            n = self._model.step(n, p_bar, self._draw_noise())
         self.n = n
         return Command(CommandKind.VELOCITY, cfg.v0_m_s * (p_bar @ n))
