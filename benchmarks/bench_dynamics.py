@@ -11,7 +11,6 @@ Evidence maps: "sparse" = two target blobs covering ~6 % of the grid (an HSV-mas
 
 from __future__ import annotations
 
-import gc
 import os
 import platform
 import time
@@ -19,6 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from benchmarks.timing import sample_ns
 from companion.dynamics import (
     NeuralPopulation,
     coarse_step,
@@ -39,19 +39,7 @@ TARGETS = {
 
 def _time_us(fn: Callable[[], object], reps: int, per_call: int = 1) -> dict[str, float]:
     """Median / p90 / min of ``fn`` in microseconds per unit (``per_call`` units per call)."""
-    for _ in range(max(3, reps // 20)):
-        fn()
-    samples = np.empty(reps)
-    gc_was = gc.isenabled()
-    gc.disable()
-    try:
-        for i in range(reps):
-            t0 = time.perf_counter_ns()
-            fn()
-            samples[i] = time.perf_counter_ns() - t0
-    finally:
-        if gc_was:
-            gc.enable()
+    samples = sample_ns(fn, reps)
     samples /= 1e3 * per_call
     return {
         "median_us": float(np.median(samples)),

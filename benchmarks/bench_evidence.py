@@ -12,7 +12,6 @@ use OpenCV, which has its own thread pool; ``cv2.getNumThreads()`` is printed).
 from __future__ import annotations
 
 import asyncio
-import gc
 import os
 import time
 from collections.abc import Callable
@@ -21,6 +20,7 @@ import cv2
 import numpy as np
 from rich.table import Table
 
+from benchmarks.timing import sample_ns
 from companion.types import Frame
 
 W, H = 256, 144
@@ -52,19 +52,8 @@ def scene(n: int, seed: int = 0) -> list[Frame]:
 
 
 def _time_ms(fn: Callable[[int], object], reps: int) -> dict[str, float]:
-    for i in range(max(3, reps // 20)):
-        fn(i)
-    samples = np.empty(reps)
-    gc_was = gc.isenabled()
-    gc.disable()
-    try:
-        for i in range(reps):
-            t0 = time.perf_counter_ns()
-            fn(i)
-            samples[i] = time.perf_counter_ns() - t0
-    finally:
-        if gc_was:
-            gc.enable()
+    """Median / p90 of ``fn(i)`` in milliseconds (see :func:`benchmarks.timing.sample_ns`)."""
+    samples = sample_ns(fn, reps, indexed=True)
     samples /= 1e6
     return {"median_ms": float(np.median(samples)), "p90_ms": float(np.percentile(samples, 90)),
             "reps": reps}
