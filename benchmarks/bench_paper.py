@@ -20,41 +20,18 @@ def _repo_on_path() -> None:
 
 def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__main__
     _repo_on_path()
-    from rich.table import Table
-
     from companion.bench.env import EnvConfig
     from companion.bench.layouts import LAYOUT_NAMES
     from companion.bench.planners import PLANNER_NAMES
     from companion.bench.runner import make_specs, run_trials
-    from companion.bench.tables import (
-        OUTCOME_HEADER,
-        TIMING_HEADER,
-        outcome_rows,
-        ratio_lines,
-        summarize,
-        timing_rows,
-        to_json,
-    )
+    from companion.bench.tables import print_tables, summarize, to_json
 
     quick = bool(getattr(args, "quick", False))
     runs = getattr(args, "repeat", None) or (2 if quick else 20)
     env = EnvConfig(max_steps=300 if quick else 600)
     specs = make_specs(PLANNER_NAMES, LAYOUT_NAMES, runs, seed=0, env=env)
     summaries = summarize(run_trials(specs, jobs=1))
-    console = args.console
-    for title, header, rows in (
-        ("paper: outcomes", OUTCOME_HEADER, outcome_rows(summaries)),
-        ("paper: per-step CPU time", TIMING_HEADER, timing_rows(summaries)),
-    ):
-        table = Table(title=title)
-        for h in header:
-            table.add_column(h)
-        for r in rows:
-            table.add_row(*r)
-        console.print(table)
-    lines = ratio_lines(summaries)
-    for line in lines:
-        console.print(line)
+    lines = print_tables(args.console, summaries, "paper: outcomes", "paper: per-step CPU time")
     return {"runs": runs, "max_steps": env.max_steps, "cells": to_json(summaries), "ratios": lines}
 
 

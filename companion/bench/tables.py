@@ -12,11 +12,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from companion.bench.layouts import get_layout
 from companion.bench.runner import TrialResult
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 PAPER_LABELS = {
     "mpc1": "MPC1 (weighted sum)",
@@ -164,3 +168,31 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def print_tables(
+    console: Console,
+    summaries: dict[tuple[str, str], CellSummary],
+    outcome_title: str = "Outcomes",
+    timing_title: str = "Per-step compute time",
+) -> list[str]:
+    """Print the outcome and timing tables, then the :func:`ratio_lines`, on a rich ``Console``.
+
+    Returns the ratio lines (for a JSON summary).
+    """
+    from rich.table import Table
+
+    for title, header, rows in (
+        (outcome_title, OUTCOME_HEADER, outcome_rows(summaries)),
+        (timing_title, TIMING_HEADER, timing_rows(summaries)),
+    ):
+        table = Table(title=title)
+        for h in header:
+            table.add_column(h)
+        for r in rows:
+            table.add_row(*r)
+        console.print(table)
+    lines = ratio_lines(summaries)
+    for line in lines:
+        console.print(line)
+    return lines

@@ -45,20 +45,11 @@ def register(app: typer.Typer) -> None:
 
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-        from rich.table import Table
 
         from companion.bench.env import EnvConfig
         from companion.bench.report import write_outputs
         from companion.bench.runner import make_specs, run_trials
-        from companion.bench.tables import (
-            OUTCOME_HEADER,
-            TIMING_HEADER,
-            outcome_rows,
-            ratio_lines,
-            summarize,
-            timing_rows,
-            to_json,
-        )
+        from companion.bench.tables import print_tables, summarize, to_json
         from companion.errors import ConfigError, OptionalDependencyError
 
         err = Console(stderr=True)
@@ -82,18 +73,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from exc
         summaries = summarize(results)
         paths = write_outputs(results, summaries, out, env.reach_radius_m)
-        for title, header, rows in (
-            ("Outcomes", OUTCOME_HEADER, outcome_rows(summaries)),
-            ("Per-step compute time", TIMING_HEADER, timing_rows(summaries)),
-        ):
-            table = Table(title=title)
-            for h in header:
-                table.add_column(h)
-            for r in rows:
-                table.add_row(*r)
-            console.print(table)
-        for line in ratio_lines(summaries):
-            console.print(line)
+        print_tables(console, summaries)
         console.print(f"wrote {', '.join(str(p) for p in paths)}")
         if json_out:
             typer.echo(json.dumps(to_json(summaries)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from companion.bench.runner import TrialResult
-from companion.bench.tables import ratio_lines, summarize, timing_rows, to_json
+from companion.bench.tables import print_tables, ratio_lines, summarize, timing_rows, to_json
 
 
 def _result(planner: str, layout: str, run: int, goal: int | None, steps: int, ms: float):
@@ -49,3 +49,17 @@ def test_json_shape_and_ratio() -> None:
     }
     assert js["mpc2"]["sym2"]["goals"] == [0, 1]
     assert "1 : 100" in ratio_lines(summaries)[0]
+
+
+def test_print_tables_shows_both_tables_and_returns_the_ratio_lines() -> None:
+    from rich.console import Console
+
+    results = [_result("nd", "sym2", 0, 0, 10, 0.05), _result("mpc2", "sym2", 0, 1, 10, 5.0)]
+    summaries = summarize(results)
+    console = Console(record=True, width=200)
+    lines = print_tables(console, summaries, "paper: outcomes", "paper: per-step CPU time")
+    text = console.export_text()
+    assert lines == ratio_lines(summaries)
+    assert "paper: outcomes" in text and "paper: per-step CPU time" in text
+    assert lines[0] in text
+    assert text.index("paper: outcomes") < text.index("paper: per-step CPU time")
