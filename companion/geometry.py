@@ -98,6 +98,13 @@ def camera_mount_rotation(
     return Rz @ Ry @ Rx @ R_BODY_CAM_FORWARD
 
 
+def _cell_centres(cols: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fractions ``(c + 0.5) / cols`` and ``(r + 0.5) / rows`` of every cell centre across the
+    image, in (0, 1): two (rows * cols,) arrays in row-major order (index ``r * cols + c``)."""
+    xx, yy = np.meshgrid((np.arange(cols) + 0.5) / cols, (np.arange(rows) + 0.5) / rows)
+    return xx.ravel(), yy.ravel()
+
+
 def _to_body(d_cam: np.ndarray, R: np.ndarray) -> np.ndarray:
     d = R @ d_cam
     d /= np.linalg.norm(d, axis=0, keepdims=True)
@@ -128,10 +135,8 @@ def pinhole_rays(
         half_h = half_w * r / c
     else:
         half_h = math.tan(math.radians(_check_fov("vfov_deg", vfov_deg, 180.0)) / 2.0)
-    x = ((np.arange(c) + 0.5) / c * 2.0 - 1.0) * half_w
-    y = ((np.arange(r) + 0.5) / r * 2.0 - 1.0) * half_h
-    xx, yy = np.meshgrid(x, y)  # (r, c), row-major
-    d_cam = np.stack([xx.ravel(), yy.ravel(), np.ones(r * c)])
+    tx, ty = _cell_centres(c, r)
+    d_cam = np.stack([(tx * 2.0 - 1.0) * half_w, (ty * 2.0 - 1.0) * half_h, np.ones(r * c)])
     return _to_body(d_cam, R)
 
 
@@ -157,10 +162,9 @@ def equiangular_rays(
     v = h * r / c if vfov_deg is None else float(vfov_deg)
     v = _check_fov("vfov_deg", v, 180.0)
     R = _check_rotation(R_body_cam)
-    az = np.radians(((np.arange(c) + 0.5) / c - 0.5) * h)
-    el = np.radians(((np.arange(r) + 0.5) / r - 0.5) * v)
-    aa, ee = np.meshgrid(az, el)
-    aa, ee = aa.ravel(), ee.ravel()
+    tx, ty = _cell_centres(c, r)
+    aa = np.radians((tx - 0.5) * h)
+    ee = np.radians((ty - 0.5) * v)
     d_cam = np.stack([np.cos(ee) * np.sin(aa), np.sin(ee), np.cos(ee) * np.cos(aa)])
     return _to_body(d_cam, R)
 
