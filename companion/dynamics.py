@@ -172,6 +172,22 @@ def _coupled_input(n: np.ndarray, u: np.ndarray, P: np.ndarray) -> np.ndarray:
     return z
 
 
+def _one_plus_exp_neg_alpha_wn(
+    y: np.ndarray, yl: list[float], P: np.ndarray, u: np.ndarray, alpha: float, out: np.ndarray
+) -> np.ndarray:
+    """``1 + exp(-alpha W(u) n)`` (k,), written into ``out``, from ``y = P (u * n)`` (d,) and
+    ``yl = y.tolist()``; ``y`` is overwritten. The hot kernel of :func:`step` and the tangent
+    eigenvalue; ``out`` may be the buffer that held ``u * n``. The caller handles floating-point
+    errors (``exp`` overflow gives ``inf``, the correct limit)."""
+    for i, yi in enumerate(yl):  # y *= -alpha in Python floats (a ufunc call costs more)
+        y[i] = yi * -alpha
+    t = np.dot(y, P, out=out)
+    t *= u  # t = -alpha W n
+    np.exp(t, out=t)
+    t += 1.0
+    return t
+
+
 def vector_field(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> np.ndarray:
     """Continuous-time dynamics ``dn/dt = f - (1^T f) n``, ``f = -n + S(W(u) n)``.
 
@@ -237,12 +253,7 @@ def step(
             _evidence(u, k)
             _state(n, k, simplex=False)
             raise InputError("state n must be >= 0 (a point of the simplex)")
-        for i, yi in enumerate(yl):  # y *= -alpha in Python floats (a ufunc call costs more)
-            y[i] = yi * -alpha
-        t = np.dot(y, P, out=x)
-        t *= u  # t = -alpha W n
-        np.exp(t, out=t)
-    t += 1.0
+        t = _one_plus_exp_neg_alpha_wn(y, yl, P, u, alpha, out=x)
     if dt < 1.0:
         # (1 - dt) n + dt S, up to a positive factor that the normalisation removes
         np.divide(a * dt / (1.0 - dt), t, out=t)
@@ -547,10 +558,14 @@ class NeuralPopulation:
 # decision modes: Jacobian restricted to the simplex's tangent space, O(k)
 
 
+def _dominance_key(z: complex) -> tuple[float, float]:
+    return (z.real, z.imag)
+
+
 def _pick_dominant(eigs: np.ndarray) -> complex:
     """Largest real part; among a complex pair, the one with positive imaginary part."""
     vals = np.asarray(eigs, dtype=np.complex128).tolist()
-    return complex(max(vals, key=lambda z: (z.real, z.imag)))
+    return complex(max(vals, key=_dominance_key))
 
 
 def dominant_tangent_eigenvalue(
@@ -614,10 +629,6 @@ def dominant_tangent_eigenvalue(
     return max(eigs, key=_dominance_key)
 
 
-def _dominance_key(z: complex) -> tuple[float, float]:
-    return (z.real, z.imag)
-
-
 def direction_products(P: np.ndarray) -> np.ndarray:
     """``(d (d + 1) / 2, k)`` rows ``P[i] * P[j]`` for ``i <= j`` (row-major upper triangle).
 
@@ -651,12 +662,7 @@ def _tangent_core(
     x = u * n
     y = P @ x  # P U n
     yl = y.tolist()
-    for i, yi in enumerate(yl):  # y *= -alpha in Python floats (a ufunc call costs more)
-        y[i] = yi * -alpha
-    t = np.dot(y, P, out=x)
-    t *= u  # -alpha z
-    np.exp(t, out=t)
-    t += 1.0
+    t = _one_plus_exp_neg_alpha_wn(y, yl, P, u, alpha, out=x)
     r = np.reciprocal(t, out=t)
     beta = a * (float(r.sum()) + 0.5 * rest) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
     v = r * r
@@ -901,6 +907,12 @@ def tangent_basis(k: int) -> np.ndarray:
     return np.ascontiguousarray(H[:, 1:])
 
 
+def _on_tangent(J: np.ndarray) -> np.ndarray:
+    """(k-1, k-1) ``V^T J V`` of a (k, k) Jacobian, ``V = tangent_basis(k)``."""
+    V = tangent_basis(J.shape[0])
+    return V.T @ J @ V
+
+
 def tangent_jacobian_dense(
     n: np.ndarray,
     u: np.ndarray,
@@ -917,9 +929,7 @@ def tangent_jacobian_dense(
     P = _directions(P)
     k = P.shape[1]
     n = _state(n, k, simplex=True)
-    J = full_jacobian_dense(n, u, P, a, alpha, method=method, eps=eps)
-    V = tangent_basis(k)
-    return V.T @ J @ V
+    return _on_tangent(full_jacobian_dense(n, u, P, a, alpha, method=method, eps=eps))
 
 
 def tangent_eigenvalues_dense(
@@ -1012,9 +1022,7 @@ def coarse_tangent_jacobian(
     s = sigmoid(z, a, alpha)
     Df = -np.eye(K) + (C * sigmoid_derivative(z, a, alpha))[:, None] * G
     f = C * s - n
-    J = (np.eye(K) - np.outer(n, np.ones(K))) @ Df - f.sum() * np.eye(K)
-    V = tangent_basis(K)
-    return V.T @ J @ V
+    return _on_tangent((np.eye(K) - np.outer(n, np.ones(K))) @ Df - f.sum() * np.eye(K))
 
 
 def coarse_dominant_tangent_eigenvalue(
