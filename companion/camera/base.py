@@ -20,7 +20,7 @@ import asyncio
 import contextlib
 import threading
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 from companion.errors import CameraError, CameraStalledError
 from companion.types import Frame
@@ -156,10 +156,33 @@ class LatestSlot:
                         return frame
                     await self._event.wait()
         except TimeoutError:
-            raise CameraStalledError(
-                f"camera {what}: no new frame for {timeout_s:g} s (stall_timeout_s); "
-                "check the camera connection or raise stall_timeout_s"
-            ) from None
+            raise stalled_error(what, timeout_s, "the camera connection") from None
+
+
+class OpenCloseContext:
+    """``async with source:`` calls ``open()`` on entry and ``close()`` on exit (a base for
+    sources that define both)."""
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+    async def __aenter__(self) -> Self:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+
+def stalled_error(name: str, timeout_s: float, check: str) -> CameraStalledError:
+    """Nothing new within ``timeout_s``; ``check`` names what the user should look at."""
+    return CameraStalledError(
+        f"camera {name}: no new frame for {timeout_s:g} s (stall_timeout_s); "
+        f"check {check} or raise stall_timeout_s"
+    )
 
 
 def not_open_error(name: str) -> CameraError:

@@ -21,10 +21,16 @@ from urllib.parse import urlsplit
 import cv2
 import numpy as np
 
-from companion.camera.base import CameraStats, closed_error, not_open_error
+from companion.camera.base import (
+    CameraStats,
+    OpenCloseContext,
+    closed_error,
+    not_open_error,
+    stalled_error,
+)
 from companion.camera.config import MjpegCameraConfig
 from companion.camera.threaded import fit_size
-from companion.errors import CameraError, CameraOpenError, CameraStalledError
+from companion.errors import CameraError, CameraOpenError
 from companion.types import Frame
 
 MAX_HEADER_BYTES = 16 * 1024
@@ -155,7 +161,7 @@ def _header_int(headers: dict[str, str], name: str) -> int | None:
         return None
 
 
-class MjpegHttpSource:
+class MjpegHttpSource(OpenCloseContext):
     """A ``CameraSource`` for MJPEG-over-HTTP streams (see module docstring)."""
 
     def __init__(self, cfg: MjpegCameraConfig) -> None:
@@ -319,10 +325,7 @@ class MjpegHttpSource:
                         raise self._error
                     await self._changed.wait()
         except TimeoutError:
-            raise CameraStalledError(
-                f"camera {self._name}: no new frame for {timeout_s:g} s (stall_timeout_s); "
-                "check the stream or raise stall_timeout_s"
-            ) from None
+            raise stalled_error(self._name, timeout_s, "the stream") from None
 
     def latest(self) -> Frame | None:
         """The newest decoded frame (decodes the newest part if it is newer). Non-blocking."""
@@ -354,10 +357,3 @@ class MjpegHttpSource:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-
-    async def __aenter__(self) -> MjpegHttpSource:
-        await self.open()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()

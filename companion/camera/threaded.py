@@ -11,7 +11,13 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from companion.camera.base import CameraStats, LatestSlot, closed_error, not_open_error
+from companion.camera.base import (
+    CameraStats,
+    LatestSlot,
+    OpenCloseContext,
+    closed_error,
+    not_open_error,
+)
 from companion.errors import CameraError, CameraOpenError
 from companion.types import Frame
 
@@ -27,7 +33,7 @@ def fit_size(image: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
-class ThreadedSource:
+class ThreadedSource(OpenCloseContext):
     """Base of thread-backed sources. Subclasses implement :meth:`_start_blocking` (called in a
     worker thread by ``open()``; raises ``CameraOpenError``) and :meth:`_produce` (the capture
     thread's body: call ``emit(frame)`` or ``emit_wait(frame)`` per frame, return at the end of a
@@ -132,13 +138,6 @@ class ThreadedSource:
         if thread is not None:
             await asyncio.to_thread(thread.join, JOIN_TIMEOUT_S)
         await asyncio.to_thread(self._release_blocking)
-
-    async def __aenter__(self) -> ThreadedSource:
-        await self.open()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
 
     # -- helpers for subclasses ----------------------------------------------------------------
 
