@@ -21,6 +21,15 @@ def _mpl():  # type: ignore[no-untyped-def]
     return plt
 
 
+def _save(plt, fig, path: str | Path) -> Path:  # type: ignore[no-untyped-def]
+    """Write ``fig`` to ``path`` at 110 dpi (parent folders created), close it; returns the path."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def _fov_wedge(ax, pos, yaw_deg: float, hfov_deg: float, r: float, **kw) -> None:  # type: ignore[no-untyped-def]
     from matplotlib.patches import Wedge
 
@@ -144,11 +153,7 @@ def plot_trial(
             f"(predicted {predicted_deg:.1f} deg)",
             fontsize=10,
         )
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path)
 
 
 def plot_separation_histogram(
@@ -173,11 +178,7 @@ def plot_separation_histogram(
     ax.set_ylabel("trials")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path)
 
 
 def plot_predictor_check(rows_2d: list, rows_3d: list, path: str | Path) -> Path:  # type: ignore[type-arg]
@@ -219,8 +220,4 @@ def plot_predictor_check(rows_2d: list, rows_3d: list, path: str | Path) -> Path
     ax2.set_ylim(40, 95)
     ax2.set_title("3-D, 36 x 64 neurons, 90 deg pinhole (missing = no decision)", fontsize=10)
     ax2.legend(fontsize=8)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path)
