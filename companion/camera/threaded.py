@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import threading
-import time
 from collections.abc import Callable
 
 import cv2
@@ -144,7 +143,3 @@ class ThreadedSource(OpenCloseContext):
     def _sleep(self, seconds: float) -> bool:
         """Sleep unless stopped; True if stopped."""
         return self._stop.wait(max(0.0, seconds))
-
-    @staticmethod
-    def _now() -> float:
-        return time.time()
