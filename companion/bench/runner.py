@@ -114,19 +114,18 @@ def validate_names(
     planners: Sequence[str], layouts: Sequence[str]
 ) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The names, checked; :class:`ConfigError` listing the allowed ones otherwise."""
-    bad_p = [p for p in planners if p not in PLANNER_NAMES]
-    if bad_p or not planners:
+    return _checked("planner", planners, PLANNER_NAMES), _checked("layout", layouts, LAYOUT_NAMES)
+
+
+def _checked(what: str, names: Sequence[str], allowed: Sequence[str]) -> tuple[str, ...]:
+    """``names`` without repeats (first order kept); ConfigError if empty or one is unknown."""
+    bad = [x for x in names if x not in allowed]
+    if bad or not names:
         raise ConfigError(
-            f"unknown planner(s) {', '.join(map(repr, bad_p)) or '(none given)'}; "
-            f"allowed: {', '.join(PLANNER_NAMES)}"
+            f"unknown {what}(s) {', '.join(map(repr, bad)) or '(none given)'}; "
+            f"allowed: {', '.join(allowed)}"
         )
-    bad_l = [x for x in layouts if x not in LAYOUT_NAMES]
-    if bad_l or not layouts:
-        raise ConfigError(
-            f"unknown layout(s) {', '.join(map(repr, bad_l)) or '(none given)'}; "
-            f"allowed: {', '.join(LAYOUT_NAMES)}"
-        )
-    return tuple(dict.fromkeys(planners)), tuple(dict.fromkeys(layouts))
+    return tuple(dict.fromkeys(names))
 
 
 def make_specs(
