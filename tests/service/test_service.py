@@ -392,3 +392,56 @@ async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Part
                          or "action_hold_skipped" in parts.recorder.events())
         assert "action_hold_done" in parts.recorder.events()
         assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+@pytest.mark.parametrize("action", ["hold", "land", "return"])
+async def test_the_action_runner_never_acts_on_a_vehicle_someone_else_flies(
+    parts: Parts, action: str
+) -> None:
+    from companion.loop import Action
+
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.pilot_sets_mode(FlightMode.POSCTL)
+        await asyncio.sleep(0.05)
+        svc._request_action(Action(action))  # what an escalation or mission end asks for
+        await wait_until(lambda: f"action_{action}_skipped" in parts.recorder.events())
+        assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
+        assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
+
+
+class RecordingNotifier:
+    def __init__(self) -> None:
+        self.pings = 0
+
+    def ready(self, status: str = "") -> None: ...
+
+    def watchdog(self) -> None:
+        self.pings += 1
+
+    def stopping(self) -> None: ...
+
+    def status(self, text: str) -> None: ...
+
+    def close(self) -> None: ...
+
+
+async def test_systemd_watchdog_is_not_fed_while_setpoints_cannot_be_sent(parts: Parts) -> None:
+    from companion.errors import VehicleTimeoutError
+
+    notifier = RecordingNotifier()
+    async with run_service(service_config(), notifier=notifier, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        await wait_until(lambda: notifier.pings > 3)
+        stuck = VehicleTimeoutError("set_velocity_body", "stuck")
+        parts.link.inject("set_velocity_body", stuck, always=True)
+        await asyncio.sleep(0.1)
+        notifier.pings = 0
+        await asyncio.sleep(0.3)  # six ticks that could not send
+        assert notifier.pings == 0
+        parts.link.clear_injections()
+        await wait_until(lambda: notifier.pings > 0)
