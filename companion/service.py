@@ -259,7 +259,7 @@ class CompanionService:
                 if commanding:
                     with contextlib.suppress(VehicleError, TimeoutError):
                         async with asyncio.timeout(timeout_s):
-                            await link.set_velocity_body(VelocityCommand.zero())
+                            await self._send_zero(link)
                     with contextlib.suppress(VehicleError, TimeoutError):
                         async with asyncio.timeout(timeout_s):
                             await link.hold()
@@ -519,16 +519,21 @@ class CompanionService:
             loop.cancel_escalation(self._clock())
             if commanding:
                 async with self._deadline("stop", self.config.link.command_timeout_s + 1.0):
-                    await link.set_velocity_body(VelocityCommand.zero())
+                    await self._send_zero(link)
                     await link.hold()
             return {"mode": "idle", "held": commanding}
+
+    async def _send_zero(self, link: VehicleLink) -> None:
+        await link.set_velocity_body(VelocityCommand.zero())
+        if self.loop is not None:  # the last setpoint is zero: nothing for the watchdog to bound
+            self.loop.watchdog.sent(VelocityCommand.zero(), None)
 
     async def _zero_if(self, commanding: bool) -> None:
         """Zero velocity before leaving offboard, so MAVSDK's re-sent setpoint is harmless even if
         the mode change that follows is refused or lost."""
         if commanding and self._link is not None:
             with contextlib.suppress(VehicleError):
-                await self._link.set_velocity_body(VelocityCommand.zero())
+                await self._send_zero(self._link)
 
     async def land(self) -> dict[str, Any]:
         link, loop = self._require_running("land")

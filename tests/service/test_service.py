@@ -176,10 +176,12 @@ async def test_stop_zeroes_and_holds(parts: Parts) -> None:
         await svc.takeoff(5.0)
         await frames_flowing(svc)
         await svc.start()
+        await wait_until(lambda: svc.loop.watchdog.armed)  # flying: a non-zero setpoint out
         result = await svc.stop()
         assert result["held"] is True
         assert parts.link.setpoints[-1].command.is_zero()
         assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+        assert not svc.loop.watchdog.armed  # its zero counts: no late zero into a held vehicle
 
 
 async def test_leaving_the_block_shuts_down_in_phases(parts: Parts) -> None:
