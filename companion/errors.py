@@ -101,3 +101,7 @@ class LogReadError(RecorderError):
 
 class OptionalDependencyError(CompanionError):
     """A feature needs an optional extra that is not installed; the message names the extra."""
+
+
+class MissionError(CompanionError):
+    """A mission run could not be carried out (the SITL did not start, a step failed)."""
