@@ -70,7 +70,22 @@ class FlowConfig(EvidenceStageConfig):
     kind: Literal["flow"] = "flow"
     method: Literal["farneback", "dis"] = "farneback"
     downscale: int = Field(2, ge=1, le=8, description="flow computed at 1/downscale size")
-    fit: Literal["irls", "ransac"] = "irls"
+    baseline_s: float = Field(
+        1.0, ge=0.0, le=2.0,
+        description="flow against the newest kept frame at least this old (0 = previous frame)",
+    )
+    history_frames: int = Field(32, ge=1, le=64, description="frames kept for the baseline")
+    fit: Literal["irls", "ransac", "bands"] = "bands"
+    bands: int = Field(6, ge=1, le=32, description="fit: bands: horizontal bands of rows")
+    min_texture: float = Field(
+        0.01, ge=0.0, le=10.0,
+        description="evidence only near pixels whose structure-tensor minimum eigenvalue "
+        "(cv2.cornerMinEigenVal(grey, 3, 3) of the reduced image) reaches this; 0 = off",
+    )
+    texture_dilate_px: int = Field(2, ge=0, le=15, description="reach of the texture gate")
+    stats_full_res: bool = Field(
+        False, description="local statistics on the camera-size residual (window in camera px)"
+    )
     grid_step_px: int = Field(4, ge=1, le=64, description="fit sample spacing (reduced image)")
     irls_iterations: int = Field(5, ge=1, le=50)
     ransac_threshold_px: float = Field(0.5, gt=0.0, le=20.0)
@@ -78,8 +93,12 @@ class FlowConfig(EvidenceStageConfig):
     window_px: int = Field(5, ge=3, le=31, description="local statistics window (odd)")
     std_floor: float = Field(1.0, gt=0.0, le=100.0, description="added to local std (normalised)")
     ratio_mode: Literal["magnitude", "deviation"] = "magnitude"
-    ratio_threshold: float = Field(3.0, gt=0.0, le=1000.0)
+    ratio_threshold: float = Field(2.0, gt=0.0, le=1000.0)
     output: Literal["binary", "soft"] = "binary"
+    persistence_s: float = Field(
+        1.0, ge=0.0, le=10.0,
+        description="evidence trace: max(new, old * exp(-dt / persistence_s)); 0 = off",
+    )
 
     @field_validator("window_px")
     @classmethod

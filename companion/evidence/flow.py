@@ -8,6 +8,8 @@ threshold. See :class:`~companion.evidence.config.FlowConfig` for every paramete
 
 from __future__ import annotations
 
+from collections import deque
+
 import cv2
 import numpy as np
 
@@ -121,6 +123,83 @@ def fit_affine_ransac(points_px: np.ndarray, flow_px: np.ndarray,
     return model
 
 
+BAND_BASIS = 5  # per band and flow component: 1, x, x^2, y, x y
+
+
+def _band_basis(xs: np.ndarray, ys: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Basis [1, x, x^2, y, x y] (..., 5) in normalised coordinates (x, y in about -1..1)."""
+    x = (xs - 0.5 * (w - 1)) / (0.5 * w)
+    y = (ys - 0.5 * (h - 1)) / (0.5 * w)
+    return np.stack([np.ones_like(x), x, x * x, y, x * y], axis=-1)
+
+
+def fit_bands_irls(points_px: np.ndarray, flow_px: np.ndarray, band_of_point: np.ndarray,
+                   n_bands: int, w: int, h: int, iterations: int,
+                   min_scale_px: float) -> np.ndarray:
+    """Robust background flow per horizontal band of rows: coefficients (n_bands, 5, 2).
+
+    ``points_px``: N x 2 (x, y) pixel coordinates in a w x h image; ``flow_px``: N x 2
+    (px/frame); ``band_of_point``: N band indices 0..n_bands-1. In each band,
+    flow ~= B(x, y) @ coef with B = [1, x, x^2, y, x y] (normalised image coordinates). That is
+    exact, to first order in the band's height, for the flow of a camera rotation (yaw gives
+    ``u ~ f + x^2 / f``, which no affine model has) and for a translating camera over a ground
+    plane (``u ~ x y'``, ``v ~ y'^2`` in the distance below the horizon ``y'``), and it is only
+    the rotation in bands of sky: one affine model over the whole image has to compromise
+    between a near ground plane and a sky at infinity. Fitting: L1 rounds then Tukey-biweight
+    IRLS, as :func:`fit_affine_irls`, all bands at once. A band with fewer than 15 samples gets
+    the median flow of all samples. Deterministic.
+    """
+    points_px = np.asarray(points_px, dtype=np.float64)
+    flow_px = np.asarray(flow_px, dtype=np.float64)
+    p = BAND_BASIS
+    order = np.argsort(band_of_point, kind="stable")
+    counts = np.bincount(band_of_point, minlength=n_bands)[:n_bands]
+    m = max(int(counts.max()), 1)
+    slot = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+    bands = band_of_point[order]
+    X = np.zeros((n_bands, m, p))
+    F = np.zeros((n_bands, m, 2))
+    valid = np.zeros((n_bands, m))
+    X[bands, slot] = _band_basis(points_px[order, 0], points_px[order, 1], w, h)
+    F[bands, slot] = flow_px[order]
+    valid[bands, slot] = 1.0
+    usable = counts >= 3 * p
+    fallback = np.median(flow_px, axis=0)
+    coef = np.zeros((n_bands, p, 2))
+    coef[:, 0, :] = fallback
+    ridge = 1e-6 * np.eye(p)[None]
+    half = np.maximum(counts // 2, 0)
+    rows = np.arange(n_bands)
+
+    def residual_norm(c: np.ndarray) -> np.ndarray:
+        d = F - X @ c
+        return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+
+    def solve(wt: np.ndarray, c: np.ndarray) -> np.ndarray:
+        wt = wt * valid
+        Xw = X * wt[..., None]
+        A = np.swapaxes(Xw, 1, 2) @ X + ridge * np.maximum(wt.sum(axis=1), 1.0)[:, None, None]
+        B = np.swapaxes(Xw, 1, 2) @ F
+        ok = usable & (np.count_nonzero(wt, axis=1) >= 2 * p)
+        out = c.copy()
+        if ok.any():
+            out[ok] = np.linalg.solve(A[ok], B[ok])
+        return out
+
+    for _ in range(L1_ITERATIONS):
+        coef = solve(1.0 / np.maximum(residual_norm(coef), min_scale_px), coef)
+    for _ in range(iterations):
+        resid = residual_norm(coef)
+        ranked = np.sort(np.where(valid > 0, resid, np.inf), axis=1)
+        sigma = np.maximum(MAD_TO_SIGMA * ranked[rows, np.minimum(half, m - 1)], min_scale_px)
+        u = resid / (TUKEY_C * sigma[:, None])
+        wt = np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+        coef = solve(wt, coef)
+    coef[~usable] = 0.0
+    coef[~usable, 0, :] = fallback
+    return coef
+
+
 def local_mean_std(x: np.ndarray, window_px: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean and standard deviation of ``x`` (H x W float32) over window_px x window_px
     neighbourhoods (borders reflected). Returns two H x W float32 arrays."""
@@ -131,30 +210,52 @@ def local_mean_std(x: np.ndarray, window_px: int) -> tuple[np.ndarray, np.ndarra
     return mean, std
 
 
-def residual_ratio(flow_px: np.ndarray, affine: np.ndarray, config: FlowConfig) -> np.ndarray:
-    """The motion ratio per pixel of a flow field (h x w x 2) against its affine background."""
-    h, w = flow_px.shape[:2]
+def affine_field(affine: np.ndarray, h: int, w: int) -> np.ndarray:
+    """The flow field (h x w x 2, float32) of a 2 x 3 affine model ``A @ [x, y, 1]``."""
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
     bg_x = affine[0, 0] * xs + affine[0, 1] * ys + affine[0, 2]
     bg_y = affine[1, 0] * xs + affine[1, 1] * ys + affine[1, 2]
-    magnitude = np.hypot(flow_px[..., 0] - bg_x, flow_px[..., 1] - bg_y).astype(np.float32)
-    scale = max(MAD_TO_SIGMA * float(np.median(magnitude)), config.min_noise_px)
+    return np.stack([bg_x, bg_y], axis=-1).astype(np.float32)
+
+
+def residual_ratio(flow_px: np.ndarray, background_px: np.ndarray, config: FlowConfig,
+                   out_size: tuple[int, int] | None = None,
+                   scale_mask: np.ndarray | None = None) -> np.ndarray:
+    """The motion ratio per pixel of a flow field (h x w x 2) against its background: a 2 x 3
+    affine model or an h x w x 2 background field. The residual's robust scale is taken over
+    ``scale_mask`` (h x w bool, e.g. the textured pixels) when it holds at least 64 pixels, else
+    over the whole image. With ``out_size`` (W, H) the normalised residual is resized to that
+    size before the local statistics (``stats_full_res``)."""
+    h, w = flow_px.shape[:2]
+    bg = affine_field(background_px, h, w) if background_px.shape == (2, 3) else background_px
+    d = flow_px - bg
+    magnitude = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]).astype(np.float32)
+    sample = magnitude
+    if scale_mask is not None and np.count_nonzero(scale_mask) >= 64:
+        sample = magnitude[scale_mask]
+    scale = max(MAD_TO_SIGMA * float(np.median(sample)), config.min_noise_px)
     normalised = magnitude / np.float32(scale)
+    if out_size is not None and out_size != (w, h):
+        normalised = cv2.resize(normalised, out_size, interpolation=cv2.INTER_LINEAR)
     mean, std = local_mean_std(normalised, config.window_px)
     numerator = normalised - mean if config.ratio_mode == "deviation" else normalised
     return np.maximum(numerator, 0.0) / (std + np.float32(config.std_floor))
 
 
 class FlowStage:
-    """Optical-flow residual stage (see FlowConfig). Keeps the previous reduced grey frame."""
+    """Optical-flow residual stage (see FlowConfig). Keeps recent reduced grey frames (one, or
+    enough to span ``baseline_s``)."""
 
     name = "flow"
 
     def __init__(self, config: FlowConfig) -> None:
         self.config = config
-        self._prev: np.ndarray | None = None
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=config.history_frames)
         self._size: tuple[int, int] | None = None
         self._grid: tuple[np.ndarray, np.ndarray] | None = None
+        self._band_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._trace: np.ndarray | None = None
+        self._trace_t_s: float | None = None
         self._dis = None
         if config.method == "dis":
             self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
@@ -186,6 +287,61 @@ class FlowStage:
             self._grid = (ys.ravel(), xs.ravel())
         return self._grid
 
+    def _reference(self, t_s: float) -> np.ndarray | None:
+        """The kept frame to compute the flow from: the newest one at least ``baseline_s``
+        older than ``t_s`` (else the oldest kept), None if nothing is kept."""
+        if not self._history:
+            return None
+        baseline = self.config.baseline_s
+        for t_old, grey in reversed(self._history):
+            if t_s - t_old >= baseline:
+                return grey
+        return self._history[0][1]
+
+    def _band_background(self, flow: np.ndarray, gy: np.ndarray, gx: np.ndarray) -> np.ndarray:
+        """Dense background field (h x w x 2) from per-band fits, coefficients interpolated
+        linearly between band centres so the field has no steps at band edges."""
+        cfg = self.config
+        h, w = flow.shape[:2]
+        n = min(cfg.bands, max(1, h // max(cfg.grid_step_px, 1)))
+        if self._band_rows is None:
+            edges = np.linspace(0, h, n + 1)
+            band_of_point = np.clip(np.searchsorted(edges, gy, side="right") - 1, 0, n - 1)
+            centres = 0.5 * (edges[:-1] + edges[1:])
+            rows = np.arange(h, dtype=np.float64)
+            interp = np.zeros((h, n))
+            if n == 1:
+                interp[:, 0] = 1.0
+            else:
+                pos = np.clip(np.interp(rows, centres, np.arange(n)), 0, n - 1)
+                lo = np.minimum(np.floor(pos).astype(int), n - 2)
+                frac = pos - lo
+                interp[rows.astype(int), lo] = 1.0 - frac
+                interp[rows.astype(int), lo + 1] = frac
+            ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+            basis = _band_basis(xs, ys, w, h).astype(np.float32)
+            self._band_rows = (band_of_point, interp, basis)
+        band_of_point, interp, basis = self._band_rows
+        points = np.column_stack([gx, gy]).astype(np.float64)
+        samples = flow[gy, gx].astype(np.float64)
+        coef = fit_bands_irls(points, samples, band_of_point, n, w, h, cfg.irls_iterations,
+                              cfg.min_noise_px)
+        coef_rows = (interp @ coef.reshape(n, -1)).reshape(h, BAND_BASIS, 2).astype(np.float32)
+        return np.einsum("hwp,hpk->hwk", basis, coef_rows, optimize=False)
+
+    def _texture_gate(self, grey: np.ndarray) -> np.ndarray:
+        """1 near pixels with two-dimensional image structure (where flow is measured, not
+        extrapolated: corners and edges of a target against the sky), else 0; float32 of the
+        reduced image's shape. Inside texture-less regions (a smooth cloud, blue sky) dense
+        flow is only the smoothness prior's guess, and its residual is no evidence of motion."""
+        cfg = self.config
+        eig = cv2.cornerMinEigenVal(grey, 3, ksize=3)
+        gate = (eig >= cfg.min_texture).astype(np.uint8)
+        if cfg.texture_dilate_px > 0:
+            k = 2 * cfg.texture_dilate_px + 1
+            gate = cv2.dilate(gate, np.ones((k, k), np.uint8))
+        return gate.astype(np.float32)
+
     def process(self, frame: Frame) -> np.ndarray:
         """H x W float32 evidence (0/1 or 0..1); zeros for the first frame."""
         image = check_frame(frame, self.name)
@@ -196,33 +352,66 @@ class FlowStage:
                 f"{self._size[0]} x {self._size[1]} px; call reset() when the camera changes"
             )
         cur = self._reduce(image, frame.seq)
-        prev, self._prev, self._size = self._prev, cur, (w, h)
+        t_s = float(frame.t_capture_s)
+        if self._history and not t_s >= self._history[-1][0]:
+            self._history.clear()  # time went backwards (a restamped or restarted source)
+            self._trace = None
+        prev = self._reference(t_s)
+        self._history.append((t_s, cur))
+        self._size = (w, h)
         if prev is None:
             return np.zeros((h, w), dtype=np.float32)
         flow = self._flow(prev, cur)
         rh, rw = cur.shape
         gy, gx = self._grid_points(rh, rw)
-        points = np.column_stack([gx, gy]).astype(np.float64)
-        samples = flow[gy, gx].astype(np.float64)
         cfg = self.config
-        if cfg.fit == "ransac":
-            affine = fit_affine_ransac(points, samples, cfg.ransac_threshold_px)
+        if cfg.fit == "bands":
+            background: np.ndarray = self._band_background(flow, gy, gx)
         else:
-            affine = fit_affine_irls(points, samples, cfg.irls_iterations, cfg.min_noise_px)
-        ratio = residual_ratio(flow, affine, cfg)
-        if (rw, rh) != (w, h):
+            points = np.column_stack([gx, gy]).astype(np.float64)
+            samples = flow[gy, gx].astype(np.float64)
+            if cfg.fit == "ransac":
+                background = fit_affine_ransac(points, samples, cfg.ransac_threshold_px)
+            else:
+                background = fit_affine_irls(points, samples, cfg.irls_iterations,
+                                             cfg.min_noise_px)
+        gate = self._texture_gate(cur) if cfg.min_texture > 0.0 else None
+        ratio = residual_ratio(flow, background, cfg, (w, h) if cfg.stats_full_res else None)
+        if gate is not None:
+            if gate.shape != ratio.shape:
+                gate = cv2.resize(gate, (ratio.shape[1], ratio.shape[0]),
+                                  interpolation=cv2.INTER_NEAREST)
+            ratio = ratio * gate
+        if ratio.shape != (h, w):
             ratio = cv2.resize(ratio, (w, h), interpolation=cv2.INTER_LINEAR)
         if cfg.output == "soft":
             evidence = np.clip(ratio / np.float32(cfg.ratio_threshold) - 1.0, 0.0, 1.0)
         else:
             evidence = (ratio > cfg.ratio_threshold).astype(np.float32)
-        return np.ascontiguousarray(np.nan_to_num(evidence, nan=0.0), dtype=np.float32)
+        evidence = np.nan_to_num(evidence, nan=0.0).astype(np.float32, copy=False)
+        evidence = self._persist(evidence, t_s)
+        return np.ascontiguousarray(evidence, dtype=np.float32)
+
+    def _persist(self, evidence: np.ndarray, t_s: float) -> np.ndarray:
+        """The evidence trace: a detection fades over ``persistence_s`` instead of vanishing
+        in the next frame (small, steadily moving targets are detected only intermittently)."""
+        tau = self.config.persistence_s
+        if tau <= 0.0:
+            return evidence
+        if self._trace is not None and self._trace_t_s is not None:
+            decay = np.float32(np.exp(-max(t_s - self._trace_t_s, 0.0) / tau))
+            evidence = np.maximum(evidence, self._trace * decay)
+        self._trace, self._trace_t_s = evidence, t_s
+        return evidence
 
     def reset(self) -> None:
-        """Forget the previous frame (the next frame gives zero evidence)."""
-        self._prev = None
+        """Forget the kept frames and the trace (the next frame gives zero evidence)."""
+        self._trace = None
+        self._trace_t_s = None
+        self._history.clear()
         self._size = None
         self._grid = None
+        self._band_rows = None
 
 
 PLUGIN = StagePlugin(

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from companion.errors import EvidenceError
 from companion.evidence import create_stage
-from companion.evidence.flow import fit_affine_irls, local_mean_std
+from companion.evidence.flow import (
+    BAND_BASIS,
+    _band_basis,
+    fit_affine_irls,
+    fit_bands_irls,
+    local_mean_std,
+)
 from companion.types import Frame
 from tests.io.scenes import H_PX, W_PX, make_scene, object_box, scene_frame
 
@@ -30,9 +37,12 @@ def test_local_mean_std_of_a_constant_is_that_constant_and_zero():
     np.testing.assert_allclose(std, 0.0, atol=1e-3)
 
 
-@pytest.mark.parametrize("cfg", [{}, {"fit": "ransac"}, {"method": "dis"}, {"output": "soft"}])
+@pytest.mark.parametrize(
+    "cfg", [{}, {"fit": "irls"}, {"fit": "ransac"}, {"method": "dis"}, {"output": "soft"}]
+)
 def test_moving_object_stands_out_from_the_drifting_background(cfg):
-    stage = create_stage({"kind": "flow", **cfg})
+    # 3 px/frame at 30 Hz: fast enough frame to frame, so no baseline
+    stage = create_stage({"kind": "flow", "baseline_s": 0.0, **cfg})
     first = stage.process(scene_frame(0))
     assert not first.any()  # the first frame has no flow
     for i in range(1, 6):
@@ -84,3 +94,94 @@ def test_small_solver_matches_numpy_and_reports_singular_systems():
 def test_fit_rejects_mismatched_inputs():
     with pytest.raises(ValueError, match="N x 2"):
         fit_affine_irls(np.zeros((5, 2)), np.zeros((4, 2)), 3, 0.1)
+
+
+def _rotation_and_ground_flow(w: int, h: int, f_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grid points and the flow of a camera yawing 1 deg and moving 0.5 m forward at 2.5 m
+    over a ground plane (lower half) below a sky at infinity (upper half)."""
+    ys, xs = np.mgrid[2:h:4, 2:w:4]
+    x = (xs - w / 2) / f_px
+    y = (ys - h / 2) / f_px
+    omega = np.radians(1.0)
+    u = f_px * omega * (1 + x * x)
+    v = f_px * omega * x * y
+    ground = y > 0
+    inv_depth = np.where(ground, y / 2.5, 0.0)  # 1 / distance along the axis
+    u = u + f_px * x * 0.5 * inv_depth
+    v = v + f_px * y * 0.5 * inv_depth
+    pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
+    return pts, np.column_stack([u.ravel(), v.ravel()])
+
+
+def test_band_fit_explains_sky_and_ground_where_one_affine_cannot():
+    w, h, f_px = 128, 72, 64.0
+    pts, flow = _rotation_and_ground_flow(w, h, f_px)
+    n = 6
+    band = np.clip((pts[:, 1] * n / h).astype(int), 0, n - 1)
+    coef = fit_bands_irls(pts, flow, band, n, w, h, 5, 0.01)
+    assert coef.shape == (n, BAND_BASIS, 2)
+    model = np.einsum("np,npk->nk", _band_basis(pts[:, 0], pts[:, 1], w, h), coef[band])
+    band_err = np.linalg.norm(model - flow, axis=1)
+    A = fit_affine_irls(pts, flow, 5, 0.01)
+    affine_err = np.linalg.norm(pts @ A[:, :2].T + A[:, 2] - flow, axis=1)
+    # the band model is nearly exact away from the horizon band; one affine is not
+    assert np.median(band_err) < 0.02
+    assert np.percentile(band_err, 90) < 0.1 * np.percentile(affine_err, 90)
+
+
+def _sky_with_box(x_px: float, shift_px: float, sharp_box: bool = True) -> np.ndarray:
+    """256 x 144 smooth bright 'sky' (shifted by shift_px, sub-pixel) with a small dark box
+    (13 x 5 px) at column x_px (sub-pixel), or a soft blob of the same size if not sharp."""
+    rng = np.random.default_rng(11)
+    clouds = cv2.GaussianBlur(rng.random((160, 280)).astype(np.float32), (0, 0), 8)
+    clouds = (clouds - clouds.min()) / np.ptp(clouds)
+    sky = (150 + 80 * clouds).astype(np.float32)
+    m = np.float32([[1, 0, 8 + shift_px], [0, 1, 8]])
+    img = cv2.warpAffine(sky, m, (256, 144), flags=cv2.INTER_LINEAR)
+    box = np.zeros((144, 256), np.float32)
+    box[60:65, 100:113] = 1.0
+    if not sharp_box:
+        box = cv2.GaussianBlur(box, (0, 0), 6) * 4.0
+    box = cv2.warpAffine(box, np.float32([[1, 0, x_px - 100], [0, 1, 0]]), (256, 144))
+    img = img * (1 - np.clip(box, 0, 1)) + 35.0 * np.clip(box, 0, 1)
+    return cv2.cvtColor(np.clip(img, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+
+
+def _run_slow(cfg: dict, sharp_box: bool = True, frames: int = 31) -> np.ndarray:
+    """A box drifting 0.1 px/frame at 15 Hz while the sky jitters by +-0.3 px."""
+    stage = create_stage({"kind": "flow", **cfg})
+    rng = np.random.default_rng(2)
+    out = None
+    for i in range(frames):
+        image = _sky_with_box(100 + 0.1 * i, float(rng.uniform(-0.3, 0.3)), sharp_box)
+        out = stage.process(Frame(i, 100.0 + i / 15.0, image))
+    return out
+
+
+def test_a_slow_target_needs_the_time_baseline():
+    on = slice(56, 69), slice(100, 117)
+    with_baseline = _run_slow({})
+    frame_to_frame = _run_slow({"baseline_s": 0.0})
+    assert with_baseline[on].max() > 0.5
+    assert frame_to_frame[on].max() < with_baseline[on].max()
+    background = with_baseline.copy()
+    background[40:85, 85:135] = 0.0
+    assert float(background.mean()) < 0.01
+
+
+def test_a_soft_blob_is_not_trackable_texture():
+    # the same drift as a blurred blob (a cloud): no 2-D structure, so no evidence at all
+    soft = _run_slow({}, sharp_box=False)
+    without_gate = _run_slow({"min_texture": 0.0}, sharp_box=False)
+    assert float(without_gate.mean()) > 0.02  # the blob's flow residual alone is "motion"
+    assert float(soft.mean()) < 0.002
+
+
+def test_the_baseline_uses_frames_at_least_that_old():
+    stage = create_stage({"kind": "flow", "baseline_s": 0.2, "history_frames": 8})
+    for i in range(6):
+        stage.process(scene_frame(i, t0_s=0.0))  # 30 Hz
+    ref = stage._reference(5 / 30.0 + 1 / 30.0)  # the next frame at t = 0.2 s
+    assert ref is stage._history[0][1]  # frame 0, exactly 0.2 s older
+    stage.process(Frame(6, -1.0, scene_frame(6).image_bgr))  # time went backwards
+    assert len(stage._history) == 1
