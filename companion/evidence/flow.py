@@ -256,6 +256,7 @@ class FlowStage:
         self._band_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._trace: np.ndarray | None = None
         self._trace_t_s: float | None = None
+        self._window: np.ndarray | None = None
         self._dis = None
         if config.method == "dis":
             self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
@@ -357,11 +358,14 @@ class FlowStage:
             self._history.clear()  # time went backwards (a restamped or restarted source)
             self._trace = None
         prev = self._reference(t_s)
+        last = self._history[-1][1] if self._history else None
         self._history.append((t_s, cur))
         self._size = (w, h)
-        if prev is None:
+        if prev is None or last is None:
             return np.zeros((h, w), dtype=np.float32)
-        flow = self._flow(prev, cur)
+        # backward flow (current -> reference): the residual is in the current frame's pixels,
+        # not where things were baseline_s ago
+        flow = self._flow(cur, prev)
         rh, rw = cur.shape
         gy, gx = self._grid_points(rh, rw)
         cfg = self.config
@@ -389,18 +393,30 @@ class FlowStage:
         else:
             evidence = (ratio > cfg.ratio_threshold).astype(np.float32)
         evidence = np.nan_to_num(evidence, nan=0.0).astype(np.float32, copy=False)
-        evidence = self._persist(evidence, t_s)
+        evidence = self._persist(evidence, t_s, last, cur)
         return np.ascontiguousarray(evidence, dtype=np.float32)
 
-    def _persist(self, evidence: np.ndarray, t_s: float) -> np.ndarray:
+    def _persist(self, evidence: np.ndarray, t_s: float, last: np.ndarray,
+                 cur: np.ndarray) -> np.ndarray:
         """The evidence trace: a detection fades over ``persistence_s`` instead of vanishing
-        in the next frame (small, steadily moving targets are detected only intermittently)."""
+        in the next frame (small, steadily moving targets are detected only intermittently).
+        The trace is moved with the image's global shift since the last frame (phase
+        correlation of the reduced frames), so a turning camera does not smear it."""
         tau = self.config.persistence_s
         if tau <= 0.0:
             return evidence
         if self._trace is not None and self._trace_t_s is not None:
             decay = np.float32(np.exp(-max(t_s - self._trace_t_s, 0.0) / tau))
-            evidence = np.maximum(evidence, self._trace * decay)
+            if self._window is None or self._window.shape != cur.shape:
+                self._window = cv2.createHanningWindow((cur.shape[1], cur.shape[0]), cv2.CV_32F)
+            (dx, dy), _ = cv2.phaseCorrelate(last.astype(np.float32), cur.astype(np.float32),
+                                             self._window)
+            d = self.config.downscale
+            shift = np.float32([[1, 0, dx * d], [0, 1, dy * d]])
+            h, w = evidence.shape
+            moved = cv2.warpAffine(self._trace, shift, (w, h), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            evidence = np.maximum(evidence, moved * decay)
         self._trace, self._trace_t_s = evidence, t_s
         return evidence
 
