@@ -14,7 +14,12 @@ SITL camera stream does), runs the product's ``FlowStage`` and measures, per pha
   controller);
 - ``share``: the controller's ``target_share`` (fraction of 36 x 64 cells with pooled evidence
   above 0.02; the service treats >= 0.5 as "target reached");
-- ``ms``: median wall time of ``FlowStage.process`` (noisy on a shared machine).
+- ``ms`` / ``cpu_ms``: median wall / thread CPU time of ``FlowStage.process`` (noisy on a
+  shared machine; CPU time excludes preemption).
+
+``--config '{"fit": "irls", "baseline_s": 0, "min_texture": 0, "persistence_s": 0,
+"ratio_threshold": 3}'`` is the stage as it was before the tracking fix (the paper's single
+affine fit, frame-to-frame flow).
 
 Tooling only: imports both ``sitl`` and ``companion``.
 """
@@ -189,13 +194,15 @@ def run(config: dict, rate_hz: float, scenario: str = "track3",
     path = camera_path(rate_hz, PATHS[path_name], jitter_deg)
     for i, (phase, t_s, pose) in enumerate(path):
         frame, cls = masks(renderer, bare, t_s, pose, s.camera.jpeg_quality)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         ev = stage.process(Frame(i, t_s, frame))
         ms = (time.perf_counter() - t0) * 1e3
+        cpu_ms = (time.thread_time() - c0) * 1e3
         if i == 0:
             continue
         a = acc.setdefault(phase, {})
         a.setdefault("ms", []).append(ms)
+        a.setdefault("cpu_ms", []).append(cpu_ms)
         _, t_prev, pose_prev = path[i - 1]
         a.setdefault("tgt_px", []).append(
             target_residual_px(renderer, renderer.world, t_prev, pose_prev, t_s, pose))
@@ -213,7 +220,8 @@ def run(config: dict, rate_hz: float, scenario: str = "track3",
         a.setdefault("share", []).append(pooled_share(ev))
     out: dict[str, dict[str, float]] = {}
     for phase, a in acc.items():
-        row = {k: float(np.median(v)) if k == "ms" else float(np.mean(v)) for k, v in a.items()}
+        row = {k: float(np.median(v)) if k.endswith("ms") else float(np.mean(v))
+               for k, v in a.items()}
         row["empty"] = float(np.sum(a.get("empty", []))) / len(a["ms"])
         row["share_max"] = float(np.max(a["share"]))
         out[phase] = row
@@ -221,7 +229,7 @@ def run(config: dict, rate_hz: float, scenario: str = "track3",
 
 
 COLUMNS = ("tgt_px", "tgt_mean", "tgt_hit", "sky", "ground", "horizon", "mass_on_tgt", "share",
-           "share_max", "empty", "ms")
+           "share_max", "empty", "ms", "cpu_ms")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -96,8 +96,9 @@ class FlowConfig(EvidenceStageConfig):
     ratio_threshold: float = Field(2.0, gt=0.0, le=1000.0)
     output: Literal["binary", "soft"] = "binary"
     persistence_s: float = Field(
-        1.0, ge=0.0, le=10.0,
-        description="evidence trace: max(new, old * exp(-dt / persistence_s)); 0 = off",
+        1.5, ge=0.0, le=10.0,
+        description="evidence trace: max(new, old * exp(-dt / persistence_s)), moved with the "
+        "image; binary output holds a detection this long; 0 = off",
     )
 
     @field_validator("window_px")

@@ -418,6 +418,10 @@ class FlowStage:
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             evidence = np.maximum(evidence, moved * decay)
         self._trace, self._trace_t_s = evidence, t_s
+        if self.config.output == "binary":
+            # a binary detection is held at full weight for persistence_s, then dropped: a
+            # target seen now and then weighs as much as one seen in every frame
+            return (evidence >= np.float32(np.exp(-1.0))).astype(np.float32)
         return evidence
 
     def reset(self) -> None:

@@ -160,10 +160,10 @@ def _run_slow(cfg: dict, sharp_box: bool = True, frames: int = 31) -> np.ndarray
 
 def test_a_slow_target_needs_the_time_baseline():
     on = slice(56, 69), slice(100, 117)
-    with_baseline = _run_slow({})
-    frame_to_frame = _run_slow({"baseline_s": 0.0})
-    assert with_baseline[on].max() > 0.5
-    assert frame_to_frame[on].max() < with_baseline[on].max()
+    with_baseline = _run_slow({"persistence_s": 0.0})
+    frame_to_frame = _run_slow({"baseline_s": 0.0, "persistence_s": 0.0})
+    assert with_baseline[on].mean() > 0.5
+    assert frame_to_frame[on].max() == 0.0
     background = with_baseline.copy()
     background[40:85, 85:135] = 0.0
     assert float(background.mean()) < 0.01
@@ -185,3 +185,17 @@ def test_the_baseline_uses_frames_at_least_that_old():
     assert ref is stage._history[0][1]  # frame 0, exactly 0.2 s older
     stage.process(Frame(6, -1.0, scene_frame(6).image_bgr))  # time went backwards
     assert len(stage._history) == 1
+
+
+def test_binary_detections_are_held_then_dropped():
+    stage = create_stage({"kind": "flow", "persistence_s": 0.5})
+    hit = np.zeros((144, 256), np.float32)
+    hit[60:65, 100:113] = 1.0
+    frame = _sky_with_box(100.0, 0.0)
+    stage._trace, stage._trace_t_s = hit, 0.0
+    held = stage._persist(np.zeros_like(hit), 0.4, frame[..., 0][::2, ::2].copy(),
+                          frame[..., 0][::2, ::2].copy())
+    assert held[60:65, 100:113].min() == 1.0  # still full weight after 0.4 s
+    dropped = stage._persist(np.zeros_like(hit), 0.9, frame[..., 0][::2, ::2].copy(),
+                             frame[..., 0][::2, ::2].copy())
+    assert not dropped.any()
