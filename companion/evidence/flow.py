@@ -320,7 +320,7 @@ class FlowStage:
                 interp[rows.astype(int), lo] = 1.0 - frac
                 interp[rows.astype(int), lo + 1] = frac
             ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-            basis = _band_basis(xs, ys, w, h).astype(np.float32)
+            basis = np.ascontiguousarray(_band_basis(xs, ys, w, h), dtype=np.float32)
             self._band_rows = (band_of_point, interp, basis)
         band_of_point, interp, basis = self._band_rows
         points = np.column_stack([gx, gy]).astype(np.float64)
@@ -328,7 +328,13 @@ class FlowStage:
         coef = fit_bands_irls(points, samples, band_of_point, n, w, h, cfg.irls_iterations,
                               cfg.min_noise_px)
         coef_rows = (interp @ coef.reshape(n, -1)).reshape(h, BAND_BASIS, 2).astype(np.float32)
-        return np.einsum("hwp,hpk->hwk", basis, coef_rows, optimize=False)
+        field = np.empty((h, w, 2), np.float32)
+        for k in range(2):  # 5 multiply-adds of h x w planes: much cheaper than an einsum
+            acc = basis[..., 0] * coef_rows[:, 0, k, None]
+            for j in range(1, BAND_BASIS):
+                acc += basis[..., j] * coef_rows[:, j, k, None]
+            field[..., k] = acc
+        return field
 
     def _texture_gate(self, grey: np.ndarray) -> np.ndarray:
         """1 near pixels with two-dimensional image structure (where flow is measured, not
