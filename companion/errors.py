@@ -18,7 +18,8 @@
     ├── ControlSocketError      the CLI could not talk to the running service
     ├── RecorderError           the flight recorder failed
     │   └── LogReadError        a flight log could not be read
-    └── OptionalDependencyError a feature needs an optional extra that is not installed
+    ├── OptionalDependencyError a feature needs an optional extra that is not installed
+    └── MissionError            a mission run could not be carried out
 
 Errors carry what was being done and with which input in their message.
 """

@@ -40,12 +40,14 @@ def visits(truth: Truth, radius_margin_m: float = 0.0) -> list[str]:
     return sequence
 
 
-async def test_symmetric_two_targets_one_reached_after_a_decision(fly):
-    flight = await fly("sym2")
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_symmetric_two_targets_one_reached_after_a_decision(fly, autopilot):
+    flight = await fly("sym2", autopilot=autopilot)
     await fly_mission(flight)
     truth = Truth(read_truth(flight.truth_path))
     reached = truth.reached()
     assert flight.failure is None, flight.failure
+    assert truth.first("start")["autopilot"] == autopilot
     assert [r.target_id for r in reached][:1] in (["left"], ["right"])
     commits = [t for t in flight.event_times("committed") if t >= flight.t_mission_start_s]
     assert commits, "no decision event was recorded"
@@ -92,7 +94,7 @@ def _bearing_deg(p: np.ndarray, yaw_deg: float, q: np.ndarray) -> float:
     "the vehicle does not follow the group (see docs/scenarios/track3.md)",
 )
 async def test_tracking_three_moving_targets_with_optical_flow(fly):
-    flight = await fly("track3")
+    flight = await fly("track3", timeout_s=45.0)  # SITL t = 18-63 s: the formation and c leaving
     await fly_mission(flight)
     truth = Truth(read_truth(flight.truth_path))
     assert flight.config.evidence.kind == "flow"
