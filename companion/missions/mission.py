@@ -72,12 +72,17 @@ PROFILES: dict[str, ScenarioProfile] = {
         timeout_s=150.0,
         overrides={"behaviour": {"evidence_loss": {"action": "search"}}},
     ),
-    # tracking: optical-flow evidence, the targets' own cruise speed, start as they set off
+    # tracking: optical-flow evidence, no faster than the group, start as they set off
     "track3": ScenarioProfile(
         targets_to_reach=0,
         timeout_s=60.0,
         start_at_sitl_s=18.0,
-        overrides={"evidence": {"kind": "flow"}, "controller": {"speed_m_s": 0.75}},
+        # no faster than the group (flow gives no range: at 0.75 m/s the vehicle closed in and
+        # followed `c` when it broke off nearby) and level (climbing put `a`, `b` on the horizon)
+        overrides={
+            "evidence": {"kind": "flow"},
+            "controller": {"speed_m_s": 0.5, "vertical": False},
+        },
     ),
 }
 
