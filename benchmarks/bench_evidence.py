@@ -28,10 +28,11 @@ VARIANTS: dict[str, dict] = {
     "hsv (binary)": {"kind": "hsv"},
     "hsv (soft, open 3, close 5)": {"kind": "hsv", "output": "soft", "open_px": 3, "close_px": 5},
     "hsv (red, wraps)": {"kind": "hsv", "hue_ranges_deg": [[340, 20]]},
-    "flow (farneback, irls, /2)": {"kind": "flow"},
+    "flow (farneback, bands, /2; default)": {"kind": "flow"},
+    "flow (farneback, irls, /2; paper)": {"kind": "flow", "fit": "irls"},
     "flow (farneback, ransac, /2)": {"kind": "flow", "fit": "ransac"},
-    "flow (dis, irls, /2)": {"kind": "flow", "method": "dis"},
-    "flow (farneback, irls, /1)": {"kind": "flow", "downscale": 1},
+    "flow (dis, bands, /2)": {"kind": "flow", "method": "dis"},
+    "flow (farneback, bands, /1)": {"kind": "flow", "downscale": 1},
 }
 
 
