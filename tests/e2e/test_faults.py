@@ -52,15 +52,31 @@ async def test_camera_freeze_zero_velocity_within_deadline_then_hold(fly):
     begin = await _inject(flight, "camera_freeze", 3.0, mode="stall")
     t0 = float(begin["wall_time_s"])
     truth = await _settle(flight, 5.0)
-    # velocity: zero commanded once the newest frame is older than the deadline; the vehicle's
-    # velocity response (tau 0.35 s) brings it to rest within about 1.5 s after that
-    stopping = truth.states_between(t0 + fresh.deadline_s + 1.5, t0 + 5.0)
-    assert stopping and max(speed_m_s(s) for s in stopping) < 0.25
+    v0_m_s = speed_m_s(truth.state_at(t0))
     # hold: the service left offboard after hold_after_s of staleness, and stayed out
     # although the camera came back after 3 s
     changes = _modes_after(truth, t0)
     assert changes and changes[0]["mode"] == "HOLD" and changes[0]["source"] == "command"
-    assert float(changes[0]["wall_time_s"]) - t0 < fresh.deadline_s + fresh.hold_after_s + 1.0
+    t_hold = float(changes[0]["wall_time_s"])
+    assert t_hold - t0 < fresh.deadline_s + fresh.hold_after_s + 1.0
+    # velocity: zero commanded once the newest frame is older than the deadline, i.e. while
+    # still in OFFBOARD, BEFORE the hold (which would stop the vehicle by itself). The SITL's
+    # velocity response (tau 0.35 s) halves the speed within 0.25 s of a zero command, so two
+    # time constants after the deadline (and until the hold) the vehicle must be below half its
+    # speed at the freeze; a service that flies on with the last command until the hold keeps
+    # about all of it.
+    tau_s = 0.35
+    zeroed = truth.states_between(t0 + fresh.deadline_s + 2 * tau_s, t_hold - 1e-3)
+    assert zeroed, (
+        f"no truth state between the deadline + 2 tau and the hold ({t_hold - t0:.2f} s after "
+        "the freeze): the hold came before the zero-velocity stage could be judged"
+    )
+    assert all(s["mode"] == OFFBOARD for s in zeroed)
+    speeds = [round(speed_m_s(s), 3) for s in zeroed]
+    assert max(speeds) < 0.5 * v0_m_s, (v0_m_s, speeds)
+    # and at rest afterwards
+    stopping = truth.states_between(t0 + fresh.deadline_s + 1.5, t0 + 5.0)
+    assert stopping and max(speed_m_s(s) for s in stopping) < 0.25
     assert all(m["mode"] != OFFBOARD for m in changes)
     assert truth.last_state()["mode"] == "HOLD"
     await _land(flight)
@@ -87,14 +103,21 @@ async def test_corrupted_frames_mission_still_completes(fly):
 # after which the velocity target lapses and the vehicle stops and holds, staying in GUIDED
 # (so the link must stay down longer than 3 s).
 LINK_LOSS = {
-    "px4": (2.0, "offboard_loss", "POSCTL", (0.9, 1.6)),
-    "ardupilot": (4.0, "guided_timeout", "stop_and_hold", (2.9, 3.6)),
+    "px4": (2.0, "offboard_loss", "POSCTL"),
+    "ardupilot": (4.0, "guided_timeout", "stop_and_hold"),
 }
+# The failsafe fires within 0.3 s of its timeout after the last setpoint (issue 3: PX4 1.0-1.3 s,
+# ArduCopter 3.0-3.3 s); the SITL checks at its 100 Hz physics step.
+FAILSAFE_LATE_S = 0.3
+# Setpoints were streaming (20 Hz) when the link went down: the last one arrived at most this
+# long before the loss (ten missed periods), so the failsafe is the link loss's doing.
+STREAM_GAP_S = 0.5
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly, autopilot):
-    duration_s, kind, action, (lo, hi) = LINK_LOSS[autopilot]
+async def _link_loss(fly, autopilot: str) -> tuple[Flight, Truth, dict, dict]:
+    """Fly, lose the link, wait 5 s after it is back; the truth, the failsafe and the
+    fault_end record."""
+    duration_s, kind, action = LINK_LOSS[autopilot]
     flight = await _flying(fly, autopilot=autopilot)
     begin = await _inject(flight, "link_loss", duration_s)
     t0 = float(begin["wall_time_s"])
@@ -102,19 +125,61 @@ async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly,
         lambda f: f.truth().first("fault_end", kind="link_loss") is not None, 5.0, what="link up"
     )
     assert ok
-    t_back = float(flight.truth().first("fault_end", kind="link_loss")["wall_time_s"])
+    back = flight.truth().first("fault_end", kind="link_loss")
     truth = await _settle(flight, 5.0)
     failsafes = [f for f in truth.failsafes() if float(f["wall_time_s"]) >= t0]
     assert failsafes and failsafes[0]["kind"] == kind and failsafes[0]["action"] == action
-    t_fs = float(failsafes[0]["wall_time_s"])
-    assert lo < t_fs - t0 < hi
-    # the failsafe holds after the link is back: no return to offboard (PX4), no motion
-    if autopilot == "px4":
-        assert all(m["mode"] != OFFBOARD for m in _modes_after(truth, t_fs))
-        assert truth.last_state()["mode"] != OFFBOARD
-    after = truth.states_between(t_back + 1.0)
-    assert after and max(speed_m_s(s) for s in after) < 0.2
+    fs = failsafes[0]
+    # the failsafe's own clock: it fired timeout_s after the last setpoint, and that last
+    # setpoint is the one just before the link went down
+    last_sp = float(fs["last_setpoint_t_s"])
+    assert fs["timeout_s"] <= float(fs["t_s"]) - last_sp < fs["timeout_s"] + FAILSAFE_LATE_S
+    assert 0.0 <= float(begin["t_s"]) - last_sp < STREAM_GAP_S, (begin["t_s"], last_sp)
+    assert float(fs["t_s"]) < float(back["t_s"]), "the failsafe fired only after the link was back"
+    return flight, truth, fs, back
+
+
+# Modes the service may still select itself after the ArduCopter failsafe, which stops the
+# vehicle but leaves it in GUIDED (the companion's own mode): only ones that keep it stopped.
+ARDUPILOT_STOPPING_MODES = {"BRAKE", "LOITER"}
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly, autopilot):
+    flight, truth, fs, back = await _link_loss(fly, autopilot)
+    t_fs, t_back = float(fs["wall_time_s"]), float(back["wall_time_s"])
+    # no fight on return: the service does not take the vehicle back (no offboard/guided
+    # flying, no setpoint stream resumed: the truth's setpoint counter) and it stays put
+    changes = _modes_after(truth, t_fs)
+    assert all(m["mode"] != OFFBOARD for m in changes), changes
+    if autopilot == "ardupilot":
+        commanded = {m["mode"] for m in changes if m["source"] == "command"}
+        assert commanded <= ARDUPILOT_STOPPING_MODES, changes
+    # (the one setpoint allowed is the last one MAVSDK's offboard.stop() sends with the hold the
+    # service leaves offboard with: seen at the mode change, within 0.05 s, in both flavours)
+    counts = [int(s["setpoint_count"]) for s in truth.states_between(t_back)]
+    assert counts and counts[-1] - counts[0] <= 1, (
+        f"{counts[-1] - counts[0]} setpoints reached the vehicle after the link came back"
+    )
+    settled = truth.states_between(t_back + 1.0)
+    assert settled and max(speed_m_s(s) for s in settled) < 0.2
     assert flight.status()["loop"]["mode"] == "idle"
+    await _land(flight)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="product bug: the telemetry-stale hold (telemetry_deadline_s + hold_after_s = 2 s "
+    "into the loss) passes the action guard, whose mode freshness allows 3 s "
+    "(companion/safety.py mode_is_fresh), so offboard.stop goes into the dead link and "
+    "MAVSDK's retransmission switches the failsafe's POSCTL to HOLD ~0.5 s after the link "
+    "is back (service.py _action_task)",
+)
+async def test_link_loss_px4_failsafe_mode_is_not_overridden_on_return(fly):
+    flight, truth, fs, _back = await _link_loss(fly, "px4")
+    changes = _modes_after(truth, float(fs["wall_time_s"]))
+    assert not [m for m in changes if m["source"] == "command"], changes
+    assert truth.last_state()["mode"] == fs["action"]
     await _land(flight)
 
 
@@ -159,7 +224,12 @@ async def test_low_battery_autopilot_returns_or_lands_as_configured(fly):
     assert failsafes and failsafes[0]["kind"] == "battery"
     assert failsafes[0]["action"] == expected
     assert ok, "no touchdown after the low-battery failsafe"
-    assert all(m["mode"] != OFFBOARD for m in _modes_after(truth, t0))
+    # the failsafe flew it down: the service commanded no mode of its own after the fault
+    # (no offboard, no hold over the failsafe), and the failsafe's mode was not left for
+    # anything but the autopilot's own landing
+    changes = _modes_after(truth, t0)
+    assert not [m for m in changes if m["source"] == "command"], changes
+    assert all(m["mode"] in (expected, "LAND") for m in changes), changes
     touchdown = truth.position_at(truth.touchdown_wall_s(t0))
     home = np.asarray(truth.first("start")["home_ned_m"], dtype=float)
     if expected == "RTL":
