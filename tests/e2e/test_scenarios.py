@@ -4,6 +4,7 @@ camera. Every outcome is judged from the SITL's ground truth."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,23 +49,54 @@ async def test_symmetric_two_targets_one_reached_after_a_decision(fly, autopilot
     reached = truth.reached()
     assert flight.failure is None, flight.failure
     assert truth.first("start")["autopilot"] == autopilot
-    assert [r.target_id for r in reached][:1] in (["left"], ["right"])
+    assert [r.target_id for r in reached] in (["left"], ["right"]), reached  # one, not both
     commits = [t for t in flight.event_times("committed") if t >= flight.t_mission_start_s]
     assert commits, "no decision event was recorded"
     assert commits[0] < reached[0].wall_time_s, "the decision came only at arrival"
-    # the decision took the vehicle off the symmetry axis toward the chosen side
+    # judged from the truth: until the decision the vehicle had not yet turned to a side (it
+    # stayed nearer the symmetry axis than to either target's line, 4 m out), and after it it
+    # went off the axis to the chosen side
+    targets = truth.targets_at(commits[0])
+    half_gap_m = 0.5 * abs(targets["left"][1] - targets["right"][1])
+    axis_e_m = 0.5 * (targets["left"][1] + targets["right"][1])
+    undecided = truth.states_between(flight.t_mission_start_s, commits[0])
+    assert undecided, "the decision came before the truth saw the vehicle fly"
+    offsets = [abs(s["position_ned_m"][1] - axis_e_m) for s in undecided]
+    assert max(offsets) < 0.5 * half_gap_m, (
+        f"off the axis before the decision: {max(offsets):.2f} m"
+    )
     side = -1.0 if reached[0].target_id == "left" else 1.0
     p = truth.position_at(reached[0].wall_time_s)
-    assert p is not None and side * p[1] > 2.0
+    assert p is not None and side * (p[1] - axis_e_m) > 0.5 * half_gap_m
     assert truth.touchdown_wall_s(flight.t_mission_end_s) is not None
 
 
-async def test_asymmetric_two_targets_the_larger_is_reached(fly):
-    flight = await fly("asym2")
+def _mirrored_asym2(tmp_path: Path) -> Path:
+    """asym2 with the large sphere on the right (so a side bias cannot pass for size)."""
+    path = tmp_path / "asym2-mirrored.yaml"
+    path.write_text(
+        "base: asym2\n"
+        "targets:\n"
+        "  - {id: left_small, shape: sphere, radius_m: 0.6, color_rgb: [0, 200, 0], "
+        "position_ned_m: [13.0, -4.0, -2.5]}\n"
+        "  - {id: right_large, shape: sphere, radius_m: 0.9, color_rgb: [0, 200, 0], "
+        "position_ned_m: [13.0, 4.0, -2.5]}\n"
+    )
+    return path
+
+
+@pytest.mark.parametrize("layout", ["large_left", "large_right"])
+async def test_asymmetric_two_targets_the_larger_is_reached(fly, tmp_path, layout):
+    if layout == "large_left":
+        flight = await fly("asym2")
+        larger = "left_large"
+    else:
+        flight = await fly(str(_mirrored_asym2(tmp_path)), timeout_s=60.0)
+        larger = "right_large"
     await fly_mission(flight)
     truth = Truth(read_truth(flight.truth_path))
     assert flight.failure is None, flight.failure
-    assert truth.reached_ids()[0] == "left_large"
+    assert truth.reached_ids() == [larger]
 
 
 async def test_six_static_targets_in_sequence(fly):
