@@ -8,12 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from companion.missions.mission import fly_mission
 from companion.missions.truth import Truth
 from sitl.truth import read_truth
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def visits(truth: Truth, radius_margin_m: float = 0.0) -> list[str]:
@@ -99,6 +102,20 @@ async def test_asymmetric_two_targets_the_larger_is_reached(fly, tmp_path, layou
     assert truth.reached_ids() == [larger]
 
 
+def _six_targets_stay(tmp_path: Path) -> Path:
+    """``six`` with targets that stay in the world once reached, so only the service's own
+    turn-away and suppression keep it from going back to the target it has just reached (with
+    ``vanish_on_reach`` the world would do that for it). Named ``six.yaml``: the mission flies
+    it with the ``six`` profile."""
+    data = yaml.safe_load((REPO_ROOT / "config" / "scenarios" / "six.yaml").read_text())
+    for target in data["targets"]:
+        target["vanish_on_reach"] = False
+    path = tmp_path / "stay" / "six.yaml"
+    path.parent.mkdir()
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 async def test_six_static_targets_in_sequence(fly):
     flight = await fly(
         "six",
@@ -112,6 +129,27 @@ async def test_six_static_targets_in_sequence(fly):
     assert len(set(reached)) >= 4, (reached, flight.failure)
     sequence = visits(truth)
     assert len(set(sequence)) >= 4
+    # (with vanish_on_reach the world removes a reached target, so this part is mostly the
+    # world's doing; the next test takes that help away)
+    assert all(a != b for a, b in zip(sequence, sequence[1:], strict=False)), sequence
+
+
+async def test_six_targets_that_stay_the_service_itself_moves_on(fly, tmp_path):
+    """With reached targets left in the world, the next target reached is another one: the
+    service's turn-away and suppression, not the world, keep it from the target it has just
+    reached. (Two targets: the search turn in place at 15 deg/s takes up to 24 s per target.)"""
+    flight = await fly(
+        str(_six_targets_stay(tmp_path)),
+        targets_to_reach=2,
+        timeout_s=90.0,
+        overrides={"controller": {"speed_m_s": 1.5}},
+    )
+    await fly_mission(flight)
+    truth = Truth(read_truth(flight.truth_path))
+    assert flight.failure is None, (truth.reached_ids(), flight.failure)
+    sequence = visits(truth)
+    assert sequence[:2] == truth.reached_ids()[:2], sequence
+    assert len(set(sequence)) >= 2
     assert all(a != b for a, b in zip(sequence, sequence[1:], strict=False)), sequence
 
 
