@@ -183,29 +183,44 @@ async def test_link_loss_px4_failsafe_mode_is_not_overridden_on_return(fly):
     await _land(flight)
 
 
-async def test_pilot_mode_switch_service_yields_until_a_new_start(fly):
-    flight = await _flying(fly)
+# The companion's own mode, per flavour (in the SITL's truth names).
+COMPANION_MODE = {"px4": OFFBOARD, "ardupilot": "GUIDED"}
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_pilot_mode_switch_service_yields_until_a_new_start(fly, autopilot):
+    own = COMPANION_MODE[autopilot]
+    flight = await _flying(fly, autopilot=autopilot)
     begin = await _inject(flight, "mode_switch")
     t0 = float(begin["wall_time_s"])
     truth = await _settle(flight, 4.0)
     pilot = [m for m in _modes_after(truth, t0 - 0.2) if m["source"] == "pilot"]
-    assert pilot and pilot[0]["mode"] != OFFBOARD
-    later = _modes_after(truth, float(pilot[0]["wall_time_s"]))
-    assert all(m["mode"] != OFFBOARD for m in later), "the service took control back"
+    assert pilot and pilot[0]["mode"] != own
+    t_pilot = float(pilot[0]["wall_time_s"])
+    later = _modes_after(truth, t_pilot)
+    assert all(m["mode"] != own for m in later), "the service took control back"
+    assert not [m for m in later if m["source"] == "command"], later  # nor changed the mode
     assert truth.last_state()["mode"] == pilot[0]["mode"]
     assert flight.status()["loop"]["mode"] == "idle"
-    # a new explicit start gives the service the vehicle again
+    # a new explicit start gives the service the vehicle again, and it flies the mission
     t_start = flight.truth().last_state()["wall_time_s"]
     await flight.svc.start()
     ok = await flight.wait_until(
         lambda f: any(
-            m["mode"] == OFFBOARD and m["source"] == "command"
-            for m in _modes_after(f.truth(), t_start)
+            m["mode"] == own and m["source"] == "command" for m in _modes_after(f.truth(), t_start)
         ),
         5.0,
         what="offboard after the new start",
     )
-    assert ok
+    assert ok, flight.failure
+    ok = await flight.wait_until(
+        lambda f: any(
+            s["mode"] == own and speed_m_s(s) > 0.5 for s in f.truth().states_between(t_start)
+        ),
+        10.0,
+        what="flying after the new start",
+    )
+    assert ok, f"the service did not fly again after the new start: {flight.failure}"
     await _land(flight)
 
 
