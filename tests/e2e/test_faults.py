@@ -224,12 +224,32 @@ async def test_pilot_mode_switch_service_yields_until_a_new_start(fly, autopilot
     await _land(flight)
 
 
-async def test_low_battery_autopilot_returns_or_lands_as_configured(fly):
-    flight = await _flying(fly)
-    params = await flight.svc._link.read_params(("COM_LOW_BAT_ACT",))
-    action = int(params["COM_LOW_BAT_ACT"])
-    expected = {2: "LAND", 3: "RTL", 1: "RTL"}[action]
-    begin = await _inject(flight, "low_battery")
+async def _battery_action(flight: Flight, autopilot: str, remaining_percent: float) -> str:
+    """The mode the autopilot's parameters (read over MAVLink) say the battery failsafe picks
+    at ``remaining_percent``: PX4 ``COM_LOW_BAT_ACT`` (1 return, 2 land, 3 return at critical /
+    land at emergency); ArduCopter ``BATT_FS_CRT_ACT`` / ``BATT_FS_LOW_ACT`` by the remaining
+    mAh against ``BATT_CRT_MAH`` (1 land, 2 RTL, 3 SmartRTL-or-RTL, 4 SmartRTL-or-land)."""
+    link = flight.svc._link
+    if autopilot == "px4":
+        p = await link.read_params(("COM_LOW_BAT_ACT", "BAT_EMERGEN_THR"))
+        action = int(p["COM_LOW_BAT_ACT"])
+        if action == 3:
+            return "LAND" if remaining_percent <= 100 * p["BAT_EMERGEN_THR"] else "RTL"
+        return {1: "RTL", 2: "LAND"}[action]
+    names = ("BATT_CAPACITY", "BATT_CRT_MAH", "BATT_FS_CRT_ACT", "BATT_FS_LOW_ACT")
+    p = await link.read_params(names)
+    critical = remaining_percent / 100 * p["BATT_CAPACITY"] <= p["BATT_CRT_MAH"]
+    action = int(p["BATT_FS_CRT_ACT"] if critical else p["BATT_FS_LOW_ACT"])
+    return {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND"}[action]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_low_battery_autopilot_returns_or_lands_as_configured(fly, autopilot):
+    # defaults: PX4 returns (critical at 6 %), ArduCopter lands (6 % of 3300 mAh < 230 mAh)
+    flight = await _flying(fly, autopilot=autopilot)
+    remaining_percent = 6.0
+    expected = await _battery_action(flight, autopilot, remaining_percent)
+    begin = await _inject(flight, "low_battery", remaining_percent=remaining_percent)
     t0 = float(begin["wall_time_s"])
     ok = await flight.wait_until(
         lambda f: f.truth().touchdown_wall_s(t0) is not None, 60.0, what="touchdown"
@@ -240,12 +260,15 @@ async def test_low_battery_autopilot_returns_or_lands_as_configured(fly):
     assert failsafes[0]["action"] == expected
     assert ok, "no touchdown after the low-battery failsafe"
     # the failsafe flew it down: the service commanded no mode of its own after the fault
-    # (no offboard, no hold over the failsafe), and the failsafe's mode was not left for
-    # anything but the autopilot's own landing
+    # (no offboard/guided, no hold over the failsafe), and the failsafe's mode was not left
+    # for anything but the autopilot's own landing
     changes = _modes_after(truth, t0)
     assert not [m for m in changes if m["source"] == "command"], changes
     assert all(m["mode"] in (expected, "LAND") for m in changes), changes
     touchdown = truth.position_at(truth.touchdown_wall_s(t0))
     home = np.asarray(truth.first("start")["home_ned_m"], dtype=float)
-    if expected == "RTL":
-        assert np.linalg.norm(touchdown[:2] - home[:2]) < 1.5
+    at_failsafe = truth.position_at(float(failsafes[0]["wall_time_s"]))
+    # where it came down: home after a return, under the failsafe point after a land (the
+    # vehicle brakes from about 1 m/s with tau 0.35 s: well under 1.5 m)
+    where = home if expected == "RTL" else at_failsafe
+    assert np.linalg.norm(touchdown[:2] - where[:2]) < 1.5, (expected, touchdown, where)
