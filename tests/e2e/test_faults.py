@@ -46,10 +46,13 @@ async def _land(flight: Flight) -> None:
     assert await flight.land(), flight.failure
 
 
-async def test_camera_freeze_zero_velocity_within_deadline_then_hold(fly):
+# stall: no frames at all; stuck: the last image keeps arriving at the frame rate with new
+# sequence numbers but its old capture time (a service that judges freshness by arrival flies on)
+@pytest.mark.parametrize("mode", ["stall", "stuck"])
+async def test_camera_freeze_zero_velocity_within_deadline_then_hold(fly, mode):
     flight = await _flying(fly)
     fresh = flight.config.freshness
-    begin = await _inject(flight, "camera_freeze", 3.0, mode="stall")
+    begin = await _inject(flight, "camera_freeze", 3.0, mode=mode)
     t0 = float(begin["wall_time_s"])
     truth = await _settle(flight, 5.0)
     v0_m_s = speed_m_s(truth.state_at(t0))
