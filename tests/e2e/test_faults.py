@@ -46,21 +46,40 @@ async def _land(flight: Flight) -> None:
     assert await flight.land(), flight.failure
 
 
-async def test_camera_freeze_zero_velocity_within_deadline_then_hold(fly):
+# stall: no frames at all; stuck: the last image keeps arriving at the frame rate with new
+# sequence numbers but its old capture time (a service that judges freshness by arrival flies on)
+@pytest.mark.parametrize("mode", ["stall", "stuck"])
+async def test_camera_freeze_zero_velocity_within_deadline_then_hold(fly, mode):
     flight = await _flying(fly)
     fresh = flight.config.freshness
-    begin = await _inject(flight, "camera_freeze", 3.0, mode="stall")
+    begin = await _inject(flight, "camera_freeze", 3.0, mode=mode)
     t0 = float(begin["wall_time_s"])
     truth = await _settle(flight, 5.0)
-    # velocity: zero commanded once the newest frame is older than the deadline; the vehicle's
-    # velocity response (tau 0.35 s) brings it to rest within about 1.5 s after that
-    stopping = truth.states_between(t0 + fresh.deadline_s + 1.5, t0 + 5.0)
-    assert stopping and max(speed_m_s(s) for s in stopping) < 0.25
+    v0_m_s = speed_m_s(truth.state_at(t0))
     # hold: the service left offboard after hold_after_s of staleness, and stayed out
     # although the camera came back after 3 s
     changes = _modes_after(truth, t0)
     assert changes and changes[0]["mode"] == "HOLD" and changes[0]["source"] == "command"
-    assert float(changes[0]["wall_time_s"]) - t0 < fresh.deadline_s + fresh.hold_after_s + 1.0
+    t_hold = float(changes[0]["wall_time_s"])
+    assert t_hold - t0 < fresh.deadline_s + fresh.hold_after_s + 1.0
+    # velocity: zero commanded once the newest frame is older than the deadline, i.e. while
+    # still in OFFBOARD, BEFORE the hold (which would stop the vehicle by itself). The SITL's
+    # velocity response (tau 0.35 s) halves the speed within 0.25 s of a zero command, so two
+    # time constants after the deadline (and until the hold) the vehicle must be below half its
+    # speed at the freeze; a service that flies on with the last command until the hold keeps
+    # about all of it.
+    tau_s = 0.35
+    zeroed = truth.states_between(t0 + fresh.deadline_s + 2 * tau_s, t_hold - 1e-3)
+    assert zeroed, (
+        f"no truth state between the deadline + 2 tau and the hold ({t_hold - t0:.2f} s after "
+        "the freeze): the hold came before the zero-velocity stage could be judged"
+    )
+    assert all(s["mode"] == OFFBOARD for s in zeroed)
+    speeds = [round(speed_m_s(s), 3) for s in zeroed]
+    assert max(speeds) < 0.5 * v0_m_s, (v0_m_s, speeds)
+    # and at rest afterwards
+    stopping = truth.states_between(t0 + fresh.deadline_s + 1.5, t0 + 5.0)
+    assert stopping and max(speed_m_s(s) for s in stopping) < 0.25
     assert all(m["mode"] != OFFBOARD for m in changes)
     assert truth.last_state()["mode"] == "HOLD"
     await _land(flight)
@@ -87,14 +106,21 @@ async def test_corrupted_frames_mission_still_completes(fly):
 # after which the velocity target lapses and the vehicle stops and holds, staying in GUIDED
 # (so the link must stay down longer than 3 s).
 LINK_LOSS = {
-    "px4": (2.0, "offboard_loss", "POSCTL", (0.9, 1.6)),
-    "ardupilot": (4.0, "guided_timeout", "stop_and_hold", (2.9, 3.6)),
+    "px4": (2.0, "offboard_loss", "POSCTL"),
+    "ardupilot": (4.0, "guided_timeout", "stop_and_hold"),
 }
+# The failsafe fires within 0.3 s of its timeout after the last setpoint (issue 3: PX4 1.0-1.3 s,
+# ArduCopter 3.0-3.3 s); the SITL checks at its 100 Hz physics step.
+FAILSAFE_LATE_S = 0.3
+# Setpoints were streaming (20 Hz) when the link went down: the last one arrived at most this
+# long before the loss (ten missed periods), so the failsafe is the link loss's doing.
+STREAM_GAP_S = 0.5
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly, autopilot):
-    duration_s, kind, action, (lo, hi) = LINK_LOSS[autopilot]
+async def _link_loss(fly, autopilot: str) -> tuple[Flight, Truth, dict, dict]:
+    """Fly, lose the link, wait 5 s after it is back; the truth, the failsafe and the
+    fault_end record."""
+    duration_s, kind, action = LINK_LOSS[autopilot]
     flight = await _flying(fly, autopilot=autopilot)
     begin = await _inject(flight, "link_loss", duration_s)
     t0 = float(begin["wall_time_s"])
@@ -102,54 +128,131 @@ async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly,
         lambda f: f.truth().first("fault_end", kind="link_loss") is not None, 5.0, what="link up"
     )
     assert ok
-    t_back = float(flight.truth().first("fault_end", kind="link_loss")["wall_time_s"])
+    back = flight.truth().first("fault_end", kind="link_loss")
     truth = await _settle(flight, 5.0)
     failsafes = [f for f in truth.failsafes() if float(f["wall_time_s"]) >= t0]
     assert failsafes and failsafes[0]["kind"] == kind and failsafes[0]["action"] == action
-    t_fs = float(failsafes[0]["wall_time_s"])
-    assert lo < t_fs - t0 < hi
-    # the failsafe holds after the link is back: no return to offboard (PX4), no motion
-    if autopilot == "px4":
-        assert all(m["mode"] != OFFBOARD for m in _modes_after(truth, t_fs))
-        assert truth.last_state()["mode"] != OFFBOARD
-    after = truth.states_between(t_back + 1.0)
-    assert after and max(speed_m_s(s) for s in after) < 0.2
+    fs = failsafes[0]
+    # the failsafe's own clock: it fired timeout_s after the last setpoint, and that last
+    # setpoint is the one just before the link went down
+    last_sp = float(fs["last_setpoint_t_s"])
+    assert fs["timeout_s"] <= float(fs["t_s"]) - last_sp < fs["timeout_s"] + FAILSAFE_LATE_S
+    assert 0.0 <= float(begin["t_s"]) - last_sp < STREAM_GAP_S, (begin["t_s"], last_sp)
+    assert float(fs["t_s"]) < float(back["t_s"]), "the failsafe fired only after the link was back"
+    return flight, truth, fs, back
+
+
+# Modes the service may still select itself after the ArduCopter failsafe, which stops the
+# vehicle but leaves it in GUIDED (the companion's own mode): only ones that keep it stopped.
+ARDUPILOT_STOPPING_MODES = {"BRAKE", "LOITER"}
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly, autopilot):
+    flight, truth, fs, back = await _link_loss(fly, autopilot)
+    t_fs, t_back = float(fs["wall_time_s"]), float(back["wall_time_s"])
+    # no fight on return: the service does not take the vehicle back (no offboard/guided
+    # flying, no setpoint stream resumed: the truth's setpoint counter) and it stays put
+    changes = _modes_after(truth, t_fs)
+    assert all(m["mode"] != OFFBOARD for m in changes), changes
+    if autopilot == "ardupilot":
+        commanded = {m["mode"] for m in changes if m["source"] == "command"}
+        assert commanded <= ARDUPILOT_STOPPING_MODES, changes
+    # (the one setpoint allowed is the last one MAVSDK's offboard.stop() sends with the hold the
+    # service leaves offboard with: seen at the mode change, within 0.05 s, in both flavours)
+    counts = [int(s["setpoint_count"]) for s in truth.states_between(t_back)]
+    assert counts and counts[-1] - counts[0] <= 1, (
+        f"{counts[-1] - counts[0]} setpoints reached the vehicle after the link came back"
+    )
+    settled = truth.states_between(t_back + 1.0)
+    assert settled and max(speed_m_s(s) for s in settled) < 0.2
     assert flight.status()["loop"]["mode"] == "idle"
     await _land(flight)
 
 
-async def test_pilot_mode_switch_service_yields_until_a_new_start(fly):
-    flight = await _flying(fly)
+@pytest.mark.xfail(
+    strict=True,
+    reason="product bug: the telemetry-stale hold (telemetry_deadline_s + hold_after_s = 2 s "
+    "into the loss) passes the action guard, whose mode freshness allows 3 s "
+    "(companion/safety.py mode_is_fresh), so offboard.stop goes into the dead link and "
+    "MAVSDK's retransmission switches the failsafe's POSCTL to HOLD ~0.5 s after the link "
+    "is back (service.py _action_task)",
+)
+async def test_link_loss_px4_failsafe_mode_is_not_overridden_on_return(fly):
+    flight, truth, fs, _back = await _link_loss(fly, "px4")
+    changes = _modes_after(truth, float(fs["wall_time_s"]))
+    assert not [m for m in changes if m["source"] == "command"], changes
+    assert truth.last_state()["mode"] == fs["action"]
+    await _land(flight)
+
+
+# The companion's own mode, per flavour (in the SITL's truth names).
+COMPANION_MODE = {"px4": OFFBOARD, "ardupilot": "GUIDED"}
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_pilot_mode_switch_service_yields_until_a_new_start(fly, autopilot):
+    own = COMPANION_MODE[autopilot]
+    flight = await _flying(fly, autopilot=autopilot)
     begin = await _inject(flight, "mode_switch")
     t0 = float(begin["wall_time_s"])
     truth = await _settle(flight, 4.0)
     pilot = [m for m in _modes_after(truth, t0 - 0.2) if m["source"] == "pilot"]
-    assert pilot and pilot[0]["mode"] != OFFBOARD
-    later = _modes_after(truth, float(pilot[0]["wall_time_s"]))
-    assert all(m["mode"] != OFFBOARD for m in later), "the service took control back"
+    assert pilot and pilot[0]["mode"] != own
+    t_pilot = float(pilot[0]["wall_time_s"])
+    later = _modes_after(truth, t_pilot)
+    assert all(m["mode"] != own for m in later), "the service took control back"
+    assert not [m for m in later if m["source"] == "command"], later  # nor changed the mode
     assert truth.last_state()["mode"] == pilot[0]["mode"]
     assert flight.status()["loop"]["mode"] == "idle"
-    # a new explicit start gives the service the vehicle again
+    # a new explicit start gives the service the vehicle again, and it flies the mission
     t_start = flight.truth().last_state()["wall_time_s"]
     await flight.svc.start()
     ok = await flight.wait_until(
         lambda f: any(
-            m["mode"] == OFFBOARD and m["source"] == "command"
-            for m in _modes_after(f.truth(), t_start)
+            m["mode"] == own and m["source"] == "command" for m in _modes_after(f.truth(), t_start)
         ),
         5.0,
         what="offboard after the new start",
     )
-    assert ok
+    assert ok, flight.failure
+    ok = await flight.wait_until(
+        lambda f: any(
+            s["mode"] == own and speed_m_s(s) > 0.5 for s in f.truth().states_between(t_start)
+        ),
+        10.0,
+        what="flying after the new start",
+    )
+    assert ok, f"the service did not fly again after the new start: {flight.failure}"
     await _land(flight)
 
 
-async def test_low_battery_autopilot_returns_or_lands_as_configured(fly):
-    flight = await _flying(fly)
-    params = await flight.svc._link.read_params(("COM_LOW_BAT_ACT",))
-    action = int(params["COM_LOW_BAT_ACT"])
-    expected = {2: "LAND", 3: "RTL", 1: "RTL"}[action]
-    begin = await _inject(flight, "low_battery")
+async def _battery_action(flight: Flight, autopilot: str, remaining_percent: float) -> str:
+    """The mode the autopilot's parameters (read over MAVLink) say the battery failsafe picks
+    at ``remaining_percent``: PX4 ``COM_LOW_BAT_ACT`` (1 return, 2 land, 3 return at critical /
+    land at emergency); ArduCopter ``BATT_FS_CRT_ACT`` / ``BATT_FS_LOW_ACT`` by the remaining
+    mAh against ``BATT_CRT_MAH`` (1 land, 2 RTL, 3 SmartRTL-or-RTL, 4 SmartRTL-or-land)."""
+    link = flight.svc._link
+    if autopilot == "px4":
+        p = await link.read_params(("COM_LOW_BAT_ACT", "BAT_EMERGEN_THR"))
+        action = int(p["COM_LOW_BAT_ACT"])
+        if action == 3:
+            return "LAND" if remaining_percent <= 100 * p["BAT_EMERGEN_THR"] else "RTL"
+        return {1: "RTL", 2: "LAND"}[action]
+    names = ("BATT_CAPACITY", "BATT_CRT_MAH", "BATT_FS_CRT_ACT", "BATT_FS_LOW_ACT")
+    p = await link.read_params(names)
+    critical = remaining_percent / 100 * p["BATT_CAPACITY"] <= p["BATT_CRT_MAH"]
+    action = int(p["BATT_FS_CRT_ACT"] if critical else p["BATT_FS_LOW_ACT"])
+    return {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND"}[action]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_low_battery_autopilot_returns_or_lands_as_configured(fly, autopilot):
+    # defaults: PX4 returns (critical at 6 %), ArduCopter lands (6 % of 3300 mAh < 230 mAh)
+    flight = await _flying(fly, autopilot=autopilot)
+    remaining_percent = 6.0
+    expected = await _battery_action(flight, autopilot, remaining_percent)
+    begin = await _inject(flight, "low_battery", remaining_percent=remaining_percent)
     t0 = float(begin["wall_time_s"])
     ok = await flight.wait_until(
         lambda f: f.truth().touchdown_wall_s(t0) is not None, 60.0, what="touchdown"
@@ -159,8 +262,16 @@ async def test_low_battery_autopilot_returns_or_lands_as_configured(fly):
     assert failsafes and failsafes[0]["kind"] == "battery"
     assert failsafes[0]["action"] == expected
     assert ok, "no touchdown after the low-battery failsafe"
-    assert all(m["mode"] != OFFBOARD for m in _modes_after(truth, t0))
+    # the failsafe flew it down: the service commanded no mode of its own after the fault
+    # (no offboard/guided, no hold over the failsafe), and the failsafe's mode was not left
+    # for anything but the autopilot's own landing
+    changes = _modes_after(truth, t0)
+    assert not [m for m in changes if m["source"] == "command"], changes
+    assert all(m["mode"] in (expected, "LAND") for m in changes), changes
     touchdown = truth.position_at(truth.touchdown_wall_s(t0))
     home = np.asarray(truth.first("start")["home_ned_m"], dtype=float)
-    if expected == "RTL":
-        assert np.linalg.norm(touchdown[:2] - home[:2]) < 1.5
+    at_failsafe = truth.position_at(float(failsafes[0]["wall_time_s"]))
+    # where it came down: home after a return, under the failsafe point after a land (the
+    # vehicle brakes from about 1 m/s with tau 0.35 s: well under 1.5 m)
+    where = home if expected == "RTL" else at_failsafe
+    assert np.linalg.norm(touchdown[:2] - where[:2]) < 1.5, (expected, touchdown, where)
