@@ -995,19 +995,12 @@ def coarse_step(
     n, P_bar, C = _coarse_inputs(n, P_bar, C, simplex=False)
     if float(n.min()) < 0.0 or not float(n.sum()) > 0.0:
         raise InputError("state n must be >= 0 with a positive sum (a point of the simplex)")
-    dt = _positive("dt", dt, upper=1.0)
-    G = P_bar.T @ P_bar
-    n_hat = (1.0 - dt) * n + dt * C * sigmoid(G @ n, a, alpha)
+    eta = None
     if noise is not None:
         eta = np.asarray(noise, dtype=np.float64)
         if eta.shape != n.shape or not np.all(np.isfinite(eta)):
             raise InputError(f"noise must be a finite array of shape {n.shape}, got {eta.shape}")
-        n_hat += eta
-        np.maximum(n_hat, 0.0, out=n_hat)
-        total = float(n_hat.sum())
-        if total <= 0.0:
-            return np.full(n.shape, 1.0 / n.shape[0])
-    return n_hat / n_hat.sum()
+    return CoarseModel(C, a, alpha, dt).step(n, P_bar, eta)
 
 
 def coarse_tangent_jacobian(
@@ -1039,10 +1032,10 @@ class CoarseModel:
     """The coarse-grained model with its constants checked once, for planners that step it every
     control cycle (the paper's 2-D benchmarks, K = 2-3 goals).
 
-    ``C`` (K,) > 0 cluster weights, ``a``, ``alpha`` > 0, ``dt`` in (0, 1]. :meth:`step` computes
-    what :func:`coarse_step` computes (to rounding: it forms ``P^T (P n)`` instead of
-    ``(P^T P) n``) without re-validating the constants; it still checks the shapes of ``n`` and
-    ``P_bar``, which change every call. ``P_bar`` (d, K) must hold unit vectors (the caller builds
+    ``C`` (K,) > 0 cluster weights, ``a``, ``alpha`` > 0, ``dt`` in (0, 1]. :meth:`step` is the
+    one implementation of the update (:func:`coarse_step` validates its inputs and calls it);
+    it does not re-validate the constants, and still checks the shapes of ``n`` and ``P_bar``,
+    which change every call. ``P_bar`` (d, K) must hold unit vectors (the caller builds
     them). At this size numpy's per-call overhead (a few microseconds) is the whole cost, so the
     update runs on plain Python floats.
     """

@@ -275,7 +275,7 @@ def test_float32_population_agrees_on_sparse_and_dense_evidence() -> None:
     noisy=st.booleans(),
     data=st.data(),
 )
-def test_coarse_model_step_is_coarse_step(K, alpha, dt, noisy, data) -> None:
+def test_coarse_step_is_the_papers_update(K, alpha, dt, noisy, data) -> None:
     from companion.dynamics import CoarseModel, coarse_step
 
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
@@ -284,13 +284,14 @@ def test_coarse_model_step_is_coarse_step(K, alpha, dt, noisy, data) -> None:
     C = rng.uniform(0.5, 2.0, K)
     n = rng.dirichlet(np.ones(K))
     noise = 0.01 * rng.standard_normal(K) if noisy else None
-    model = CoarseModel(C, 2.0, alpha, dt)
-    np.testing.assert_allclose(
-        model.step(n, P_bar, noise),
-        coarse_step(n, P_bar, C, 2.0, alpha, dt, noise),
-        rtol=1e-12,
-        atol=1e-15,
-    )
+    # the Methods' update written out: (1 - dt) n + dt C S(P^T P n) [+ noise, clipped], normalised
+    expected = (1.0 - dt) * n + dt * C * sigmoid(P_bar.T @ P_bar @ n, 2.0, alpha)
+    if noise is not None:
+        expected = np.maximum(expected + noise, 0.0)
+    expected = expected / expected.sum()
+    for got in (coarse_step(n, P_bar, C, 2.0, alpha, dt, noise),
+                CoarseModel(C, 2.0, alpha, dt).step(n, P_bar, noise)):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
 
 
 def test_coarse_model_checks_its_constants_once_and_shapes_every_step() -> None:
