@@ -189,18 +189,24 @@ class EvidenceLossConfig(BaseModel):
 
 
 class SuppressionConfig(BaseModel):
-    """How a reached target is hidden from the controller for a while (yaw sectors).
+    """How a reached target is hidden from the controller for ``duration_s``.
 
-    When a target is reached, the world bearing of the direction the vehicle was flying is stored.
-    For ``duration_s`` the evidence columns whose world bearing lies within
-    ``half_width_deg`` of a stored bearing are zeroed before the controller sees them. The
-    columns' bearings come from ``controller.hfov_deg`` (pinhole).
+    At arrival the target is right in front of the vehicle, so its world position is estimated as
+    ``ahead_m`` ahead of the vehicle's position (telemetry, NED) along the direction it was flying
+    (heading + bearing of the chosen direction). Every frame, from wherever the vehicle is now,
+    the evidence columns that look at the disc of ``radius_m`` around that position are zeroed
+    before the controller sees them (bearing to it, plus or minus ``asin(radius / distance)``;
+    from inside the disc, the whole view). With no position fix at arrival or now, the yaw sector
+    of ``half_width_deg`` around the stored world bearing is hidden instead. The columns'
+    bearings come from ``controller.hfov_deg`` (pinhole).
     """
 
     model_config = _FROZEN
 
     duration_s: float = Field(30.0, ge=0.0, le=3600.0)
     half_width_deg: float = Field(30.0, gt=0.0, le=180.0)
+    radius_m: float = Field(1.5, gt=0.0, le=50.0)
+    ahead_m: float = Field(1.0, ge=0.0, le=20.0)
 
 
 class BehaviourConfig(BaseModel):
@@ -210,6 +216,11 @@ class BehaviourConfig(BaseModel):
     least ``reached_share``. The vehicle then stops for ``stop_s``, turns away by
     ``turn_away_deg`` at ``turn_rate_deg_s`` and, per ``on_reached``: ``next`` seeks the next
     target with the reached one suppressed, ``hold`` stops the mission and holds, ``land`` lands.
+
+    With ``next``, between the stop and the turn the vehicle backs off (flies backwards, along
+    the way it came, at ``back_off_speed_m_s``) until it is ``back_off_m`` from the reached
+    target's estimated position (``suppression``), so that it is out of the hidden disc before it
+    seeks again; ``back_off_m`` must therefore exceed ``suppression.radius_m``.
     """
 
     model_config = _FROZEN
@@ -218,9 +229,20 @@ class BehaviourConfig(BaseModel):
     stop_s: float = Field(1.0, ge=0.0, le=30.0)
     turn_away_deg: float = Field(90.0, ge=0.0, le=180.0)
     turn_rate_deg_s: float = Field(30.0, gt=0.0, le=180.0)
+    back_off_m: float = Field(2.5, gt=0.0, le=50.0)
+    back_off_speed_m_s: float = Field(0.5, gt=0.0, le=5.0)
     on_reached: Literal["next", "hold", "land"] = "next"
     suppression: SuppressionConfig = SuppressionConfig()
     evidence_loss: EvidenceLossConfig = EvidenceLossConfig()
+
+    @model_validator(mode="after")
+    def _back_off_leaves_the_hidden_disc(self) -> BehaviourConfig:
+        if self.back_off_m <= self.suppression.radius_m:
+            raise ValueError(
+                f"back_off_m ({self.back_off_m}) must exceed suppression.radius_m "
+                f"({self.suppression.radius_m}): inside that disc the whole view is hidden"
+            )
+        return self
 
 
 class ControlSocketConfig(BaseModel):

@@ -493,7 +493,8 @@ class ControlLoop:
         self._last_seq = frame.seq
         try:
             evidence = _check_evidence(self._evidence.process(frame), frame)
-            evidence = self.behaviour.mask_evidence(evidence, tel.yaw_deg, now)
+            here_ne_m = (tel.north_m, tel.east_m)
+            evidence = self.behaviour.mask_evidence(evidence, tel.yaw_deg, now, here_ne_m)
             if self._last_capture_s is None:
                 dt_s = 1.0 / self._cfg.loop.setpoint_rate_hz
             else:
@@ -505,7 +506,7 @@ class ControlLoop:
             return
         self._last_capture_s = frame.t_capture_s
         self._processed += 1
-        decision = self.behaviour.step(output, tel.yaw_deg, now)
+        decision = self.behaviour.step(output, tel.yaw_deg, now, (tel.north_m, tel.east_m))
         if decision.reset_controller:
             self._controller.reset()
         self._output = output
