@@ -2,10 +2,10 @@
 navigation, and the evidence-loss policy.
 
 Target reached / local avoidance (the paper's rule): when the share of the view that is target
-reaches ``reached_share``, the vehicle stops (``stop_s``); with ``on_reached: next`` it then backs
-off (flies backwards along the way it came, at ``back_off_speed_m_s``, until it is ``back_off_m``
-from the reached target), turns away (``turn_away_deg`` at ``turn_rate_deg_s``, away from the side
-the target was on) and seeks the next target while the reached one is suppressed.
+reaches ``reached_share``, the vehicle stops (``stop_s``); with ``on_reached: next`` it then turns
+away (``turn_away_deg`` at ``turn_rate_deg_s``, away from the side the target was on), moves off
+(flies forward, where the camera looks, at ``move_off_speed_m_s`` until it is ``move_off_m`` from
+the reached target) and seeks the next target while the reached one is suppressed.
 
 Suppression is tied to the reached target's *world position*. At arrival the target fills half the
 view, so it is right in front of the vehicle: its position is estimated as ``suppression.ahead_m``
@@ -19,8 +19,8 @@ reached target stays hidden while the vehicle turns, moves, and sees it from els
 bearing, and it shrinks with distance to what it covers. (It also hides any other target behind
 it on that line of sight: the price of needing no target identity.) Without a position fix (at
 arrival or now) it falls back to the yaw sector of ``suppression.half_width_deg`` around the
-stored world bearing. The back-off takes the vehicle out of the disc before it seeks again (the
-configuration requires ``back_off_m > suppression.radius_m``).
+stored world bearing. The move-off takes the vehicle out of the disc before it seeks again (the
+configuration requires ``move_off_m > suppression.radius_m``).
 
 Evidence loss: when the controller reports ``NO_EVIDENCE``, its own output is used for up to
 ``evidence_loss.memory_s`` (the neural state decays slowly, so a short dropout or a few corrupt
@@ -44,17 +44,17 @@ class BehaviourState(enum.Enum):
     SEEKING = "seeking"
     EVIDENCE_LOST = "evidence_lost"
     STOPPING = "stopping"
-    BACKING_OFF = "backing_off"
     TURNING_AWAY = "turning_away"
+    MOVING_OFF = "moving_off"
     DONE = "done"
 
 
 class BehaviourEvent(enum.Enum):
     TARGET_REACHED = "target_reached"
-    BACK_OFF_COMPLETE = "back_off_complete"
     EVIDENCE_LOST = "evidence_lost"
     EVIDENCE_REGAINED = "evidence_regained"
     TURN_COMPLETE = "turn_complete"
+    MOVE_OFF_COMPLETE = "move_off_complete"
     MISSION_COMPLETE = "mission_complete"
 
 
@@ -196,7 +196,7 @@ class _Memory:
     turn_start_yaw_deg: float = math.nan
     turn_sign: float = 1.0
     suppressed: list[SuppressedTarget] = field(default_factory=list)
-    last_reached: SuppressedTarget | None = None  # what the back-off backs away from
+    last_reached: SuppressedTarget | None = None  # what the move-off moves away from
     targets_reached: int = 0
 
 
@@ -269,7 +269,7 @@ class Behaviour:
     ) -> Decision:
         """One frame's decision. ``yaw_deg``: heading (NaN when unknown); ``now_s``: time, s;
         ``position_ne_m``: the vehicle's (north, east) metres (None or NaN when unknown: the
-        reached target is then remembered by bearing only and the back-off is timed)."""
+        reached target is then remembered by bearing only and the move-off is timed)."""
         cfg = self._cfg
         m = self._m
         if m.state is BehaviourState.DONE:
@@ -277,16 +277,16 @@ class Behaviour:
         if m.state is BehaviourState.STOPPING:
             if now_s - m.state_since_s < cfg.stop_s:
                 return Decision(VelocityCommand.zero(), m.state)
-            self._enter(BehaviourState.BACKING_OFF, now_s)
-        if m.state is BehaviourState.BACKING_OFF:
-            backing = self._back_off(position_ne_m, now_s)
-            if backing is not None:
-                return backing
             m.turn_start_yaw_deg = yaw_deg
             self._enter(BehaviourState.TURNING_AWAY, now_s)
-            return Decision(VelocityCommand.zero(), m.state, (BehaviourEvent.BACK_OFF_COMPLETE,))
         if m.state is BehaviourState.TURNING_AWAY:
             return self._turn(yaw_deg, now_s)
+        if m.state is BehaviourState.MOVING_OFF:
+            moving = self._move_off(position_ne_m, now_s)
+            if moving is not None:
+                return moving
+            self._enter(BehaviourState.SEEKING, now_s)
+            return Decision(VelocityCommand.zero(), m.state, (BehaviourEvent.MOVE_OFF_COMPLETE,))
 
         if out.target_share >= cfg.reached_share:
             return self._reached(out, yaw_deg, now_s, position_ne_m)
@@ -355,28 +355,31 @@ class Behaviour:
             request,
         )
 
-    def _back_off(
+    def _move_off(
         self, position_ne_m: tuple[float, float] | None, now_s: float
     ) -> Decision | None:
-        """Fly backwards until ``back_off_m`` from the reached target; None once done.
+        """Fly forward until ``move_off_m`` from the reached target; None once done.
 
         Judged by distance when both the target's estimated position and the vehicle's are
-        known, otherwise timed (the distance still to go at ``back_off_speed_m_s``). A back-off
-        that takes far longer than that (blocked by a limit, position not tracking) ends anyway.
+        known, otherwise timed (after a 90 deg turn, from ``suppression.ahead_m`` away, the way
+        out of ``move_off_m`` is ``sqrt(move_off^2 - ahead^2)`` at ``move_off_speed_m_s``). A
+        move-off that takes far longer than that (held by a limit, position not tracking) ends
+        anyway.
         """
         cfg = self._cfg
         m = self._m
         elapsed_s = now_s - m.state_since_s
-        expected_s = max(cfg.back_off_m - cfg.suppression.ahead_m, 0.0) / cfg.back_off_speed_m_s
+        way_m = math.sqrt(max(cfg.move_off_m**2 - cfg.suppression.ahead_m**2, 0.0))
+        expected_s = way_m / cfg.move_off_speed_m_s
         here = _finite_ne(position_ne_m)
         target = m.last_reached.position_ne_m if m.last_reached is not None else None
         if here is not None and target is not None:
-            done = math.hypot(here[0] - target[0], here[1] - target[1]) >= cfg.back_off_m
+            done = math.hypot(here[0] - target[0], here[1] - target[1]) >= cfg.move_off_m
         else:
             done = elapsed_s >= expected_s
         if done or elapsed_s > 2.0 * expected_s + 2.0:
             return None
-        return Decision(VelocityCommand(-cfg.back_off_speed_m_s, 0.0, 0.0, 0.0), m.state)
+        return Decision(VelocityCommand(cfg.move_off_speed_m_s, 0.0, 0.0, 0.0), m.state)
 
     def _turn(self, yaw_deg: float, now_s: float) -> Decision:
         cfg = self._cfg
@@ -389,7 +392,7 @@ class Behaviour:
         # A turn that should have finished long ago ends anyway (heading not tracking).
         overdue = elapsed_s > 2.0 * cfg.turn_away_deg / cfg.turn_rate_deg_s + 2.0
         if turned_deg >= cfg.turn_away_deg or overdue:
-            self._enter(BehaviourState.SEEKING, now_s)
+            self._enter(BehaviourState.MOVING_OFF, now_s)
             return Decision(
                 VelocityCommand.zero(), m.state, (BehaviourEvent.TURN_COMPLETE,),
                 reset_controller=True,

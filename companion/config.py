@@ -217,10 +217,10 @@ class BehaviourConfig(BaseModel):
     ``turn_away_deg`` at ``turn_rate_deg_s`` and, per ``on_reached``: ``next`` seeks the next
     target with the reached one suppressed, ``hold`` stops the mission and holds, ``land`` lands.
 
-    With ``next``, between the stop and the turn the vehicle backs off (flies backwards, along
-    the way it came, at ``back_off_speed_m_s``) until it is ``back_off_m`` from the reached
-    target's estimated position (``suppression``), so that it is out of the hidden disc before it
-    seeks again; ``back_off_m`` must therefore exceed ``suppression.radius_m``.
+    With ``next``, after the turn the vehicle moves off (flies forward, where the camera looks,
+    at ``move_off_speed_m_s``) until it is ``move_off_m`` from the reached target's estimated
+    position (``suppression``), so that it is out of the hidden disc before it seeks again;
+    ``move_off_m`` must therefore exceed ``suppression.radius_m``.
     """
 
     model_config = _FROZEN
@@ -229,17 +229,17 @@ class BehaviourConfig(BaseModel):
     stop_s: float = Field(1.0, ge=0.0, le=30.0)
     turn_away_deg: float = Field(90.0, ge=0.0, le=180.0)
     turn_rate_deg_s: float = Field(30.0, gt=0.0, le=180.0)
-    back_off_m: float = Field(2.5, gt=0.0, le=50.0)
-    back_off_speed_m_s: float = Field(0.5, gt=0.0, le=5.0)
+    move_off_m: float = Field(2.5, gt=0.0, le=50.0)
+    move_off_speed_m_s: float = Field(1.0, gt=0.0, le=5.0)
     on_reached: Literal["next", "hold", "land"] = "next"
     suppression: SuppressionConfig = SuppressionConfig()
     evidence_loss: EvidenceLossConfig = EvidenceLossConfig()
 
     @model_validator(mode="after")
-    def _back_off_leaves_the_hidden_disc(self) -> BehaviourConfig:
-        if self.back_off_m <= self.suppression.radius_m:
+    def _move_off_leaves_the_hidden_disc(self) -> BehaviourConfig:
+        if self.move_off_m <= self.suppression.radius_m:
             raise ValueError(
-                f"back_off_m ({self.back_off_m}) must exceed suppression.radius_m "
+                f"move_off_m ({self.move_off_m}) must exceed suppression.radius_m "
                 f"({self.suppression.radius_m}): inside that disc the whole view is hidden"
             )
         return self

@@ -1,4 +1,4 @@
-"""Target reached / local avoidance (stop, back off, turn away), sequential navigation with the
+"""Target reached / local avoidance (stop, turn away, move off), sequential navigation with the
 reached target suppressed by its estimated world position (yaw sectors without a position fix),
 and the evidence-loss policy. Pure inputs and explicit times (a fake clock)."""
 
@@ -105,8 +105,8 @@ def test_suppression_mask_falls_back_to_the_yaw_sector_without_a_position() -> N
         assert np.array_equal(got, expected)
 
 
-def test_reached_target_stop_back_off_turn_away_then_seek_the_next() -> None:
-    b = Behaviour(cfg(back_off_m=2.5, back_off_speed_m_s=0.5), 90.0)
+def test_reached_target_stop_turn_away_move_off_then_seek_the_next() -> None:
+    b = Behaviour(cfg(move_off_m=2.5, move_off_speed_m_s=1.0), 90.0)
     # Target slightly right of the nose: reached at (5, 5), heading 10 deg.
     d = b.step(out(0.5, direction=(0.9, 0.3, 0.0)), 10.0, 0.0, (5.0, 5.0))
     assert BehaviourEvent.TARGET_REACHED in d.events
@@ -116,59 +116,55 @@ def test_reached_target_stop_back_off_turn_away_then_seek_the_next() -> None:
     (target,) = b.suppressed(0.1)
     assert target.bearing_deg == pytest.approx(bearing)
     # remembered 1 m (suppression.ahead_m) ahead along that bearing
-    assert target.position_ne_m == pytest.approx(
-        (5.0 + math.cos(math.radians(bearing)), 5.0 + math.sin(math.radians(bearing)))
-    )
+    b_rad = math.radians(bearing)
+    assert target.position_ne_m == pytest.approx((5.0 + math.cos(b_rad), 5.0 + math.sin(b_rad)))
     # Stops for stop_s even though the view is still full of target (it drifts a bit closer).
     assert b.step(out(0.9), 10.0, 0.9, (5.3, 5.1)).command.is_zero()
-    # Then backs off, straight backwards, until 2.5 m from the target...
+    # Then turns away, to the left (the target was on the right).
     d = b.step(out(0.9), 10.0, 1.0, (5.3, 5.1))
-    assert d.state is BehaviourState.BACKING_OFF
-    assert d.command == VelocityCommand(-0.5, 0.0, 0.0, 0.0)
-    away = np.asarray(target.position_ne_m) - 2.4 * np.array(
-        [math.cos(math.radians(bearing)), math.sin(math.radians(bearing))]
-    )
-    assert b.step(out(0.9), 10.0, 4.0, tuple(away)).state is BehaviourState.BACKING_OFF
-    away = np.asarray(target.position_ne_m) - 2.6 * np.array(
-        [math.cos(math.radians(bearing)), math.sin(math.radians(bearing))]
-    )
-    d = b.step(out(0.9), 10.0, 4.2, tuple(away))
-    assert BehaviourEvent.BACK_OFF_COMPLETE in d.events and d.command.is_zero()
     assert d.state is BehaviourState.TURNING_AWAY
-    # ...then turns away, to the left (the target was on the right).
-    d = b.step(out(0.9), 10.0, 4.3, tuple(away))
     assert d.command.yawspeed_deg_s == pytest.approx(-30.0)
     assert d.command.forward_m_s == 0.0
-    d = b.step(out(0.9), -60.0, 6.3, tuple(away))  # turned 70 deg
+    d = b.step(out(0.9), -60.0, 3.0, (5.3, 5.1))  # turned 70 deg
     assert d.state is BehaviourState.TURNING_AWAY
-    d = b.step(out(0.1), -81.0, 7.1, tuple(away))  # turned 91 deg: done, controller reset, seek
+    d = b.step(out(0.9), -81.0, 3.8, (5.3, 5.1))  # turned 91 deg: done, controller reset
     assert d.reset_controller and BehaviourEvent.TURN_COMPLETE in d.events
-    assert b.step(out(0.1), -81.0, 7.2, tuple(away)).command == SEEK
+    assert d.state is BehaviourState.MOVING_OFF
+    # Then moves off, straight ahead (where the camera looks), until 2.5 m from the target...
+    centre = np.asarray(target.position_ne_m)
+    left = np.array([math.cos(b_rad - math.pi / 2), math.sin(b_rad - math.pi / 2)])
+    d = b.step(out(0.9), -81.0, 3.9, tuple(centre + 2.4 * left))
+    assert d.state is BehaviourState.MOVING_OFF
+    assert d.command == VelocityCommand(1.0, 0.0, 0.0, 0.0)
+    d = b.step(out(0.1), -81.0, 6.0, tuple(centre + 2.6 * left))
+    assert BehaviourEvent.MOVE_OFF_COMPLETE in d.events and d.command.is_zero()
+    # ...and seeks again.
+    assert d.state is BehaviourState.SEEKING
+    assert b.step(out(0.1), -81.0, 6.1, tuple(centre + 2.6 * left)).command == SEEK
 
 
-def test_back_off_is_timed_without_a_position_and_ends_when_blocked() -> None:
-    c = cfg(stop_s=0.0, back_off_m=2.5, back_off_speed_m_s=0.5)
-    # No position: (2.5 - 1.0 ahead) m at 0.5 m/s = 3 s.
+def test_move_off_is_timed_without_a_position_and_ends_when_held() -> None:
+    c = cfg(stop_s=0.0, turn_away_deg=0.0, move_off_m=2.5, move_off_speed_m_s=0.5)
+    # No position: sqrt(2.5^2 - 1^2) = 2.29 m (out of the disc after a 90 deg turn) at 0.5 m/s.
     b = Behaviour(c, 90.0)
     b.step(out(0.5), 0.0, 0.0)
-    assert b.step(out(0.0), 0.0, 0.0).state is BehaviourState.BACKING_OFF
-    assert b.step(out(0.0), 0.0, 2.9).command.forward_m_s == pytest.approx(-0.5)
-    assert b.step(out(0.0), 0.0, 3.01).state is BehaviourState.TURNING_AWAY
-    # A position that does not move (a limit holds the vehicle): it gives up after 2 x 3 + 2 s.
+    assert b.step(out(0.0), 0.0, 0.0).state is BehaviourState.MOVING_OFF  # (a 0 deg turn)
+    assert b.step(out(0.0), 0.0, 4.5).command.forward_m_s == pytest.approx(0.5)
+    assert b.step(out(0.0), 0.0, 4.6).state is BehaviourState.SEEKING
+    # A position that does not move (a limit holds the vehicle): it gives up after 2 x 4.6 + 2 s.
     b = Behaviour(c, 90.0)
     b.step(out(0.5), 0.0, 0.0, (0.0, 0.0))
-    assert b.step(out(0.0), 0.0, 0.0, (0.0, 0.0)).state is BehaviourState.BACKING_OFF
-    assert b.step(out(0.0), 0.0, 7.9, (0.0, 0.0)).state is BehaviourState.BACKING_OFF
-    assert b.step(out(0.0), 0.0, 8.1, (0.0, 0.0)).state is BehaviourState.TURNING_AWAY
+    assert b.step(out(0.0), 0.0, 0.0, (0.0, 0.0)).state is BehaviourState.MOVING_OFF
+    assert b.step(out(0.0), 0.0, 11.1, (0.0, 0.0)).state is BehaviourState.MOVING_OFF
+    assert b.step(out(0.0), 0.0, 11.2, (0.0, 0.0)).state is BehaviourState.SEEKING
 
 
 def test_turn_completes_by_time_when_there_is_no_heading() -> None:
     b = Behaviour(cfg(stop_s=0.0), 90.0)
     b.step(out(0.5), float("nan"), 0.0)
-    b.step(out(0.0), float("nan"), 0.0)  # back-off, timed: 1.5 m at 0.5 m/s
-    assert b.step(out(0.0), float("nan"), 3.0).state is BehaviourState.TURNING_AWAY
-    assert b.step(out(0.0), float("nan"), 5.9).state is BehaviourState.TURNING_AWAY
-    assert b.step(out(0.0), float("nan"), 6.01).state is BehaviourState.SEEKING
+    b.step(out(0.0), float("nan"), 0.0)
+    assert b.step(out(0.0), float("nan"), 2.9).state is BehaviourState.TURNING_AWAY
+    assert b.step(out(0.0), float("nan"), 3.01).state is BehaviourState.MOVING_OFF
 
 
 def test_reached_target_is_suppressed_by_where_it_is_for_a_while() -> None:
@@ -179,7 +175,7 @@ def test_reached_target_is_suppressed_by_where_it_is_for_a_while() -> None:
     evidence = np.ones((4, 64), dtype=np.float32)
     # Still next to it (inside the 1.5 m disc): the whole view is that target, all hidden.
     assert np.all(b.mask_evidence(evidence, 90.0, 1.0, (0.2, 0.3)) == 0.0)
-    # Backed off to 4 m south of it, facing it: the centre is hidden, the edges are not.
+    # 4 m south of it, facing it: the centre is hidden, the edges are not.
     masked = b.mask_evidence(evidence, 0.0, 5.0, (-3.0, 0.0))
     assert np.all(masked[:, 26:38] == 0.0) and np.all(masked[:, :16] == 1.0)
     assert np.all(masked[:, 48:] == 1.0)
@@ -197,7 +193,7 @@ def test_reached_target_is_suppressed_by_where_it_is_for_a_while() -> None:
 def test_next_to_the_reached_target_it_is_not_reached_again() -> None:
     """The CI failure ['t1', 't1', 't3']: right next to (or inside) a target the whole view stays
     target after the turn away, and with a yaw sector it was 'reached' again at once. Here the
-    vehicle is stuck inside it (the back-off does not move it): through the back-off, the turn
+    vehicle is stuck inside it (the move-off does not move it): through the turn, the move-off
     and the search that follow, it never counts as reached again."""
     c = cfg(stop_s=0.0, suppression={"duration_s": 30.0, "radius_m": 1.5})
     b = Behaviour(c, 90.0)
@@ -213,15 +209,17 @@ def test_next_to_the_reached_target_it_is_not_reached_again() -> None:
         states.add(d.state)
         assert not masked.any() and BehaviourEvent.TARGET_REACHED not in d.events
     assert b.targets_reached == 1
-    assert {BehaviourState.TURNING_AWAY, BehaviourState.EVIDENCE_LOST} <= states
+    assert {
+        BehaviourState.TURNING_AWAY, BehaviourState.MOVING_OFF, BehaviourState.EVIDENCE_LOST
+    } <= states
     # Once the suppression is over the same view counts again.
     assert b.mask_evidence(full, yaw_deg, 30.1, (10.9, 0.1)).all()
 
 
-def test_back_off_must_leave_the_hidden_disc() -> None:
-    with pytest.raises(ValidationError, match="back_off_m"):
-        cfg(back_off_m=1.5, suppression={"radius_m": 1.5})
-    assert cfg(back_off_m=3.1, suppression={"radius_m": 3.0}).back_off_m == 3.1
+def test_move_off_must_leave_the_hidden_disc() -> None:
+    with pytest.raises(ValidationError, match="move_off_m"):
+        cfg(move_off_m=1.5, suppression={"radius_m": 1.5})
+    assert cfg(move_off_m=3.1, suppression={"radius_m": 3.0}).move_off_m == 3.1
 
 
 @pytest.mark.parametrize(("on_reached", "expected"), [("hold", MissionRequest.HOLD),
