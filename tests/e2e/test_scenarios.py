@@ -134,13 +134,6 @@ async def test_six_static_targets_in_sequence(fly):
     assert all(a != b for a, b in zip(sequence, sequence[1:], strict=False)), sequence
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known product weakness (see docs/scenarios/six.md): with reached targets left in the "
-    "world the service can spin at a target and re-select the one it just reached (yaw-sector "
-    "suppression does not hide a target the vehicle is inside); failed in a clean CI run, so it "
-    "is kept non-blocking until the behaviour is fixed",
-)
 async def test_six_targets_that_stay_the_service_itself_moves_on(fly, tmp_path):
     """With reached targets left in the world, the next target reached is another one: the
     service's turn-away and suppression, not the world, keep it from the target it has just
