@@ -100,6 +100,17 @@ class FlowConfig(EvidenceStageConfig):
         description="evidence trace: max(new, old * exp(-dt / persistence_s)), moved with the "
         "image; binary output holds a detection this long; 0 = off",
     )
+    object_hold_s: float = Field(
+        5.0, ge=0.0, le=60.0,
+        description="moving objects: a connected blob of the texture gate that a detection "
+        "touched is evidence as a whole, and stays evidence this long after its last detection "
+        "while it remains a blob (followed from frame to frame by overlap); 0 = off",
+    )
+    object_max_share: float = Field(
+        0.1, gt=0.0, le=1.0,
+        description="a texture blob larger than this share of the image is not an object (its "
+        "detections are used pixel by pixel)",
+    )
 
     @field_validator("window_px")
     @classmethod

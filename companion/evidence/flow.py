@@ -257,6 +257,7 @@ class FlowStage:
         self._trace: np.ndarray | None = None
         self._trace_t_s: float | None = None
         self._window: np.ndarray | None = None
+        self._objects: np.ndarray | None = None
         self._dis = None
         if config.method == "dis":
             self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
@@ -363,6 +364,8 @@ class FlowStage:
         if self._history and not t_s >= self._history[-1][0]:
             self._history.clear()  # time went backwards (a restamped or restarted source)
             self._trace = None
+            self._trace_t_s = None
+            self._objects = None
         prev = self._reference(t_s)
         last = self._history[-1][1] if self._history else None
         self._history.append((t_s, cur))
@@ -388,6 +391,7 @@ class FlowStage:
         gate = self._texture_gate(cur) if cfg.min_texture > 0.0 else None
         ratio = residual_ratio(flow, background, cfg, (w, h) if cfg.stats_full_res else None)
         if gate is not None:
+            gate_r = gate
             if gate.shape != ratio.shape:
                 gate = cv2.resize(gate, (ratio.shape[1], ratio.shape[0]),
                                   interpolation=cv2.INTER_NEAREST)
@@ -399,26 +403,83 @@ class FlowStage:
         else:
             evidence = (ratio > cfg.ratio_threshold).astype(np.float32)
         evidence = np.nan_to_num(evidence, nan=0.0).astype(np.float32, copy=False)
-        evidence = self._persist(evidence, t_s, last, cur)
+        dt_s = 0.0 if self._trace_t_s is None else max(t_s - self._trace_t_s, 0.0)
+        shift_px = None
+        if cfg.persistence_s > 0.0 or cfg.object_hold_s > 0.0:
+            shift_px = self._global_shift(last, cur)
+        objects = None
+        if cfg.object_hold_s > 0.0 and gate is not None:
+            objects, unexplained = self._track_objects(gate_r, evidence, dt_s, shift_px)
+            evidence = evidence * unexplained
+        evidence = self._persist(evidence, t_s, dt_s, shift_px)
+        if objects is not None:
+            evidence = np.maximum(evidence, objects)
         return np.ascontiguousarray(evidence, dtype=np.float32)
 
-    def _persist(self, evidence: np.ndarray, t_s: float, last: np.ndarray,
-                 cur: np.ndarray) -> np.ndarray:
+    def _global_shift(self, last: np.ndarray, cur: np.ndarray) -> tuple[float, float]:
+        """The image's global shift (dx, dy) from the last reduced frame to this one, in
+        reduced pixels (phase correlation)."""
+        if self._window is None or self._window.shape != cur.shape:
+            self._window = cv2.createHanningWindow((cur.shape[1], cur.shape[0]), cv2.CV_32F)
+        (dx, dy), _ = cv2.phaseCorrelate(last.astype(np.float32), cur.astype(np.float32),
+                                         self._window)
+        return float(dx), float(dy)
+
+    def _track_objects(self, gate_r: np.ndarray, evidence: np.ndarray, dt_s: float,
+                       shift_px: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+        """Moving objects (``object_hold_s``): the texture gate's connected blobs (reduced
+        image) are the candidate objects; a blob that a detection touches is confirmed (its
+        confidence set to 1), any other blob inherits the highest confidence of last frame's
+        objects under it (moved with the global shift ``shift_px``) less ``dt_s /
+        object_hold_s``. Returns the full-size 0/1 object map (blobs with confidence > 0) and
+        the full-size 0/1 map of pixels whose detections no object explains (outside the
+        small blobs: those keep the pixel-wise trace)."""
+        cfg = self.config
+        h, w = evidence.shape
+        rh, rw = gate_r.shape
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            gate_r.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        small = stats[:, cv2.CC_STAT_AREA] <= cfg.object_max_share * rh * rw
+        small[0] = False  # label 0: no texture
+        if evidence.shape != (rh, rw):
+            hits_r = cv2.resize(evidence, (rw, rh), interpolation=cv2.INTER_AREA) > 0.0
+        else:
+            hits_r = evidence > 0.0
+        conf = np.zeros(n)
+        if self._objects is not None and self._objects.shape == (rh, rw) and shift_px:
+            moved = cv2.warpAffine(self._objects, np.float32([[1, 0, shift_px[0]],
+                                                              [0, 1, shift_px[1]]]),
+                                   (rw, rh), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            inside = labels > 0
+            np.maximum.at(conf, labels[inside], moved[inside])
+            conf = np.maximum(conf - dt_s / cfg.object_hold_s, 0.0)
+        conf[np.unique(labels[hits_r])] = 1.0
+        conf[~small] = 0.0
+        self._objects = conf.astype(np.float32)[labels]
+        objects_r = (self._objects > 0.0).astype(np.uint8)
+        # a detection within a pixel of a small blob is that blob's (the upsampled ratio
+        # reaches a little beyond the gate)
+        unexplained_r = 1 - cv2.dilate(small[labels].astype(np.uint8), np.ones((3, 3), np.uint8))
+        if (rh, rw) != (h, w):
+            objects_r = cv2.resize(objects_r, (w, h), interpolation=cv2.INTER_NEAREST)
+            unexplained_r = cv2.resize(unexplained_r, (w, h), interpolation=cv2.INTER_NEAREST)
+        return objects_r.astype(np.float32), unexplained_r.astype(np.float32)
+
+    def _persist(self, evidence: np.ndarray, t_s: float, dt_s: float,
+                 shift_px: tuple[float, float] | None) -> np.ndarray:
         """The evidence trace: a detection fades over ``persistence_s`` instead of vanishing
         in the next frame (small, steadily moving targets are detected only intermittently).
-        The trace is moved with the image's global shift since the last frame (phase
-        correlation of the reduced frames), so a turning camera does not smear it."""
+        The trace is moved with the image's global shift since the last frame (``shift_px``,
+        reduced pixels), so a turning camera does not smear it."""
         tau = self.config.persistence_s
         if tau <= 0.0:
+            self._trace_t_s = t_s
             return evidence
-        if self._trace is not None and self._trace_t_s is not None:
-            decay = np.float32(np.exp(-max(t_s - self._trace_t_s, 0.0) / tau))
-            if self._window is None or self._window.shape != cur.shape:
-                self._window = cv2.createHanningWindow((cur.shape[1], cur.shape[0]), cv2.CV_32F)
-            (dx, dy), _ = cv2.phaseCorrelate(last.astype(np.float32), cur.astype(np.float32),
-                                             self._window)
+        if self._trace is not None and shift_px is not None:
+            decay = np.float32(np.exp(-dt_s / tau))
             d = self.config.downscale
-            shift = np.float32([[1, 0, dx * d], [0, 1, dy * d]])
+            shift = np.float32([[1, 0, shift_px[0] * d], [0, 1, shift_px[1] * d]])
             h, w = evidence.shape
             moved = cv2.warpAffine(self._trace, shift, (w, h), flags=cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -434,6 +495,7 @@ class FlowStage:
         """Forget the kept frames and the trace (the next frame gives zero evidence)."""
         self._trace = None
         self._trace_t_s = None
+        self._objects = None
         self._history.clear()
         self._size = None
         self._grid = None

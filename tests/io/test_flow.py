@@ -160,8 +160,8 @@ def _run_slow(cfg: dict, sharp_box: bool = True, frames: int = 31) -> np.ndarray
 
 def test_a_slow_target_needs_the_time_baseline():
     on = slice(56, 69), slice(100, 117)
-    with_baseline = _run_slow({"persistence_s": 0.0})
-    frame_to_frame = _run_slow({"baseline_s": 0.0, "persistence_s": 0.0})
+    with_baseline = _run_slow({"persistence_s": 0.0, "object_hold_s": 0.0})
+    frame_to_frame = _run_slow({"baseline_s": 0.0, "persistence_s": 0.0, "object_hold_s": 0.0})
     assert with_baseline[on].mean() > 0.5
     assert frame_to_frame[on].max() == 0.0
     background = with_baseline.copy()
@@ -193,9 +193,51 @@ def test_binary_detections_are_held_then_dropped():
     hit[60:65, 100:113] = 1.0
     frame = _sky_with_box(100.0, 0.0)
     stage._trace, stage._trace_t_s = hit, 0.0
-    held = stage._persist(np.zeros_like(hit), 0.4, frame[..., 0][::2, ::2].copy(),
-                          frame[..., 0][::2, ::2].copy())
+    del frame
+    held = stage._persist(np.zeros_like(hit), 0.4, 0.4, (0.0, 0.0))
     assert held[60:65, 100:113].min() == 1.0  # still full weight after 0.4 s
-    dropped = stage._persist(np.zeros_like(hit), 0.9, frame[..., 0][::2, ::2].copy(),
-                             frame[..., 0][::2, ::2].copy())
+    dropped = stage._persist(np.zeros_like(hit), 0.9, 0.5, (0.0, 0.0))
     assert not dropped.any()
+
+
+def _box_run(cfg: dict, xs: list[float]) -> list[np.ndarray]:
+    """The evidence of every frame (15 Hz) of the sharp box at columns ``xs`` on a still sky."""
+    stage = create_stage({"kind": "flow", **cfg})
+    return [stage.process(Frame(i, 100.0 + i / 15.0, _sky_with_box(x, 0.0)))
+            for i, x in enumerate(xs)]
+
+
+BOX_ROWS = slice(58, 67)
+
+
+def test_a_target_that_stops_moving_stays_evidence_for_the_object_hold():
+    # 1 s at 7.5 px/s, then still: its flow residual ends a baseline (1 s) after it stopped
+    xs = [100.0 + 0.5 * i for i in range(15)] + [107.5] * 105
+    box = BOX_ROWS, slice(106, 122)
+    objects = _box_run({"object_hold_s": 5.0}, xs)
+    pixels = _box_run({"object_hold_s": 0.0}, xs)
+    assert objects[14][box].mean() > 0.5 and pixels[14][box].mean() > 0.5  # moving: seen
+    at_3_s, at_7_s = 15 + 45, 15 + 105 - 1  # frames 3 s and 7 s after it stopped
+    assert pixels[at_3_s][box].max() == 0.0  # the pixel trace has faded (1.5 s)
+    assert objects[at_3_s][box].mean() > 0.5  # the object is still held, whole
+    assert objects[at_7_s][box].max() == 0.0  # and dropped 5 s after its last detection
+    outside = objects[at_3_s].copy()
+    outside[50:77, 96:132] = 0.0  # the box and its blob (the gate reaches a few px beyond)
+    assert not outside.any()
+
+
+def test_a_moving_target_is_its_blob():
+    # 2 s at 15 px/s: the evidence is the box's blob where the box is now, nothing elsewhere
+    xs = [100.0 + 1.0 * i for i in range(30)]
+    left = int(xs[-1])  # the box spans columns left .. left + 13
+    objects = _box_run({"object_hold_s": 5.0}, xs)[-1]
+    assert objects[60:65, left:left + 13].min() == 1.0
+    outside = objects.copy()
+    outside[52:73, left - 8:left + 21] = 0.0
+    assert not outside.any()
+
+
+def test_a_blob_too_large_to_be_an_object_keeps_its_pixel_detections():
+    xs = [100.0 + 1.0 * i for i in range(30)]
+    as_pixels = _box_run({"object_hold_s": 5.0, "object_max_share": 0.001}, xs)[-1]
+    np.testing.assert_array_equal(as_pixels, _box_run({"object_hold_s": 0.0}, xs)[-1])
