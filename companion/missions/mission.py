@@ -78,10 +78,12 @@ PROFILES: dict[str, ScenarioProfile] = {
         timeout_s=60.0,
         start_at_sitl_s=18.0,
         # no faster than the group (flow gives no range: at 0.75 m/s the vehicle closed in and
-        # followed `c` when it broke off nearby) and level (climbing put `a`, `b` on the horizon)
+        # followed `c` when it broke off nearby), level (climbing put `a`, `b` on the horizon),
+        # and deciding between groups 41.5 deg apart (kappa 3) rather than 62 deg (the default
+        # 2): undecided, the vehicle heads between the groups, at neither
         overrides={
             "evidence": {"kind": "flow"},
-            "controller": {"speed_m_s": 0.5, "vertical": False},
+            "controller": {"speed_m_s": 0.5, "vertical": False, "kappa": 3.0},
         },
     ),
 }
