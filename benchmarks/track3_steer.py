@@ -8,6 +8,8 @@ commanded azimuth against the true azimuths of the `a`-`b` midpoint and of `c`, 
 of frames in 42-52 s (after `c` breaks off, before it leaves the view) whose command is nearer
 `c` than the pair.
 
+``--figure PNG`` writes the camera frame, the evidence and the neural state at a few moments.
+
 ``python -m benchmarks.track3_steer --truth out/.../truth.jsonl [...]`` scores flights instead
 (the SITL's ground truth of the e2e test or of ``companion demo --scenario track3``): the test's
 two criteria (group centroid within +-45 deg of the heading; nearer the pair than `c` in
@@ -43,10 +45,30 @@ def _azimuth_deg(p_ned: np.ndarray, yaw_deg: float, q_ned: np.ndarray) -> float:
     return (math.degrees(math.atan2(d[1], d[0])) - yaw_deg + 180.0) % 360.0 - 180.0
 
 
+FIGURE_TIMES_S = (30.0, 42.0, 44.0, 46.0, 48.0)
+
+
+def _figure_row(t_s: float, frame: np.ndarray, evidence: np.ndarray,
+                state: np.ndarray) -> np.ndarray:
+    """One row of the figure: camera frame, evidence, neural state (colour map), 256 x 144
+    each."""
+    h, w = evidence.shape
+    e = cv2.cvtColor((np.clip(evidence, 0, 1) * 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    n = (state / max(float(state.max()), 1e-12) * 255).astype(np.uint8)
+    n = cv2.applyColorMap(cv2.resize(n, (w, h), interpolation=cv2.INTER_NEAREST),
+                          cv2.COLORMAP_JET)
+    row = np.hstack([frame, e, n])
+    cv2.putText(row, f"t = {t_s:.0f} s", (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                (0, 0, 255), 1, cv2.LINE_AA)
+    return row
+
+
 def steer(config: dict, controller: dict, speed_m_s: float, rate_hz: float = 15.0,
-          jitter_deg: float = 0.4) -> list[tuple[float, float, float, float]]:
+          jitter_deg: float = 0.4, figure: Path | None = None,
+          ) -> list[tuple[float, float, float, float]]:
     """(t_s, commanded azimuth (deg, nan without a command), azimuth of the a-b midpoint,
-    azimuth of c) per frame, open loop along a straight follow path."""
+    azimuth of c) per frame, open loop along a straight follow path. With ``figure``, writes a
+    PNG there: frame, evidence and neural state at :data:`FIGURE_TIMES_S`."""
     s = load_scenario("track3")
     renderer = Renderer(s.camera, World(s))
     world = World(s)
@@ -56,12 +78,17 @@ def steer(config: dict, controller: dict, speed_m_s: float, rate_hz: float = 15.
         "hfov_deg": s.camera.hfov_deg, "speed_m_s": 0.5, "vertical": False, **controller}))
     phases = (Phase("follow", 18.0, 63.0, (speed_m_s, 0.0, 0.0), 0.0),)
     out = []
+    rows = []
     for i, (_, t_s, pose) in enumerate(camera_path(rate_hz, phases, jitter_deg)):
         image = renderer.render(t_s, pose)
         ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, s.camera.jpeg_quality])
         assert ok
-        evidence = stage.process(Frame(i, t_s, cv2.imdecode(buf, cv2.IMREAD_COLOR)))
+        frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        evidence = stage.process(Frame(i, t_s, frame))
         cmd = ctl.update(evidence, 1.0 / rate_hz).direction_body
+        if figure is not None and any(abs(t_s - t) < 0.5 / rate_hz for t in FIGURE_TIMES_S):
+            rows.append(_figure_row(t_s, frame, evidence,
+                                    ctl.state.reshape(ctl.config.rows, ctl.config.cols)))
         targets = {t.id: np.asarray(t.position_ned_m) for t in world.targets_at(t_s)}
         p = np.asarray(pose.position_ned_m)
         out.append((
@@ -70,6 +97,8 @@ def steer(config: dict, controller: dict, speed_m_s: float, rate_hz: float = 15.
             _azimuth_deg(p, pose.yaw_deg, 0.5 * (targets["a"] + targets["b"])),
             _azimuth_deg(p, pose.yaw_deg, targets["c"]),
         ))
+    if figure is not None and rows:
+        cv2.imwrite(str(figure), np.vstack(rows))
     return out
 
 
@@ -110,13 +139,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--controller", default="{}", help="ControllerConfig overrides as JSON")
     ap.add_argument("--speed-m-s", type=float, default=0.5)
     ap.add_argument("--truth", nargs="*", type=Path, help="score these truth files instead")
+    ap.add_argument("--figure", type=Path, help="write frame / evidence / neural state here")
     args = ap.parse_args(argv)
     if args.truth:
         for path in args.truth:
             row = score_truth(path)
             print(f"{path}: " + " ".join(f"{k}={v:.2f}" for k, v in row.items()))
         return
-    rows = steer(json.loads(args.config), json.loads(args.controller), args.speed_m_s)
+    rows = steer(json.loads(args.config), json.loads(args.controller), args.speed_m_s,
+                 figure=args.figure)
     print(f"{'t_s':>5s} {'cmd_deg':>8s} {'ab_deg':>7s} {'c_deg':>7s} {'no_cmd':>7s}")
     for t0 in range(18, 63, 3):
         sel = np.array([r for r in rows if t0 <= r[0] < t0 + 3])

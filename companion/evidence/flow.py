@@ -3,7 +3,11 @@
 Per frame pair: dense flow ``I`` on a reduced grey image; background flow ``I_bg`` from a robust
 affine fit; residual ``r = I - I_bg``; its magnitude normalised by a robust global scale; 5 x 5
 local mean and standard deviation; motion where the ratio of residual to local spread exceeds a
-threshold. See :class:`~companion.evidence.config.FlowConfig` for every parameter.
+threshold. Beyond the paper (``docs/tracking-flow.md``): the flow against a frame ``baseline_s``
+old, a background fit per band of rows, a texture gate, a pixel trace (``persistence_s``) and
+moving objects (``object_hold_s``: a texture blob a detection touched is evidence as a whole,
+held while it stays a blob). See :class:`~companion.evidence.config.FlowConfig` for every
+parameter.
 """
 
 from __future__ import annotations
@@ -446,7 +450,8 @@ class FlowStage:
         else:
             hits_r = evidence > 0.0
         conf = np.zeros(n)
-        if self._objects is not None and self._objects.shape == (rh, rw) and shift_px:
+        if (self._objects is not None and self._objects.shape == (rh, rw)
+                and shift_px is not None):
             moved = cv2.warpAffine(self._objects, np.float32([[1, 0, shift_px[0]],
                                                               [0, 1, shift_px[1]]]),
                                    (rw, rh), flags=cv2.INTER_LINEAR,
