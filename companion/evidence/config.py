@@ -101,10 +101,14 @@ class FlowConfig(EvidenceStageConfig):
         "image; binary output holds a detection this long; 0 = off",
     )
     object_hold_s: float = Field(
-        5.0, ge=0.0, le=60.0,
+        10.0, ge=0.0, le=60.0,
         description="moving objects: a connected blob of the texture gate that a detection "
-        "touched is evidence as a whole, and stays evidence this long after its last detection "
-        "while it remains a blob (followed from frame to frame by overlap); 0 = off",
+        "touched is evidence as a whole, followed from frame to frame by overlap; it stays "
+        "evidence while the time since its last detection is at most the time it was tracked "
+        "(first to last detection), clipped to object_min_hold_s .. object_hold_s; 0 = off",
+    )
+    object_min_hold_s: float = Field(
+        1.5, ge=0.0, le=60.0, description="hold of a newly detected object (s)"
     )
     object_max_share: float = Field(
         0.1, gt=0.0, le=1.0,

@@ -6,8 +6,8 @@ local mean and standard deviation; motion where the ratio of residual to local s
 threshold. Beyond the paper (``docs/tracking-flow.md``): the flow against a frame ``baseline_s``
 old, a background fit per band of rows, a texture gate, a pixel trace (``persistence_s``) and
 moving objects (``object_hold_s``: a texture blob a detection touched is evidence as a whole,
-held while it stays a blob). See :class:`~companion.evidence.config.FlowConfig` for every
-parameter.
+held while it stays a blob, longer the longer it was tracked). See
+:class:`~companion.evidence.config.FlowConfig` for every parameter.
 """
 
 from __future__ import annotations
@@ -261,7 +261,8 @@ class FlowStage:
         self._trace: np.ndarray | None = None
         self._trace_t_s: float | None = None
         self._window: np.ndarray | None = None
-        self._objects: np.ndarray | None = None
+        self._obj_age_s: np.ndarray | None = None
+        self._obj_since_s: np.ndarray | None = None
         self._dis = None
         if config.method == "dis":
             self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
@@ -369,7 +370,7 @@ class FlowStage:
             self._history.clear()  # time went backwards (a restamped or restarted source)
             self._trace = None
             self._trace_t_s = None
-            self._objects = None
+            self._obj_age_s = self._obj_since_s = None
         prev = self._reference(t_s)
         last = self._history[-1][1] if self._history else None
         self._history.append((t_s, cur))
@@ -432,11 +433,14 @@ class FlowStage:
     def _track_objects(self, gate_r: np.ndarray, evidence: np.ndarray, dt_s: float,
                        shift_px: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
         """Moving objects (``object_hold_s``): the texture gate's connected blobs (reduced
-        image) are the candidate objects; a blob that a detection touches is confirmed (its
-        confidence set to 1), any other blob inherits the highest confidence of last frame's
-        objects under it (moved with the global shift ``shift_px``) less ``dt_s /
-        object_hold_s``. Returns the full-size 0/1 object map (blobs with confidence > 0) and
-        the full-size 0/1 map of pixels whose detections no object explains (outside the
+        image) are the candidate objects. Each blob inherits, from last frame's objects under
+        it (moved with the global shift ``shift_px``), the oldest track age and the most recent
+        detection; a blob that a detection touches is detected now (a new object starts at age
+        0). A blob is an object while the time since its last detection is at most the time
+        it was tracked (first to last detection), clipped to ``object_min_hold_s`` ..
+        ``object_hold_s``: an object tracked for long is held for long, a one-off detection
+        only briefly. Returns the full-size 0/1 object map
+        and the full-size 0/1 map of pixels whose detections no object explains (outside the
         small blobs: those keep the pixel-wise trace)."""
         cfg = self.config
         h, w = evidence.shape
@@ -449,20 +453,30 @@ class FlowStage:
             hits_r = cv2.resize(evidence, (rw, rh), interpolation=cv2.INTER_AREA) > 0.0
         else:
             hits_r = evidence > 0.0
-        conf = np.zeros(n)
-        if (self._objects is not None and self._objects.shape == (rh, rw)
-                and shift_px is not None):
-            moved = cv2.warpAffine(self._objects, np.float32([[1, 0, shift_px[0]],
-                                                              [0, 1, shift_px[1]]]),
-                                   (rw, rh), flags=cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            inside = labels > 0
-            np.maximum.at(conf, labels[inside], moved[inside])
-            conf = np.maximum(conf - dt_s / cfg.object_hold_s, 0.0)
-        conf[np.unique(labels[hits_r])] = 1.0
-        conf[~small] = 0.0
-        self._objects = conf.astype(np.float32)[labels]
-        objects_r = (self._objects > 0.0).astype(np.uint8)
+        age_s = np.zeros(n)
+        since_s = np.full(n, np.inf)
+        if (self._obj_age_s is not None and self._obj_age_s.shape == (rh, rw)
+                and self._obj_since_s is not None and shift_px is not None):
+            m = np.float32([[1, 0, shift_px[0]], [0, 1, shift_px[1]]])
+            moved_age = cv2.warpAffine(self._obj_age_s, m, (rw, rh), flags=cv2.INTER_NEAREST,
+                                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            moved_since = cv2.warpAffine(self._obj_since_s, m, (rw, rh),
+                                         flags=cv2.INTER_NEAREST,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            inside = (labels > 0) & np.isfinite(moved_since)
+            np.maximum.at(age_s, labels[inside], moved_age[inside] + dt_s)
+            np.minimum.at(since_s, labels[inside], moved_since[inside] + dt_s)
+        since_s[np.unique(labels[hits_r])] = 0.0
+        # tracked from first to last detection (age - since); -inf without a track
+        with np.errstate(invalid="ignore"):
+            tracked_s = np.where(np.isfinite(since_s), age_s - since_s, -np.inf)
+        hold_s = np.clip(tracked_s, cfg.object_min_hold_s, cfg.object_hold_s)
+        keep = small & (since_s <= hold_s)
+        age_s[~keep] = 0.0
+        since_s[~keep] = np.inf
+        self._obj_age_s = age_s.astype(np.float32)[labels]
+        self._obj_since_s = since_s.astype(np.float32)[labels]
+        objects_r = keep[labels].astype(np.uint8)
         # a detection within a pixel of a small blob is that blob's (the upsampled ratio
         # reaches a little beyond the gate)
         unexplained_r = 1 - cv2.dilate(small[labels].astype(np.uint8), np.ones((3, 3), np.uint8))
@@ -500,7 +514,7 @@ class FlowStage:
         """Forget the kept frames and the trace (the next frame gives zero evidence)."""
         self._trace = None
         self._trace_t_s = None
-        self._objects = None
+        self._obj_age_s = self._obj_since_s = None
         self._history.clear()
         self._size = None
         self._grid = None

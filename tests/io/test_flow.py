@@ -210,27 +210,33 @@ def _box_run(cfg: dict, xs: list[float]) -> list[np.ndarray]:
 BOX_ROWS = slice(58, 67)
 
 
-def test_a_target_that_stops_moving_stays_evidence_for_the_object_hold():
-    # 1 s at 7.5 px/s, then still: its flow residual ends a baseline (1 s) after it stopped
-    xs = [100.0 + 0.5 * i for i in range(15)] + [107.5] * 105
-    box = BOX_ROWS, slice(106, 122)
-    objects = _box_run({"object_hold_s": 5.0}, xs)
-    pixels = _box_run({"object_hold_s": 0.0}, xs)
-    assert objects[14][box].mean() > 0.5 and pixels[14][box].mean() > 0.5  # moving: seen
-    at_3_s, at_7_s = 15 + 45, 15 + 105 - 1  # frames 3 s and 7 s after it stopped
-    assert pixels[at_3_s][box].max() == 0.0  # the pixel trace has faded (1.5 s)
-    assert objects[at_3_s][box].mean() > 0.5  # the object is still held, whole
-    assert objects[at_7_s][box].max() == 0.0  # and dropped 5 s after its last detection
-    outside = objects[at_3_s].copy()
-    outside[50:77, 96:132] = 0.0  # the box and its blob (the gate reaches a few px beyond)
+def test_an_object_is_held_as_long_as_it_was_tracked():
+    # moving at 7.5 px/s, then still: its flow residual ends about a baseline (1 s) after it
+    # stopped, so it was tracked for (moving time + about 1 s)
+    long_xs = [100.0 + 0.5 * i for i in range(60)] + [129.5] * 150  # 4 s moving, 10 s still
+    short_xs = [100.0 + 0.5 * i for i in range(8)] + [103.5] * 60  # 0.5 s moving, 4 s still
+    long_box = BOX_ROWS, slice(128, 144)
+    short_box = BOX_ROWS, slice(102, 118)
+    held = _box_run({"object_hold_s": 10.0}, long_xs)
+    pixels = _box_run({"object_hold_s": 0.0}, long_xs)
+    brief = _box_run({"object_hold_s": 10.0}, short_xs)
+    at_4_s = 60 + 60  # 4 s after the long run stopped
+    assert held[59][long_box].mean() > 0.5  # moving: seen
+    assert pixels[at_4_s][long_box].max() == 0.0  # the pixel trace has faded (1.5 s)
+    assert held[at_4_s][long_box].mean() > 0.5  # tracked about 5 s: still held, whole
+    outside = held[at_4_s].copy()
+    outside[50:77, 118:154] = 0.0  # the box and its blob (the gate reaches a few px beyond)
     assert not outside.any()
+    assert held[-1][long_box].max() == 0.0  # 10 s after it stopped: dropped
+    assert brief[7][short_box].mean() > 0.5
+    assert brief[-1][short_box].max() == 0.0  # tracked about 1.5 s: dropped 4 s after
 
 
 def test_a_moving_target_is_its_blob():
     # 2 s at 15 px/s: the evidence is the box's blob where the box is now, nothing elsewhere
     xs = [100.0 + 1.0 * i for i in range(30)]
     left = int(xs[-1])  # the box spans columns left .. left + 13
-    objects = _box_run({"object_hold_s": 5.0}, xs)[-1]
+    objects = _box_run({"object_hold_s": 10.0}, xs)[-1]
     assert objects[60:65, left:left + 13].min() == 1.0
     outside = objects.copy()
     outside[52:73, left - 8:left + 21] = 0.0
@@ -239,5 +245,5 @@ def test_a_moving_target_is_its_blob():
 
 def test_a_blob_too_large_to_be_an_object_keeps_its_pixel_detections():
     xs = [100.0 + 1.0 * i for i in range(30)]
-    as_pixels = _box_run({"object_hold_s": 5.0, "object_max_share": 0.001}, xs)[-1]
+    as_pixels = _box_run({"object_hold_s": 10.0, "object_max_share": 0.001}, xs)[-1]
     np.testing.assert_array_equal(as_pixels, _box_run({"object_hold_s": 0.0}, xs)[-1])
