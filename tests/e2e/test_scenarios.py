@@ -165,12 +165,6 @@ def _bearing_deg(p: np.ndarray, yaw_deg: float, q: np.ndarray) -> float:
     return (math.degrees(math.atan2(d[1], d[0])) - yaw_deg + 180.0) % 360.0 - 180.0
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="tracking passes in about 6 of 7 flights (docs/tracking-flow.md): when `a` and `b` fly "
-    "straight away their flow is weak and the vehicle sometimes turns to `c`; kept non-blocking "
-    "until it is reliable, so a pass shows as XPASS",
-)
 async def test_tracking_three_moving_targets_with_optical_flow(fly):
     flight = await fly("track3", timeout_s=45.0)  # SITL t = 18-63 s: the formation and c leaving
     await fly_mission(flight)
