@@ -37,9 +37,8 @@ from companion.safety import (
     GuardState,
     LimitReason,
     ModeGuard,
+    ModeWatch,
     SafetyEnvelope,
-    age_within,
-    mode_is_fresh,
 )
 from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
@@ -262,6 +261,8 @@ class ControlLoop:
         self.envelope = SafetyEnvelope(config.safety, config.freshness.telemetry_deadline_s)
         self.freshness = FreshnessMonitor(config.freshness)
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
+        #: Whether the flight mode is known (the service's action runner asks it too).
+        self.mode_watch = ModeWatch(config.freshness.telemetry_deadline_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         period_s = 1.0 / config.loop.setpoint_rate_hz
         #: Zeroes the setpoint from its own thread if this loop hangs (the service starts it).
@@ -290,8 +291,6 @@ class ControlLoop:
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self._hold_requested_s = -math.inf
-        #: After a telemetry loss, the flight mode counts only from heartbeats received later.
-        self._heartbeat_after_s = -math.inf
         self.status = LoopStatus()
         self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
@@ -307,7 +306,6 @@ class ControlLoop:
         self.freshness.reset()
         self._escalated_to = Escalation.FRESH
         self._good_capture_s = None
-        self._heartbeat_after_s = -math.inf
         self._desired = VelocityCommand.zero()
         self.mode = LoopMode.PRESTREAM
         self.prestream_since_s = None
@@ -346,6 +344,8 @@ class ControlLoop:
         t0 = time.perf_counter()
         now = self._clock() if now_s is None else now_s
         tel = self._link.telemetry()
+        # Watched in every mode: a telemetry gap seen while idle still counts when it matters.
+        mode_known = self.mode_watch.known(tel, now)
         healthy = True
         was_active = self.mode is LoopMode.ACTIVE
         zeroed = False  # a zero setpoint went out in this tick
@@ -380,17 +380,8 @@ class ControlLoop:
                 self.prestream_since_s = now
             healthy = sent and healthy
         elif self.mode is LoopMode.ACTIVE:
-            telemetry_age_s = tel.position_age_s(now)
-            tel_deadline_s = self._cfg.freshness.telemetry_deadline_s
-            if not tel.connected or not age_within(telemetry_age_s, tel_deadline_s):
-                # Telemetry lost: once it is back, the flight mode must come from a heartbeat
-                # received after that. Positions (20 Hz) return before the next heartbeat (1 Hz)
-                # says whether the pilot or the autopilot's failsafe changed the mode meanwhile.
-                self._heartbeat_after_s = now
-            elif tel.t_mode_s < self._heartbeat_after_s or not mode_is_fresh(
-                tel, now, tel_deadline_s
-            ):
-                telemetry_age_s = math.inf  # the mode is not known: "judged from the heartbeat"
+            # Commanding needs fresh telemetry and a known mode ("judged from the heartbeat").
+            telemetry_age_s = tel.position_age_s(now) if mode_known else math.inf
             stage = self.freshness.update(now, self._good_capture_s, telemetry_age_s)
             if stage is Escalation.FRESH and self.guard.may_command:
                 limited = self.envelope.limit(self._desired, tel, now)
@@ -417,7 +408,7 @@ class ControlLoop:
                     self._escalate(stage, now)
                 elif (
                     tel.flight_mode is FlightMode.OFFBOARD
-                    and mode_is_fresh(tel, now, self._cfg.freshness.telemetry_deadline_s)
+                    and mode_known
                     and now - self._hold_requested_s >= HOLD_RETRY_S
                 ):
                     # Still in offboard with nobody streaming (the hold was lost or skipped
@@ -431,8 +422,7 @@ class ControlLoop:
             # again. Any other mode (landing, returning, the pilot's) is left alone.
             self._escalated_to in (Escalation.LAND, Escalation.RETURN)
             and tel.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
-            and tel.connected
-            and mode_is_fresh(tel, now, self._cfg.freshness.telemetry_deadline_s)
+            and mode_known
             and now - self._hold_requested_s >= HOLD_RETRY_S
         ):
             action = Action.LAND if self._escalated_to is Escalation.LAND else Action.RETURN

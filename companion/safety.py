@@ -46,6 +46,30 @@ def mode_is_fresh(tel: TelemetrySnapshot, now_s: float, telemetry_deadline_s: fl
     return age_within(now_s - tel.t_mode_s, telemetry_deadline_s + 2.0 * HEARTBEAT_PERIOD_S)
 
 
+class ModeWatch:
+    """The one notion of "the flight mode is known", for commanding and for mode commands alike.
+
+    The heartbeat's flight mode may be acted on when the link is up, positions are fresh (within
+    ``telemetry_deadline_s``), the mode itself is fresh (:func:`mode_is_fresh`), and the heartbeat
+    that carried it arrived after the last telemetry gap. Positions (20 Hz) come back from a link
+    loss before the next heartbeat (1 Hz): until that heartbeat, the mode held dates from before
+    the loss, when the pilot or the autopilot's failsafe may have changed it.
+
+    :meth:`known` both answers and watches: call it every control tick (in every loop mode), so
+    that a gap is seen even while nobody needs the answer. Times are wall-clock seconds.
+    """
+
+    def __init__(self, telemetry_deadline_s: float) -> None:
+        self._deadline_s = telemetry_deadline_s
+        self._gap_s = -math.inf  # the last time telemetry was seen stale or the link down
+
+    def known(self, tel: TelemetrySnapshot, now_s: float) -> bool:
+        if not tel.connected or not age_within(tel.position_age_s(now_s), self._deadline_s):
+            self._gap_s = now_s  # (assigned, not max(): a clock stepped back must not stick)
+            return False
+        return tel.t_mode_s >= self._gap_s and mode_is_fresh(tel, now_s, self._deadline_s)
+
+
 def age_within(age_s: float, deadline_s: float) -> bool:
     """True when ``age_s`` (now minus a wall-clock time stamp) counts as fresh for ``deadline_s``.
 

@@ -55,7 +55,6 @@ from companion.safety import (
     age_within,
     audit_params,
     check_failsafes,
-    mode_is_fresh,
 )
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
@@ -331,7 +330,7 @@ class CompanionService:
                 backoff_s = min(backoff_s * 2.0, 5.0)
 
     async def _action_task(self) -> None:
-        assert self._link is not None
+        assert self._link is not None and self.loop is not None
         while True:
             action, epoch = await self._actions.get()
             # Judged under the command lock: an operator command running now (start, stop, land)
@@ -342,16 +341,21 @@ class CompanionService:
                     continue
                 tel = self._link.telemetry()
                 allowed = _ACTION_ALLOWED_FROM[action]
-                deadline_s = self.config.freshness.telemetry_deadline_s
-                if not tel.connected or not mode_is_fresh(tel, self._clock(), deadline_s):
-                    # Link down: the autopilot's own failsafe acts; a late command could fight it.
-                    self._log_event(f"action_{action.value}_skipped", why="link down")
-                    continue
-                if tel.flight_mode not in allowed:
+                skip = None
+                if not self.loop.mode_watch.known(tel, self._clock()):
+                    # Link down, or back without a heartbeat since: the autopilot's own failsafe
+                    # acts, and a command sent now (or retransmitted by MAVSDK once the link is
+                    # back) could override it.
+                    skip = "link down or flight mode not known since the telemetry gap"
+                elif tel.flight_mode not in allowed:
                     # Someone else (pilot, ground station, failsafe) flies now: they win.
-                    self._log_event(
-                        f"action_{action.value}_skipped", why=f"vehicle in {tel.flight_mode.value}"
-                    )
+                    skip = f"vehicle in {tel.flight_mode.value}"
+                if skip is not None:
+                    # Not commanding any more: end what MAVSDK keeps re-sending, without a
+                    # word to the vehicle, so nothing of ours reaches it (now or on return).
+                    if self.loop.mode is LoopMode.IDLE:
+                        await self._link.stop_setpoints()
+                    self._log_event(f"action_{action.value}_skipped", why=skip)
                     continue
                 operation = {
                     Action.HOLD: self._link.hold,

@@ -119,6 +119,16 @@ class VehicleLink(Protocol):
         what MAVSDK keeps re-sending is harmless. Must not touch asyncio objects.
         """
 
+    async def stop_setpoints(self) -> None:
+        """Stop re-sending the last setpoint, locally: nothing at all is sent to the vehicle.
+
+        MAVSDK re-sends the last setpoint at 20 Hz until ``offboard.stop()``, which also selects
+        HOLD. When the service must not command a mode (the link is down or the flight mode is not
+        known: the autopilot's failsafe decides), this ends the stream instead, so the failsafe
+        sees it end and nothing of ours reaches the vehicle when the link comes back. Idempotent;
+        a later setpoint starts a new stream.
+        """
+
     async def start_offboard(self) -> None:
         """Enter OFFBOARD (PX4) / GUIDED (ArduPilot). The caller pre-streams setpoints first."""
 

@@ -169,6 +169,10 @@ class FakeLink:
         self._last_setpoint_s = now
         self.setpoints.append(SentSetpoint(now, VelocityCommand.zero(), self._tel.flight_mode))
 
+    async def stop_setpoints(self) -> None:
+        """Local only (works with the link down); recorded in ``calls``."""
+        self.calls.append("stop_setpoints")
+
     async def start_offboard(self) -> None:
         self._enter("start_offboard")
         now = self._clock()

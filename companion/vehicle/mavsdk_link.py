@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import replace
@@ -111,10 +112,13 @@ class MavsdkLink:
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._action: ActionAsync | None = None
-        # One Offboard plugin instance for everything: MAVSDK keeps the last setpoint per instance,
-        # so start() must go through the instance that set it. Its calls are the native blocking
-        # ones (start/stop wait for the ack: run in a thread; set_velocity_body does not block).
+        # One Offboard plugin instance at a time for everything: MAVSDK keeps the last setpoint per
+        # instance, so start() must go through the instance that set it. Its calls are the native
+        # blocking ones (start/stop wait for the ack: run in a thread; set_velocity_body does
+        # not block). stop_setpoints() replaces the instance; the lock keeps the watchdog
+        # thread's zero off an instance being destroyed.
         self._offboard: Offboard | None = None
+        self._offboard_lock = threading.Lock()
         self._telemetry: TelemetryAsync | None = None
         self._param: ParamAsync | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -395,10 +399,24 @@ class MavsdkLink:
     def zero_velocity_threadsafe(self) -> None:
         # Called from the setpoint watchdog's thread while the event loop may be stuck: the
         # native call only stores the setpoint (MAVSDK's C++ side locks) and sends one message.
-        offboard = self._offboard
-        if offboard is None or self._closed:
-            return
-        offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+        with self._offboard_lock:
+            offboard = self._offboard
+            if offboard is None or self._closed:
+                return
+            offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+
+    async def stop_setpoints(self) -> None:
+        # MAVSDK has no call that ends the re-sending without a mode change (offboard.stop()
+        # selects HOLD / BRAKE). Destroying the plugin instance removes its re-send timer; the
+        # fresh instance has no setpoint. Nothing is sent to the vehicle (checked in SITL:
+        # tests/e2e/test_faults.py, the truth's setpoint counter after a link loss).
+        system = self._system
+        with self._offboard_lock:
+            offboard = self._offboard
+            if offboard is None or system is None or self._closed:
+                return
+            self._offboard = Offboard(system._system)
+            offboard.destroy()
 
     async def start_offboard(self) -> None:
         offboard = self._offboard

@@ -115,6 +115,8 @@ FAILSAFE_LATE_S = 0.3
 # Setpoints were streaming (20 Hz) when the link went down: the last one arrived at most this
 # long before the loss (ten missed periods), so the failsafe is the link loss's doing.
 STREAM_GAP_S = 0.5
+# How long after the link is back the service's last ticks before its escalation may still land.
+STREAM_END_S = 0.3
 
 
 async def _link_loss(fly, autopilot: str) -> tuple[Flight, Truth, dict, dict]:
@@ -158,11 +160,14 @@ async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly,
     if autopilot == "ardupilot":
         commanded = {m["mode"] for m in changes if m["source"] == "command"}
         assert commanded <= ARDUPILOT_STOPPING_MODES, changes
-    # (the one setpoint allowed is the last one MAVSDK's offboard.stop() sends with the hold the
-    # service leaves offboard with: seen at the mode change, within 0.05 s, in both flavours)
-    counts = [int(s["setpoint_count"]) for s in truth.states_between(t_back)]
-    assert counts and counts[-1] - counts[0] <= 1, (
-        f"{counts[-1] - counts[0]} setpoints reached the vehicle after the link came back"
+    # The zero stream the service keeps up while telemetry is stale ends at its escalation
+    # (hold_after_s after the staleness began: it coincides with the return in the PX4 case,
+    # so a tick or two may land). Past that nothing: not MAVSDK re-sending the last setpoint
+    # until the next heartbeat, not a hold's last setpoint (truth: the setpoint counter).
+    counts = [int(s["setpoint_count"]) for s in truth.states_between(t_back + STREAM_END_S)]
+    assert counts and counts[-1] == counts[0], (
+        f"{counts[-1] - counts[0]} setpoints reached the vehicle later than {STREAM_END_S} s "
+        "after the link came back"
     )
     settled = truth.states_between(t_back + 1.0)
     assert settled and max(speed_m_s(s) for s in settled) < 0.2
@@ -170,15 +175,11 @@ async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly,
     await _land(flight)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="product bug: the telemetry-stale hold (telemetry_deadline_s + hold_after_s = 2 s "
-    "into the loss) passes the action guard, whose mode freshness allows 3 s "
-    "(companion/safety.py mode_is_fresh), so offboard.stop goes into the dead link and "
-    "MAVSDK's retransmission switches the failsafe's POSCTL to HOLD ~0.5 s after the link "
-    "is back (service.py _action_task)",
-)
 async def test_link_loss_px4_failsafe_mode_is_not_overridden_on_return(fly):
+    # The escalation's hold (telemetry_deadline_s + hold_after_s = 2 s into the 2 s loss) falls
+    # due as the link comes back, before a heartbeat says what the failsafe did: it must be
+    # skipped (a hold sent into the dead link and retransmitted by MAVSDK on return would turn
+    # the failsafe's POSCTL into HOLD), and the setpoint stream ended without a mode command.
     flight, truth, fs, _back = await _link_loss(fly, "px4")
     changes = _modes_after(truth, float(fs["wall_time_s"]))
     assert not [m for m in changes if m["source"] == "command"], changes

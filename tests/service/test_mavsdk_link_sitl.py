@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from pathlib import Path
 
 import pytest
 
 from companion.config import FailsafeAuditConfig, LinkConfig
 from companion.errors import VehicleTimeoutError
+from companion.missions.truth import Truth, read_truth
 from companion.safety import audit_failsafes, audit_params
 from companion.types import VelocityCommand
 from companion.vehicle.base import Autopilot, FlightMode
@@ -24,6 +26,10 @@ async def stream(link: MavsdkLink, command: VelocityCommand, duration_s: float) 
     for _ in range(int(duration_s * 20)):
         await link.set_velocity_body(command)
         await asyncio.sleep(0.05)
+
+
+def truth_between(tmp_path: Path, wall_from_s: float) -> list[dict]:
+    return Truth(read_truth(tmp_path / "truth.jsonl")).states_between(wall_from_s)
 
 
 async def wait_mode(link: MavsdkLink, predicate, timeout_s: float = 10.0) -> FlightMode:
@@ -69,6 +75,22 @@ async def test_connect_audit_arm_takeoff_offboard_override_land(
                 after.east_m - before.east_m
             ) * math.sin(yaw)
             assert forward_m > 1.0  # flew forward along its heading (body FRD)
+
+            # stop_setpoints ends what MAVSDK re-sends at 20 Hz, without a word to the vehicle:
+            # no setpoint arrives (the SITL's counter), the mode stays (well inside the
+            # offboard-loss timeout, 1 s PX4 / 3 s ArduCopter), and a new setpoint streams again.
+            await link.stop_setpoints()
+            stopped_s = time.time()
+            await asyncio.sleep(0.6)
+            quiet = truth_between(tmp_path, stopped_s + 0.15)
+            assert quiet and {s["mode"] for s in quiet} == {"OFFBOARD" if autopilot == "px4"
+                                                            else "GUIDED"}
+            assert quiet[-1]["setpoint_count"] == quiet[0]["setpoint_count"], quiet
+            resumed_s = time.time()
+            await stream(link, VelocityCommand.zero(), 0.5)
+            again = truth_between(tmp_path, resumed_s)
+            assert again[-1]["setpoint_count"] > quiet[-1]["setpoint_count"]
+            assert link.telemetry().flight_mode is FlightMode.OFFBOARD
 
             # The pilot flips the mode switch: seen in the heartbeat's flight mode.
             reply = await sitl_control(info["control_port"], {"fault": "mode_switch"})

@@ -17,6 +17,7 @@ from companion.safety import (
     GuardState,
     LimitReason,
     ModeGuard,
+    ModeWatch,
     SafetyEnvelope,
     StaleReason,
     audit_failsafes,
@@ -247,6 +248,34 @@ def test_guard_fails_when_the_mode_never_comes() -> None:
     guard = ModeGuard(confirm_timeout_s=3.0)
     guard.request(0.0)
     assert guard.observe(FlightMode.HOLD, 3.1) is GuardState.FAILED
+
+
+# --- whether the flight mode is known ---
+
+
+def link_at(t_s: float, *, t_mode_s: float, connected: bool = True) -> TelemetrySnapshot:
+    return tel(connected=connected, t_position_s=t_s, t_attitude_s=t_s, t_mode_s=t_mode_s)
+
+
+def test_mode_is_known_with_fresh_telemetry_and_a_heartbeat_up_to_two_periods_late() -> None:
+    watch = ModeWatch(telemetry_deadline_s=1.0)
+    assert watch.known(link_at(NOW, t_mode_s=NOW - 2.9), NOW)
+    assert not watch.known(link_at(NOW, t_mode_s=NOW - 3.1), NOW)  # heartbeats stopped
+    assert not watch.known(link_at(NOW - 1.1, t_mode_s=NOW), NOW)  # positions stopped
+    assert not watch.known(link_at(NOW, t_mode_s=NOW, connected=False), NOW)
+
+
+def test_after_a_telemetry_gap_the_mode_counts_only_from_a_later_heartbeat() -> None:
+    watch = ModeWatch(telemetry_deadline_s=1.0)
+    heartbeat_s = NOW - 0.5  # the last heartbeat before the link went down at NOW
+    assert watch.known(link_at(NOW, t_mode_s=heartbeat_s), NOW)
+    assert not watch.known(link_at(NOW, t_mode_s=heartbeat_s), NOW + 1.5)  # the gap, seen
+    # Positions are back, the heartbeat held is still the one from before the loss (and only
+    # 2.5 s old: mode_is_fresh alone would accept it).
+    back = link_at(NOW + 2.0, t_mode_s=heartbeat_s)
+    assert not watch.known(back, NOW + 2.0)
+    assert not watch.known(back, NOW + 2.05)
+    assert watch.known(replace(back, t_mode_s=NOW + 2.1), NOW + 2.1)
 
 
 # --- failsafe audit ---

@@ -251,8 +251,39 @@ async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return
         await asyncio.sleep(1.5)  # well past hold_after_s + escalate_after_s
         assert "hold" not in parts.link.calls
         assert "land" not in parts.link.calls
+        # The skipped hold ended MAVSDK's re-sending locally instead (else it reaches the
+        # vehicle on return).
+        assert "stop_setpoints" in parts.link.calls
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
         assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+
+
+async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts) -> None:
+    # The link is back (positions, 20 Hz) when the escalation's hold falls due, but no heartbeat
+    # (1 Hz) has come since: the mode held (OFFBOARD, 2 s old) dates from before the loss. The
+    # hold is skipped, else it would override whatever the failsafe chose meanwhile.
+    cfg = service_config(freshness={"hold_after_s": 1.0, "escalate_after_s": 30.0})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.lose_link()
+        await asyncio.sleep(1.6)  # telemetry stale at 1 s; the hold falls due at 2 s
+        parts.heartbeat = False
+        parts.link.restore_link(heartbeat=False)
+        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD  # (the stale reading)
+        assert "stop_setpoints" in parts.link.calls
+        # The next heartbeat tells: the failsafe's mode. The service yields to it.
+        parts.link.pilot_sets_mode(FlightMode.POSCTL)
+        parts.heartbeat = True
+        await wait_until(lambda: any(
+            e.startswith("escalation_yielded") for e in parts.recorder.events()
+        ))
+        await asyncio.sleep(2.5)  # past a hold retry
+        assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
+        assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
 
 
 async def test_single_target_mission_lands_and_reports_where(parts: Parts) -> None:
