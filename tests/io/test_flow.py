@@ -218,7 +218,7 @@ def test_an_object_is_held_as_long_as_it_was_tracked():
     long_box = BOX_ROWS, slice(128, 144)
     short_box = BOX_ROWS, slice(102, 118)
     held = _box_run({"object_hold_s": 10.0}, long_xs)
-    pixels = _box_run({"object_hold_s": 0.0}, long_xs)
+    pixels = _box_run({"object_hold_s": 0.0}, long_xs[:121])
     brief = _box_run({"object_hold_s": 10.0}, short_xs)
     at_4_s = 60 + 60  # 4 s after the long run stopped
     assert held[59][long_box].mean() > 0.5  # moving: seen
