@@ -203,8 +203,13 @@ def test_binary_detections_are_held_then_dropped():
 def _box_run(cfg: dict, xs: list[float]) -> list[np.ndarray]:
     """The evidence of every frame (15 Hz) of the sharp box at columns ``xs`` on a still sky."""
     stage = create_stage({"kind": "flow", **cfg})
-    return [stage.process(Frame(i, 100.0 + i / 15.0, _sky_with_box(x, 0.0)))
-            for i, x in enumerate(xs)]
+    images: dict[float, np.ndarray] = {}  # a still box repeats its frame
+    out = []
+    for i, x in enumerate(xs):
+        if x not in images:
+            images[x] = _sky_with_box(x, 0.0)
+        out.append(stage.process(Frame(i, 100.0 + i / 15.0, images[x])))
+    return out
 
 
 BOX_ROWS = slice(58, 67)
