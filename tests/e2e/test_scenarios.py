@@ -173,6 +173,7 @@ async def test_tracking_three_moving_targets_with_optical_flow(fly):
     start = flight.t_mission_start_s
     in_view = []
     follow_ab = []
+    heading_ab = []
     for state in truth.states_between(start, flight.t_mission_end_s):
         w = float(state["wall_time_s"])
         targets = truth.targets_at(w)
@@ -181,10 +182,14 @@ async def test_tracking_three_moving_targets_with_optical_flow(fly):
         centroid = np.mean([targets[k] for k in ("a", "b", "c")], axis=0)
         in_view.append(abs(_bearing_deg(p[:2], yaw, centroid[:2])) < 45.0)
         t = float(state["t_s"])
+        ab, c = 0.5 * (targets["a"] + targets["b"])[:2], targets["c"][:2]
         if 50.0 <= t <= 60.0:  # c has left; a and b still fly together
-            ab = 0.5 * (targets["a"] + targets["b"])
-            follow_ab.append(
-                np.linalg.norm(p[:2] - ab[:2]) < np.linalg.norm(p[:2] - targets["c"][:2])
-            )
+            follow_ab.append(np.linalg.norm(p[:2] - ab) < np.linalg.norm(p[:2] - c))
+        if 44.0 <= t <= 56.0:  # the split, judged by where the vehicle heads: nearness alone
+            # passes a vehicle that turned to c (c flies off sideways, faster than the follower)
+            heading_ab.append(abs(_bearing_deg(p[:2], yaw, ab)) < abs(_bearing_deg(p[:2], yaw, c)))
     assert np.mean(in_view) > 0.7, f"group in view only {np.mean(in_view):.0%} of the time"
     assert follow_ab and np.mean(follow_ab) > 0.8, "the larger subgroup (a, b) was not followed"
+    assert heading_ab and np.mean(heading_ab) > 0.8, (
+        f"headed toward the pair (a, b) rather than c only {np.mean(heading_ab):.0%} of the split"
+    )
