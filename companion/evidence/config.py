@@ -100,6 +100,21 @@ class FlowConfig(EvidenceStageConfig):
         description="evidence trace: max(new, old * exp(-dt / persistence_s)), moved with the "
         "image; binary output holds a detection this long; 0 = off",
     )
+    object_hold_s: float = Field(
+        10.0, ge=0.0, le=60.0,
+        description="moving objects: a connected blob of the texture gate that a detection "
+        "touched is evidence as a whole, followed from frame to frame by overlap; it stays "
+        "evidence while the time since its last detection is at most the time it was tracked "
+        "(first to last detection), clipped to object_min_hold_s .. object_hold_s; 0 = off",
+    )
+    object_min_hold_s: float = Field(
+        1.5, ge=0.0, le=60.0, description="hold of a newly detected object (s)"
+    )
+    object_max_share: float = Field(
+        0.1, gt=0.0, le=1.0,
+        description="a texture blob larger than this share of the image is not an object (its "
+        "detections are used pixel by pixel)",
+    )
 
     @field_validator("window_px")
     @classmethod

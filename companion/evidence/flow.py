@@ -3,7 +3,11 @@
 Per frame pair: dense flow ``I`` on a reduced grey image; background flow ``I_bg`` from a robust
 affine fit; residual ``r = I - I_bg``; its magnitude normalised by a robust global scale; 5 x 5
 local mean and standard deviation; motion where the ratio of residual to local spread exceeds a
-threshold. See :class:`~companion.evidence.config.FlowConfig` for every parameter.
+threshold. Beyond the paper (``docs/tracking-flow.md``): the flow against a frame ``baseline_s``
+old, a background fit per band of rows, a texture gate, a pixel trace (``persistence_s``) and
+moving objects (``object_hold_s``: a texture blob a detection touched is evidence as a whole,
+held while it stays a blob, longer the longer it was tracked). See
+:class:`~companion.evidence.config.FlowConfig` for every parameter.
 """
 
 from __future__ import annotations
@@ -257,6 +261,8 @@ class FlowStage:
         self._trace: np.ndarray | None = None
         self._trace_t_s: float | None = None
         self._window: np.ndarray | None = None
+        self._obj_age_s: np.ndarray | None = None
+        self._obj_since_s: np.ndarray | None = None
         self._dis = None
         if config.method == "dis":
             self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
@@ -363,6 +369,8 @@ class FlowStage:
         if self._history and not t_s >= self._history[-1][0]:
             self._history.clear()  # time went backwards (a restamped or restarted source)
             self._trace = None
+            self._trace_t_s = None
+            self._obj_age_s = self._obj_since_s = None
         prev = self._reference(t_s)
         last = self._history[-1][1] if self._history else None
         self._history.append((t_s, cur))
@@ -388,6 +396,7 @@ class FlowStage:
         gate = self._texture_gate(cur) if cfg.min_texture > 0.0 else None
         ratio = residual_ratio(flow, background, cfg, (w, h) if cfg.stats_full_res else None)
         if gate is not None:
+            gate_r = gate
             if gate.shape != ratio.shape:
                 gate = cv2.resize(gate, (ratio.shape[1], ratio.shape[0]),
                                   interpolation=cv2.INTER_NEAREST)
@@ -399,26 +408,97 @@ class FlowStage:
         else:
             evidence = (ratio > cfg.ratio_threshold).astype(np.float32)
         evidence = np.nan_to_num(evidence, nan=0.0).astype(np.float32, copy=False)
-        evidence = self._persist(evidence, t_s, last, cur)
+        dt_s = 0.0 if self._trace_t_s is None else max(t_s - self._trace_t_s, 0.0)
+        shift_px = None
+        if cfg.persistence_s > 0.0 or cfg.object_hold_s > 0.0:
+            shift_px = self._global_shift(last, cur)
+        objects = None
+        if cfg.object_hold_s > 0.0 and gate is not None:
+            objects, unexplained = self._track_objects(gate_r, evidence, dt_s, shift_px)
+            evidence = evidence * unexplained
+        evidence = self._persist(evidence, t_s, dt_s, shift_px)
+        if objects is not None:
+            evidence = np.maximum(evidence, objects)
         return np.ascontiguousarray(evidence, dtype=np.float32)
 
-    def _persist(self, evidence: np.ndarray, t_s: float, last: np.ndarray,
-                 cur: np.ndarray) -> np.ndarray:
+    def _global_shift(self, last: np.ndarray, cur: np.ndarray) -> tuple[float, float]:
+        """The image's global shift (dx, dy) from the last reduced frame to this one, in
+        reduced pixels (phase correlation)."""
+        if self._window is None or self._window.shape != cur.shape:
+            self._window = cv2.createHanningWindow((cur.shape[1], cur.shape[0]), cv2.CV_32F)
+        (dx, dy), _ = cv2.phaseCorrelate(last.astype(np.float32), cur.astype(np.float32),
+                                         self._window)
+        return float(dx), float(dy)
+
+    def _track_objects(self, gate_r: np.ndarray, evidence: np.ndarray, dt_s: float,
+                       shift_px: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+        """Moving objects (``object_hold_s``): the texture gate's connected blobs (reduced
+        image) are the candidate objects. Each blob inherits, from last frame's objects under
+        it (moved with the global shift ``shift_px``), the oldest track age and the most recent
+        detection; a blob that a detection touches is detected now (a new object starts at age
+        0). A blob is an object while the time since its last detection is at most the time
+        it was tracked (first to last detection), clipped to ``object_min_hold_s`` ..
+        ``object_hold_s``: an object tracked for long is held for long, a one-off detection
+        only briefly. Returns the full-size 0/1 object map
+        and the full-size 0/1 map of pixels whose detections no object explains (outside the
+        small blobs: those keep the pixel-wise trace)."""
+        cfg = self.config
+        h, w = evidence.shape
+        rh, rw = gate_r.shape
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            gate_r.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        small = stats[:, cv2.CC_STAT_AREA] <= cfg.object_max_share * rh * rw
+        small[0] = False  # label 0: no texture
+        if evidence.shape != (rh, rw):
+            hits_r = cv2.resize(evidence, (rw, rh), interpolation=cv2.INTER_AREA) > 0.0
+        else:
+            hits_r = evidence > 0.0
+        age_s = np.zeros(n)
+        since_s = np.full(n, np.inf)
+        if (self._obj_age_s is not None and self._obj_age_s.shape == (rh, rw)
+                and self._obj_since_s is not None and shift_px is not None):
+            m = np.float32([[1, 0, shift_px[0]], [0, 1, shift_px[1]]])
+            moved_age = cv2.warpAffine(self._obj_age_s, m, (rw, rh), flags=cv2.INTER_NEAREST,
+                                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            moved_since = cv2.warpAffine(self._obj_since_s, m, (rw, rh),
+                                         flags=cv2.INTER_NEAREST,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            inside = (labels > 0) & np.isfinite(moved_since)
+            np.maximum.at(age_s, labels[inside], moved_age[inside] + dt_s)
+            np.minimum.at(since_s, labels[inside], moved_since[inside] + dt_s)
+        since_s[np.unique(labels[hits_r])] = 0.0
+        # tracked from first to last detection (age - since); -inf without a track
+        with np.errstate(invalid="ignore"):
+            tracked_s = np.where(np.isfinite(since_s), age_s - since_s, -np.inf)
+        hold_s = np.clip(tracked_s, cfg.object_min_hold_s, cfg.object_hold_s)
+        keep = small & (since_s <= hold_s)
+        age_s[~keep] = 0.0
+        since_s[~keep] = np.inf
+        self._obj_age_s = age_s.astype(np.float32)[labels]
+        self._obj_since_s = since_s.astype(np.float32)[labels]
+        objects_r = keep[labels].astype(np.uint8)
+        # a detection within a pixel of a small blob is that blob's (the upsampled ratio
+        # reaches a little beyond the gate)
+        unexplained_r = 1 - cv2.dilate(small[labels].astype(np.uint8), np.ones((3, 3), np.uint8))
+        if (rh, rw) != (h, w):
+            objects_r = cv2.resize(objects_r, (w, h), interpolation=cv2.INTER_NEAREST)
+            unexplained_r = cv2.resize(unexplained_r, (w, h), interpolation=cv2.INTER_NEAREST)
+        return objects_r.astype(np.float32), unexplained_r.astype(np.float32)
+
+    def _persist(self, evidence: np.ndarray, t_s: float, dt_s: float,
+                 shift_px: tuple[float, float] | None) -> np.ndarray:
         """The evidence trace: a detection fades over ``persistence_s`` instead of vanishing
         in the next frame (small, steadily moving targets are detected only intermittently).
-        The trace is moved with the image's global shift since the last frame (phase
-        correlation of the reduced frames), so a turning camera does not smear it."""
+        The trace is moved with the image's global shift since the last frame (``shift_px``,
+        reduced pixels), so a turning camera does not smear it."""
         tau = self.config.persistence_s
         if tau <= 0.0:
+            self._trace_t_s = t_s
             return evidence
-        if self._trace is not None and self._trace_t_s is not None:
-            decay = np.float32(np.exp(-max(t_s - self._trace_t_s, 0.0) / tau))
-            if self._window is None or self._window.shape != cur.shape:
-                self._window = cv2.createHanningWindow((cur.shape[1], cur.shape[0]), cv2.CV_32F)
-            (dx, dy), _ = cv2.phaseCorrelate(last.astype(np.float32), cur.astype(np.float32),
-                                             self._window)
+        if self._trace is not None and shift_px is not None:
+            decay = np.float32(np.exp(-dt_s / tau))
             d = self.config.downscale
-            shift = np.float32([[1, 0, dx * d], [0, 1, dy * d]])
+            shift = np.float32([[1, 0, shift_px[0] * d], [0, 1, shift_px[1] * d]])
             h, w = evidence.shape
             moved = cv2.warpAffine(self._trace, shift, (w, h), flags=cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -434,6 +514,7 @@ class FlowStage:
         """Forget the kept frames and the trace (the next frame gives zero evidence)."""
         self._trace = None
         self._trace_t_s = None
+        self._obj_age_s = self._obj_since_s = None
         self._history.clear()
         self._size = None
         self._grid = None
