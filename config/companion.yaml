@@ -115,9 +115,13 @@ behaviour:
   turn_away_deg: 90.0         # turn away this far
   turn_rate_deg_s: 30.0       # at this rate,
   on_reached: next            # and: next (seek the next target) | hold | land
-  suppression:                # the reached target is hidden from the controller by yaw sector
+  move_off_m: 2.5             # after the turn, fly forward until this far from the reached target
+  move_off_speed_m_s: 1.0     # at this speed (forward, where the camera looks)
+  suppression:                # the reached target is hidden by where it is (estimated at arrival)
     duration_s: 30.0
-    half_width_deg: 30.0
+    half_width_deg: 30.0      # without a position fix: the yaw sector hidden around its bearing
+    radius_m: 1.5             # the disc hidden around its estimated position (all of it from inside)
+    ahead_m: 1.0              # the target is taken to be this far ahead of the vehicle at arrival
   evidence_loss:
     memory_s: 1.0             # no evidence for up to this long: keep the model's own output
     action: search            # then: search (turn in place) | hover (wait; strands `next`)

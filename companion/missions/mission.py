@@ -37,10 +37,13 @@ from companion.missions.truth import Truth, TruthTail
 StatusObserver = Callable[[dict[str, Any]], None]
 
 # Settings every SITL mission uses: fly level at the targets' height (2.5 m in the shipped
-# scenarios). (The service's default `behaviour.reached_share` 0.5 brings the vehicle inside the
-# SITL's reach radius, target radius + 0.5 m; at 0.35 it stopped 1.7 m from a 0.9 m sphere.)
+# scenarios), and stop close enough that the SITL's truth counts the target reached (its reach
+# radius is target radius + 0.5 m): with the service's default `behaviour.reached_share` 0.5 the
+# first approach to asym2's 0.9 m sphere ended 1.39-1.43 m from its centre against a reach radius
+# of 1.4 m (8 flights); at 0.6, 1.21-1.27 m (0.35 stopped 1.7 m out).
 SITL_OVERRIDES: dict[str, Any] = {
     "link": {"takeoff_altitude_m": 2.5, "health_timeout_s": 30.0, "connect_timeout_s": 20.0},
+    "behaviour": {"reached_share": 0.6},
 }
 
 

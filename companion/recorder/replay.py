@@ -12,7 +12,7 @@ Logs written by the service before it used the channel constants (channels ``fra
 ``controller``, ``events``) are read too: frames are matched to updates by capture time, and
 ``dt_s`` is recomputed the way the control loop does.
 
-What replay cannot reproduce: evidence masking by the behaviour layer (suppressed sectors after
+What replay cannot reproduce: evidence masking by the behaviour layer (the hidden disc or sector of
 a reached target), JPEG loss in the recorded frames, frames the recorder dropped, and controller
 noise without a fixed ``noise_seed``. The report says how many updates had their frame.
 """
