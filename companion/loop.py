@@ -200,6 +200,11 @@ class SetpointWatchdog:
                 base = fresh_until_s if fresh_until_s is not None else self._clock()
                 self._expires_s = base + self._grace_s
 
+    def disarm(self) -> None:
+        """Forget the last setpoint (the stream was ended): nothing to zero."""
+        with self._lock:
+            self._expires_s = None
+
     def check(self, now_s: float) -> bool:
         """Zero the setpoint if the last non-zero one outlived its deadline; True if it did."""
         with self._lock:
@@ -291,6 +296,9 @@ class ControlLoop:
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._escalated_to = Escalation.FRESH
         self._hold_requested_s = -math.inf
+        #: Whether the escalation's hold was performed: None pending, False skipped or failed.
+        #: A HOLD seen after a skipped hold is someone else's (a failsafe's, a pilot's LOITER).
+        self._hold_ours: bool | None = None
         self.status = LoopStatus()
         self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
@@ -322,6 +330,11 @@ class ControlLoop:
         self.guard.release()
         self.mode = LoopMode.IDLE
         self._event(now_s, why)
+
+    def action_outcome(self, action: Action, *, performed: bool) -> None:
+        """The service's word on an action this loop asked for: performed, or skipped/failed."""
+        if action is Action.HOLD:
+            self._hold_ours = performed
 
     def cancel_escalation(self, now_s: float, why: str = "escalation_cancelled") -> None:
         """Forget a pending hold -> land/return escalation (an operator or the pilot acted)."""
@@ -399,7 +412,10 @@ class ControlLoop:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
             # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
-            if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD):
+            someone_elses_hold = (
+                tel.flight_mode is FlightMode.HOLD and self._hold_ours is False and mode_known
+            )
+            if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD) or someone_elses_hold:
                 self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
                 stage = self.freshness.stage
             else:
@@ -414,6 +430,7 @@ class ControlLoop:
                     # Still in offboard with nobody streaming (the hold was lost or skipped
                     # while the link was down): ask again.
                     self._hold_requested_s = now
+                    self._hold_ours = None
                     self._event(now, "escalate_hold_retry")
                     self._request_action(Action.HOLD)
         elif (
@@ -421,7 +438,10 @@ class ControlLoop:
             # link is back with the vehicle still ours (OFFBOARD, or the HOLD we asked for), ask
             # again. Any other mode (landing, returning, the pilot's) is left alone.
             self._escalated_to in (Escalation.LAND, Escalation.RETURN)
-            and tel.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
+            and (
+                tel.flight_mode is FlightMode.OFFBOARD
+                or (tel.flight_mode is FlightMode.HOLD and self._hold_ours is not False)
+            )
             and mode_known
             and now - self._hold_requested_s >= HOLD_RETRY_S
         ):
@@ -449,6 +469,8 @@ class ControlLoop:
             return
         self._escalated_to = stage
         self._hold_requested_s = now
+        if stage is Escalation.HOLD:
+            self._hold_ours = None
         reason = self.freshness.reason.value if self.freshness.reason else None
         if self.mode is LoopMode.ACTIVE:
             self.guard.release()

@@ -64,8 +64,11 @@ class ModeWatch:
         self._gap_s = -math.inf  # the last time telemetry was seen stale or the link down
 
     def known(self, tel: TelemetrySnapshot, now_s: float) -> bool:
+        # A clock stepped back (NTP at boot) must not leave the gap in the future: no heartbeat
+        # could ever be newer. (A heartbeat stamped before the step fails mode_is_fresh.)
+        self._gap_s = min(self._gap_s, now_s)
         if not tel.connected or not age_within(tel.position_age_s(now_s), self._deadline_s):
-            self._gap_s = now_s  # (assigned, not max(): a clock stepped back must not stick)
+            self._gap_s = now_s
             return False
         return tel.t_mode_s >= self._gap_s and mode_is_fresh(tel, now_s, self._deadline_s)
 

@@ -352,10 +352,11 @@ class CompanionService:
                     skip = f"vehicle in {tel.flight_mode.value}"
                 if skip is not None:
                     # Not commanding any more: end what MAVSDK keeps re-sending, without a
-                    # word to the vehicle, so nothing of ours reaches it (now or on return).
+                    # mode command, so nothing of ours reaches the vehicle (now or on return).
                     if self.loop.mode is LoopMode.IDLE:
-                        await self._link.stop_setpoints()
+                        await self._end_stream()
                     self._log_event(f"action_{action.value}_skipped", why=skip)
+                    self.loop.action_outcome(action, performed=False)
                     continue
                 operation = {
                     Action.HOLD: self._link.hold,
@@ -366,9 +367,21 @@ class CompanionService:
                     async with asyncio.timeout(self.config.link.command_timeout_s):
                         await operation()
                     self._log_event(f"action_{action.value}_done")
+                    self.loop.action_outcome(action, performed=True)
                 except (VehicleError, TimeoutError) as exc:
                     self._log_event(f"action_{action.value}_failed", error=str(exc))
                     log.error("%s failed: %s", action.value, exc)
+                    self.loop.action_outcome(action, performed=False)
+
+    async def _end_stream(self) -> None:
+        """End the setpoint stream locally (``stop_setpoints``); never ends the action runner."""
+        assert self._link is not None and self.loop is not None
+        self.loop.watchdog.disarm()  # (else its zero would start a new stream later)
+        try:
+            await self._link.stop_setpoints()
+        except Exception as exc:  # a native failure (plugin create/destroy): log, carry on
+            self._log_event("stop_setpoints_failed", error=str(exc))
+            log.error("could not end the setpoint stream: %s", exc)
 
     async def _health_task(self) -> None:
         assert self._link is not None and self.loop is not None

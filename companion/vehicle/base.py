@@ -120,7 +120,7 @@ class VehicleLink(Protocol):
         """
 
     async def stop_setpoints(self) -> None:
-        """Stop re-sending the last setpoint, locally: nothing at all is sent to the vehicle.
+        """Stop re-sending the last setpoint, locally: at most one zero setpoint goes out.
 
         MAVSDK re-sends the last setpoint at 20 Hz until ``offboard.stop()``, which also selects
         HOLD. When the service must not command a mode (the link is down or the flight mode is not

@@ -408,15 +408,21 @@ class MavsdkLink:
     async def stop_setpoints(self) -> None:
         # MAVSDK has no call that ends the re-sending without a mode change (offboard.stop()
         # selects HOLD / BRAKE). Destroying the plugin instance removes its re-send timer; the
-        # fresh instance has no setpoint. Nothing is sent to the vehicle (checked in SITL:
-        # tests/e2e/test_faults.py, the truth's setpoint counter after a link loss).
+        # fresh instance has no setpoint (checked in SITL: tests/service/test_mavsdk_link_sitl.py
+        # and tests/e2e/test_faults.py, the truth's setpoint counter). MAVSDK's timer thread runs
+        # a re-send outside its own lock, so the instance is destroyed right after a setpoint
+        # call, which waits for a running re-send (the setpoint's lock) and puts the next one a
+        # full period (50 ms) away: the one word sent to the vehicle is a zero setpoint.
         system = self._system
         with self._offboard_lock:
             offboard = self._offboard
             if offboard is None or system is None or self._closed:
                 return
-            self._offboard = Offboard(system._system)
+            fresh = Offboard(system._system)
+            with contextlib.suppress(OffboardError):
+                offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
             offboard.destroy()
+            self._offboard = fresh
 
     async def start_offboard(self) -> None:
         offboard = self._offboard

@@ -90,7 +90,15 @@ async def test_connect_audit_arm_takeoff_offboard_override_land(
             await stream(link, VelocityCommand.zero(), 0.5)
             again = truth_between(tmp_path, resumed_s)
             assert again[-1]["setpoint_count"] > quiet[-1]["setpoint_count"]
-            assert link.telemetry().flight_mode is FlightMode.OFFBOARD
+            assert again[-1]["mode"] == quiet[0]["mode"]
+            # The fresh instance also leaves offboard (the hold retry after a link loss: HOLD /
+            # BRAKE) and starts it again (a new `start`).
+            await link.stop_setpoints()
+            await link.hold()
+            assert await wait_mode(link, lambda m: m is FlightMode.HOLD) is FlightMode.HOLD
+            await stream(link, VelocityCommand.zero(), 1.2)
+            await link.start_offboard()
+            assert await wait_mode(link, lambda m: m is FlightMode.OFFBOARD) is FlightMode.OFFBOARD
 
             # The pilot flips the mode switch: seen in the heartbeat's flight mode.
             reply = await sitl_control(info["control_port"], {"fault": "mode_switch"})

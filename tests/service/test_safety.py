@@ -278,6 +278,14 @@ def test_after_a_telemetry_gap_the_mode_counts_only_from_a_later_heartbeat() -> 
     assert watch.known(replace(back, t_mode_s=NOW + 2.1), NOW + 2.1)
 
 
+def test_a_clock_stepped_back_does_not_leave_the_mode_unknown_for_the_size_of_the_step() -> None:
+    watch = ModeWatch(telemetry_deadline_s=1.0)
+    assert not watch.known(link_at(NOW - 2.0, t_mode_s=NOW - 2.0), NOW)  # a gap at NOW
+    later = NOW - 60.0  # NTP steps the clock back a minute
+    assert not watch.known(link_at(later, t_mode_s=NOW - 2.0), later)  # pre-step heartbeat
+    assert watch.known(link_at(later + 1.0, t_mode_s=later + 1.0), later + 1.0)  # the next one
+
+
 # --- failsafe audit ---
 
 AUDIT = FailsafeAuditConfig()

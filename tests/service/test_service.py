@@ -275,6 +275,7 @@ async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD  # (the stale reading)
         assert "stop_setpoints" in parts.link.calls
+        assert svc.loop is not None and not svc.loop.watchdog.armed
         # The next heartbeat tells: the failsafe's mode. The service yields to it.
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         parts.heartbeat = True
@@ -425,6 +426,71 @@ async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Part
                          or "action_hold_skipped" in parts.recorder.events())
         assert "action_hold_done" in parts.recorder.events()
         assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_after_a_skipped_hold_a_hold_seen_on_return_is_the_failsafes_and_wins(
+    parts: Parts,
+) -> None:
+    # PX4 with COM_OBL_RC_ACT 5 (Hold) or a pilot's LOITER (MAVSDK: HOLD): the service never
+    # held (the link was down), so the escalation must not go on to land over that hold.
+    cfg = service_config(freshness={"hold_after_s": 1.0, "escalate_after_s": 2.0})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.lose_link()
+        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        parts.link.pilot_sets_mode(FlightMode.HOLD)  # the failsafe, while the link is down
+        parts.link.restore_link()
+        await wait_until(lambda: any(
+            e.startswith("escalation_yielded") for e in parts.recorder.events()
+        ))
+        await asyncio.sleep(2.5)  # past escalate_after_s and a retry
+        assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
+
+
+async def test_guided_after_the_loss_is_still_ours_and_is_held_once_the_link_returns(
+    parts: Parts,
+) -> None:
+    # ArduCopter after GUID_TIMEOUT: stopped, but still in GUIDED (MAVSDK: OFFBOARD) when the
+    # link returns. Nobody streams to it: the skipped hold is asked again and performed.
+    cfg = service_config(freshness={"hold_after_s": 1.0, "escalate_after_s": 30.0})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.link.lose_link()
+        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        assert "hold" not in parts.link.calls
+        parts.link.restore_link()
+        await wait_until(lambda: "hold" in parts.link.calls, 4.0)
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
+    parts: Parts,
+) -> None:
+    from companion.loop import Action
+
+    # Heartbeats stop (positions come): the loop still streams (zero) until its own escalation;
+    # an action skipped meanwhile must not end that stream under it.
+    cfg = service_config(freshness={"hold_after_s": 30.0})
+    async with run_service(cfg, **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        parts.heartbeat = False
+        await asyncio.sleep(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
+        assert svc.loop is not None and svc.loop.mode is LoopMode.ACTIVE
+        svc._request_action(Action.HOLD)
+        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        assert "stop_setpoints" not in parts.link.calls
+        sent = len(parts.link.setpoints)
+        await asyncio.sleep(0.2)
+        assert len(parts.link.setpoints) > sent  # still streaming
 
 
 @pytest.mark.parametrize("action", ["hold", "land", "return"])
