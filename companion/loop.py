@@ -412,9 +412,8 @@ class ControlLoop:
             # Escalated earlier (hold): keep the clock running toward land / return, unless the
             # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
             # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
-            someone_elses_hold = (
-                tel.flight_mode is FlightMode.HOLD and self._hold_ours is False and mode_known
-            )
+            # (Any HOLD reading will do: before the escalation the vehicle was in OFFBOARD.)
+            someone_elses_hold = tel.flight_mode is FlightMode.HOLD and self._hold_ours is False
             if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD) or someone_elses_hold:
                 self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
                 stage = self.freshness.stage

@@ -55,6 +55,11 @@ class ModeWatch:
     loss before the next heartbeat (1 Hz): until that heartbeat, the mode held dates from before
     the loss, when the pilot or the autopilot's failsafe may have changed it.
 
+    After the service ended the setpoint stream itself (:meth:`stream_ended`), the autopilot's
+    stream-loss failsafe may still switch modes up to its timeout later: until then a heartbeat
+    showing OFFBOARD/GUIDED may be one the failsafe is about to overrule, so only heartbeats from
+    after that count.
+
     :meth:`known` both answers and watches: call it every control tick (in every loop mode), so
     that a gap is seen even while nobody needs the answer. Times are wall-clock seconds.
     """
@@ -62,15 +67,39 @@ class ModeWatch:
     def __init__(self, telemetry_deadline_s: float) -> None:
         self._deadline_s = telemetry_deadline_s
         self._gap_s = -math.inf  # the last time telemetry was seen stale or the link down
+        self._settle_s = 0.0
+        self._settled_s = -math.inf  # heartbeats count from here after a stream the service ended
+
+    def stream_ended(self, now_s: float, failsafe_timeout_s: float) -> None:
+        """The service ended the setpoint stream; the autopilot reacts within the timeout."""
+        self._settle_s = failsafe_timeout_s + FAILSAFE_MARGIN_S
+        self._settled_s = now_s + self._settle_s
 
     def known(self, tel: TelemetrySnapshot, now_s: float) -> bool:
-        # A clock stepped back (NTP at boot) must not leave the gap in the future: no heartbeat
+        # A clock stepped back (NTP at boot) must not leave these in the future: no heartbeat
         # could ever be newer. (A heartbeat stamped before the step fails mode_is_fresh.)
         self._gap_s = min(self._gap_s, now_s)
+        self._settled_s = min(self._settled_s, now_s + self._settle_s)
         if not tel.connected or not age_within(tel.position_age_s(now_s), self._deadline_s):
             self._gap_s = now_s
             return False
-        return tel.t_mode_s >= self._gap_s and mode_is_fresh(tel, now_s, self._deadline_s)
+        after_s = max(self._gap_s, self._settled_s)
+        return tel.t_mode_s >= after_s and mode_is_fresh(tel, now_s, self._deadline_s)
+
+
+#: The autopilot checks its stream-loss timeout at its own rate, and the heartbeat reporting the
+#: switch takes time to arrive: a mode counts only this long past the timeout.
+FAILSAFE_MARGIN_S = 0.5
+
+
+def stream_loss_timeout_s(autopilot: Autopilot, audit: FailsafeAuditConfig) -> float:
+    """The longest time the autopilot may take to act on a setpoint stream that stopped: the
+    bound the failsafe audit enforces (PX4 ``COM_OF_LOSS_T``, ArduCopter ``GUID_TIMEOUT``)."""
+    if autopilot is Autopilot.PX4:
+        return audit.px4_max_offboard_loss_s
+    if autopilot is Autopilot.ARDUPILOT:
+        return audit.ardupilot_max_guided_timeout_s
+    return max(audit.px4_max_offboard_loss_s, audit.ardupilot_max_guided_timeout_s)
 
 
 def age_within(age_s: float, deadline_s: float) -> bool:

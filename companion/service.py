@@ -55,6 +55,7 @@ from companion.safety import (
     age_within,
     audit_params,
     check_failsafes,
+    stream_loss_timeout_s,
 )
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
@@ -382,6 +383,9 @@ class CompanionService:
         except Exception as exc:  # a native failure (plugin create/destroy): log, carry on
             self._log_event("stop_setpoints_failed", error=str(exc))
             log.error("could not end the setpoint stream: %s", exc)
+            return
+        timeout_s = stream_loss_timeout_s(self._link.telemetry().autopilot, self.config.link.audit)
+        self.loop.mode_watch.stream_ended(self._clock(), timeout_s)
 
     async def _health_task(self) -> None:
         assert self._link is not None and self.loop is not None

@@ -278,6 +278,20 @@ def test_after_a_telemetry_gap_the_mode_counts_only_from_a_later_heartbeat() -> 
     assert watch.known(replace(back, t_mode_s=NOW + 2.1), NOW + 2.1)
 
 
+def test_after_the_service_ends_the_stream_only_heartbeats_past_the_failsafe_count() -> None:
+    # PX4 downlink-only loss: the link is up, the service ended its stream; COM_OF_LOSS_T (up to
+    # 2 s as audited) later the failsafe switches modes. An OFFBOARD heartbeat before that may be
+    # about to be overruled: a hold sent on it would fight the failsafe.
+    from companion.safety import FAILSAFE_MARGIN_S
+
+    watch = ModeWatch(telemetry_deadline_s=1.0)
+    watch.stream_ended(NOW, failsafe_timeout_s=2.0)
+    settled_s = NOW + 2.0 + FAILSAFE_MARGIN_S
+    assert not watch.known(link_at(NOW + 1.9, t_mode_s=NOW + 1.9), NOW + 1.9)
+    assert not watch.known(link_at(settled_s, t_mode_s=settled_s - 0.01), settled_s)
+    assert watch.known(link_at(settled_s + 0.1, t_mode_s=settled_s + 0.1), settled_s + 0.1)
+
+
 def test_a_clock_stepped_back_does_not_leave_the_mode_unknown_for_the_size_of_the_step() -> None:
     watch = ModeWatch(telemetry_deadline_s=1.0)
     assert not watch.known(link_at(NOW - 2.0, t_mode_s=NOW - 2.0), NOW)  # a gap at NOW

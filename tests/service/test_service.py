@@ -465,7 +465,7 @@ async def test_guided_after_the_loss_is_still_ours_and_is_held_once_the_link_ret
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         assert "hold" not in parts.link.calls
         parts.link.restore_link()
-        await wait_until(lambda: "hold" in parts.link.calls, 4.0)
+        await wait_until(lambda: "hold" in parts.link.calls, 8.0)
         assert parts.link.telemetry().flight_mode is FlightMode.HOLD
 
 
