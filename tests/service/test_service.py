@@ -37,6 +37,14 @@ async def frames_flowing(svc: CompanionService) -> None:
     await wait_until(lambda: svc.loop is not None and svc.loop.status.frame_seq is not None)
 
 
+async def flying(svc: CompanionService) -> None:
+    """Armed, airborne at 5 m, frames flowing, mission started."""
+    await svc.arm()
+    await svc.takeoff(5.0)
+    await frames_flowing(svc)
+    await svc.start()
+
+
 class Parts:
     def __init__(self, **link_kw: object) -> None:
         self.link = FakeLink(**link_kw)
@@ -140,10 +148,7 @@ async def test_rejected_offboard_start_leaves_the_service_idle(parts: Parts) -> 
 
 async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -> None:
     async with run_service(service_config(), **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         assert svc.loop is not None
         await wait_until(lambda: svc.loop.mode is LoopMode.IDLE)
@@ -160,10 +165,7 @@ async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -
 async def test_camera_freeze_in_flight_holds_then_lands(parts: Parts) -> None:
     cfg = service_config(freshness={"hold_after_s": 0.2, "escalate_after_s": 0.3})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.camera.push = lambda frame: None  # the camera freezes
         await wait_until(lambda: "land" in parts.link.calls)
         assert parts.link.calls.index("hold") < parts.link.calls.index("land")
@@ -172,10 +174,7 @@ async def test_camera_freeze_in_flight_holds_then_lands(parts: Parts) -> None:
 
 async def test_stop_zeroes_and_holds(parts: Parts) -> None:
     async with run_service(service_config(), **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         await wait_until(lambda: svc.loop.watchdog.armed)  # flying: a non-zero setpoint out
         result = await svc.stop()
         assert result["held"] is True
@@ -186,10 +185,7 @@ async def test_stop_zeroes_and_holds(parts: Parts) -> None:
 
 async def test_leaving_the_block_shuts_down_in_phases(parts: Parts) -> None:
     async with run_service(service_config(), **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.calls.clear()
     # zero velocity, leave offboard (hold), flush/close the log (owned: not here), close link.
     assert parts.link.calls[-3:] == ["set_velocity_body", "hold", "close"]
@@ -218,10 +214,7 @@ async def test_sigterm_shuts_down_in_phases_and_restores_handlers(parts: Parts) 
         svc = CompanionService(service_config(), **parts.kwargs())
         serving = asyncio.create_task(svc.serve(install_signal_handlers=True))
         await svc.wait_started()
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.calls.clear()
         os.kill(os.getpid(), signal.SIGTERM)
         await asyncio.wait_for(serving, 10.0)
@@ -239,10 +232,7 @@ async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return
 ) -> None:
     cfg = service_config(freshness={"hold_after_s": 0.3, "escalate_after_s": 0.5})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.lose_link()
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         # The autopilot's offboard-loss failsafe switched modes while the link was down.
@@ -264,10 +254,7 @@ async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts
     # hold is skipped, else it would override whatever the failsafe chose meanwhile.
     cfg = service_config(freshness={"hold_after_s": 1.0, "escalate_after_s": 30.0})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.lose_link()
         await asyncio.sleep(1.6)  # telemetry stale at 1 s; the hold falls due at 2 s
         parts.heartbeat = False
@@ -394,10 +381,7 @@ async def test_a_hung_event_loop_gets_its_setpoint_zeroed_by_the_watchdog_thread
 
     kwargs = {**parts.kwargs(), "evidence": HangingEvidence()}
     async with run_service(service_config(), **kwargs) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
         hang.set()
         await wait_until(lambda: not hang.is_set())
@@ -415,10 +399,7 @@ async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Part
     # SITL); one lost on a radio link makes it 2 s. That is not "link down": the hold must happen.
     cfg = service_config(freshness={"hold_after_s": 0.2, "escalate_after_s": 30.0})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.heartbeat = False
         await asyncio.sleep(1.0)
         parts.camera.push = lambda frame: None  # the camera freezes: hold ~0.5 s later
@@ -435,10 +416,7 @@ async def test_after_a_skipped_hold_a_hold_seen_on_return_is_the_failsafes_and_w
     # held (the link was down), so the escalation must not go on to land over that hold.
     cfg = service_config(freshness={"hold_after_s": 1.0, "escalate_after_s": 2.0})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.lose_link()
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         parts.link.pilot_sets_mode(FlightMode.HOLD)  # the failsafe, while the link is down
@@ -457,10 +435,7 @@ async def test_guided_after_the_loss_is_still_ours_and_is_held_once_the_link_ret
     # link returns. Nobody streams to it: the skipped hold is asked again and performed.
     cfg = service_config(freshness={"hold_after_s": 1.0, "escalate_after_s": 30.0})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.link.lose_link()
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         assert "hold" not in parts.link.calls
@@ -478,10 +453,7 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
     # an action skipped meanwhile must not end that stream under it.
     cfg = service_config(freshness={"hold_after_s": 30.0})
     async with run_service(cfg, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         parts.heartbeat = False
         await asyncio.sleep(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
         assert svc.loop is not None and svc.loop.mode is LoopMode.ACTIVE
@@ -531,10 +503,7 @@ async def test_systemd_watchdog_is_not_fed_while_setpoints_cannot_be_sent(parts:
 
     notifier = RecordingNotifier()
     async with run_service(service_config(), notifier=notifier, **parts.kwargs()) as svc:
-        await svc.arm()
-        await svc.takeoff(5.0)
-        await frames_flowing(svc)
-        await svc.start()
+        await flying(svc)
         await wait_until(lambda: notifier.pings > 3)
         stuck = VehicleTimeoutError("set_velocity_body", "stuck")
         parts.link.inject("set_velocity_body", stuck, always=True)
