@@ -517,7 +517,7 @@ class ControlLoop:
             return
         self._last_capture_s = frame.t_capture_s
         self._processed += 1
-        decision = self.behaviour.step(output, tel.yaw_deg, now, (tel.north_m, tel.east_m))
+        decision = self.behaviour.step(output, tel.yaw_deg, now, here_ne_m)
         if decision.reset_controller:
             self._controller.reset()
         self._output = output
