@@ -159,3 +159,17 @@ def test_downsampler_out_argument_and_shape_check() -> None:
     np.testing.assert_allclose(out, 1.0)
     with pytest.raises(InputError, match="shape"):
         ds(np.ones((8, 9)))
+
+
+def test_mount_roll_turns_image_right_towards_body_down() -> None:
+    """roll_deg > 0: camera rolled clockwise as seen from behind, so image right (camera +x)
+    points to body down and image top (camera -y) to body right; the optical axis stays."""
+    R = camera_mount_rotation(roll_deg=90.0)
+    np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(R @ [0.0, -1.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    P = pinhole_rays(3, 3, 60.0, R_body_cam=R)
+    az, el = ray_angles_deg(P)
+    off = math.degrees(math.atan(math.tan(math.radians(30.0)) * 2.0 / 3.0))
+    np.testing.assert_allclose([az[4], el[4]], [0.0, 0.0], atol=1e-9)  # centre: forward
+    np.testing.assert_allclose([az[5], el[5]], [0.0, -off], atol=1e-9)  # right cell: below
+    np.testing.assert_allclose([az[1], el[1]], [off, 0.0], atol=1e-9)  # top cell: right

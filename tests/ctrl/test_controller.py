@@ -196,3 +196,23 @@ def test_two_separating_blobs_commit_once_by_bifurcation() -> None:
     az_last = math.degrees(math.atan2(last.direction_body[1], last.direction_body[0]))
     assert np.sign(az_last) == np.sign(ev.azimuth_deg)
     assert abs(abs(az_last) - 80.0 / 2) < 3.0  # on the chosen target
+
+
+def test_yaw_is_pd_on_the_azimuth_of_the_commanded_direction() -> None:
+    """yawspeed = kp e + kd de/dt, e the azimuth (deg) of the commanded direction, de/dt from
+    the previous frame: a target sweeping across the view makes the D term visible."""
+    kp, kd = 1.2, 0.4
+    cfg = ControllerConfig(yaw_kp=kp, yaw_kd=kd, yaw_rate_limit_deg_s=720.0)
+    ctrl = NeuralController.from_config(cfg)
+    err_prev = None
+    d_terms = []
+    for i in range(40):
+        out = ctrl.update(blob(40 + 4 * i, H // 2), DT)
+        assert out.direction_body is not None
+        fx, fy, _ = out.direction_body
+        err = math.degrees(math.atan2(fy, fx))
+        derr = 0.0 if err_prev is None else (err - err_prev) / DT
+        assert out.command.yawspeed_deg_s == pytest.approx(kp * err + kd * derr, abs=1e-9)
+        d_terms.append(abs(kd * derr))
+        err_prev = err
+    assert max(d_terms) > 1.0  # the derivative term mattered (deg/s)
