@@ -145,3 +145,28 @@ def test_dropouts_and_clutter_do_not_break_the_in_view_decision() -> None:
     assert s["reach_rate"] >= 0.97 and s["stalled"] == 0
     assert s["bifurcation_decisions"] >= 38 and s["both_in_view_at_commit"] >= 38
     assert abs(s["decision_separation_deg"]["mean"] - s["predicted_separation_deg"]) < 10.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("hfov_deg", "target_sep_deg", "alpha_eff"), [(60.0, 40.0, 6.0), (120.0, 70.0, 4.0)]
+)
+def test_predictor_holds_at_both_ends_of_the_realistic_fov_range(
+    hfov_deg: float, target_sep_deg: float, alpha_eff: float
+) -> None:
+    """kappa chosen by the tuning recipe (kappa_for_separation) for a 60 and a 120 deg camera:
+    the sym2 pair decides by bifurcation, in view, at the separation asked for."""
+    from companion.fov import kappa_for_separation
+    from companion.sim.scenarios import ours_controller
+
+    kappa = kappa_for_separation(target_sep_deg, alpha_eff)
+    cc = ours_controller(hfov_deg=hfov_deg, kappa=kappa, alpha_eff=alpha_eff)
+    sc = replace(get_scenario("sym2"), controller=cc)
+    results = run_batch(sc, 10, seed=3)
+    s = summarise(sc, results)
+    assert s["predicted_separation_deg"] == pytest.approx(target_sep_deg)
+    assert s["reach_rate"] == 1.0 and s["stalled"] == 0
+    assert s["bifurcation_decisions"] == 10 and s["both_in_view_at_commit"] == 10
+    for r in results:
+        assert abs(r.separation_at_decision_deg - target_sep_deg) < 10.0
+        assert r.separation_at_commit_deg < hfov_deg
