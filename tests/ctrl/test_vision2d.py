@@ -170,3 +170,18 @@ def test_predictor_holds_at_both_ends_of_the_realistic_fov_range(
     for r in results:
         assert abs(r.separation_at_decision_deg - target_sep_deg) < 10.0
         assert r.separation_at_commit_deg < hfov_deg
+
+
+def test_position_noise_is_seeded_and_moves_the_vehicle() -> None:
+    """The world's optional state noise (a position random walk): reproducible per seed, it
+    changes the path, and the in-view bifurcation survives 5 cm/sqrt(s)."""
+    noisy = replace(get_scenario("sym2"), position_noise_m_sqrt_s=0.05)
+    a, b = run_trial(noisy, 4, record=True), run_trial(noisy, 4, record=True)
+    clean = run_trial(replace(noisy, position_noise_m_sqrt_s=0.0), 4, record=True)
+    assert a.trace is not None and b.trace is not None and clean.trace is not None
+    assert a.trace.pos_ne_m == b.trace.pos_ne_m
+    n = min(len(a.trace.pos_ne_m), len(clean.trace.pos_ne_m))
+    gap = np.hypot(*(np.array(a.trace.pos_ne_m[:n]) - np.array(clean.trace.pos_ne_m[:n])).T)
+    assert gap.max() > 0.02
+    assert a.reached >= 0 and not a.stalled
+    assert a.commit_kind == "bifurcation" and a.both_in_view_at_commit
