@@ -216,3 +216,15 @@ def test_yaw_is_pd_on_the_azimuth_of_the_commanded_direction() -> None:
         d_terms.append(abs(kd * derr))
         err_prev = err
     assert max(d_terms) > 1.0  # the derivative term mattered (deg/s)
+
+
+def test_target_filling_the_view_is_no_deadlock() -> None:
+    """No zero-evidence neuron left (the target fills the view): the background level comes
+    from the model (S(0) / sum S), so most neurons stay above it and the robot keeps flying
+    straight on, at most mildly slowed by the spread of the active directions."""
+    ctrl = NeuralController.from_config(ControllerConfig(speed_m_s=2.0))
+    out = run(ctrl, np.ones((H, W), np.float32))
+    assert out.phase == DecisionPhase.COMMITTED
+    assert out.command.forward_m_s > 0.8 * 2.0
+    assert abs(out.command.right_m_s) < 1e-6 and abs(out.command.yawspeed_deg_s) < 1e-6
+    assert 0.0 < ctrl.last_threshold < float(ctrl.state.max())
