@@ -11,7 +11,10 @@ so the trace shows a spike. The detector turns that into events:
 - :class:`Indecision` when ``Re(lambda) / rate_ref`` rises above ``+on`` while several options
   are active (``on >= 0``; the exact crossing time is interpolated linearly between updates);
 - :class:`Commitment` (kind ``"bifurcation"``) when, after an indecision, ``Re(lambda)/rate_ref``
-  falls below ``-off`` or a single option remains;
+  falls below ``-off`` (the end of the spike), or a single option has been the only one for
+  ``single_option_s``. (A single option alone is not enough: while the eigenvalue is still
+  positive the state is in transit, the losing option can dip below the threshold for a frame
+  or two and come back, and then the robot goes the other way.)
 - an evidence dropout (no options) shorter than ``memory_s`` does not cancel a pending
   indecision: the neural state carries the decision in progress;
 - :class:`Commitment` (kind ``"vision"``) when the number of active options drops to one without
@@ -65,6 +68,15 @@ class DecisionConfig(BaseModel):
         le=60.0,
         description="A pending indecision survives evidence dropouts (no options) this long (s); "
         "the neural state keeps the decision in progress. 0..60.",
+    )
+    single_option_s: float = Field(
+        0.2,
+        ge=0.0,
+        le=60.0,
+        description="After an indecision, a single remaining option commits (before the "
+        "eigenvalue is back below -off) once it has been the only option for this long (s): "
+        "while the eigenvalue is positive the state is in transit and the other option can "
+        "come back. 0 = commit on the first single-option update. 0..60.",
     )
     off: float = Field(
         0.002,
@@ -124,6 +136,7 @@ class DecisionDetector:
         self._onset: float | None = None  # time of the pending indecision
         self._armed = True  # a new indecision needs the eigenvalue below -off since the last one
         self._multi_count = 0  # consecutive updates with >= 2 options
+        self._t_single: float | None = None  # since when exactly 1 option has been active
         self._t_last_evidence: float | None = None
 
     @property
@@ -164,6 +177,13 @@ class DecisionDetector:
         on, off = self.config.on, self.config.off
         self._multi_count = self._multi_count + 1 if n_options >= 2 else 0
         reopen = self._multi_count >= self.config.reopen_updates
+        if n_options != 1:
+            self._t_single = None
+        elif self._t_single is None:
+            self._t_single = t
+        single_settled = (
+            self._t_single is not None and t - self._t_single >= self.config.single_option_s
+        )
 
         if n_options > 0:
             self._t_last_evidence = t
@@ -190,7 +210,7 @@ class DecisionDetector:
             self._armed = False
             self._phase = DecisionPhase.UNDECIDED
             events.append(Indecision(t_s=t_on, eigenvalue=complex(eigenvalue)))
-        elif self._onset is not None and (x < -off or n_options == 1):
+        elif self._onset is not None and (x < -off or single_settled):
             events.append(self._commit(t, "bifurcation", direction_body))
         elif self._onset is not None:
             self._phase = DecisionPhase.UNDECIDED  # evidence back after a dropout, still deciding

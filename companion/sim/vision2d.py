@@ -116,6 +116,9 @@ class TrialResult:
     both present, after the controller had been UNDECIDED (so a spurious single-option commit
     before the two targets are resolved as two options does not count).
     ``both_in_view_at_commit``: both centres inside the FOV at that commitment.
+    ``commit_target``: index (0 or 1) of the target whose bearing is nearest the direction that
+    commitment reported (-1: none); a run that commits to one target and then flies to the
+    other has ``commit_target != reached``.
     """
 
     seed: int
@@ -130,6 +133,7 @@ class TrialResult:
     commit_kind: str = ""
     separation_at_commit_deg: float = math.nan
     both_in_view_at_commit: bool = False
+    commit_target: int = -1
     events: list[tuple[float, str, float, float]] = field(default_factory=list)  # t, kind, n, e
     duration_s: float = 0.0
     trace: Trace | None = None
@@ -321,6 +325,9 @@ def run_trial(
                     res.commit_kind = ev.kind
                     res.separation_at_commit_deg = sep
                     res.both_in_view_at_commit = both
+                    if math.isfinite(ev.azimuth_deg):
+                        rel, _ = _bearings(pos, yaw, all_disks[:2])
+                        res.commit_target = int(np.argmin(np.abs(np.degrees(rel) - ev.azimuth_deg)))
         sep_prev = sep
 
         cmd = out.command
@@ -425,6 +432,9 @@ def summarise(scenario: Scenario, results: list[TrialResult]) -> dict[str, objec
         "vision_decisions": sum(1 for r in decided if r.commit_kind == "vision"),
         "both_in_view_at_decision": sum(1 for r in results if r.both_in_view_at_decision),
         "both_in_view_at_commit": sum(1 for r in results if r.both_in_view_at_commit),
+        "commit_toward_reached": sum(
+            1 for r in results if r.commit_target >= 0 and r.commit_target == r.reached
+        ),
         "decision_separation_deg": _stat(seps_ok),
         "predicted_separation_deg": predicted,
         "decision_time_s": _stat(np.array([r.t_decision_s for r in results])),

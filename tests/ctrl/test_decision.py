@@ -114,3 +114,40 @@ def test_short_dropout_keeps_the_pending_decision() -> None:
     samples = [(0.0, -0.2, 2, LEFT), (0.1, 0.2, 2, LEFT), (0.2, 0.0, 0, None)]
     samples += [(1.0, 0.0, 0, None), (1.1, -0.3, 1, LEFT)]
     assert [e.kind for e in feed(long_gap, samples)[1:]] == ["vision"]  # type: ignore[union-attr]
+
+
+RIGHT = (math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0)
+
+
+def test_a_loser_that_dips_and_comes_back_does_not_fake_the_commitment() -> None:
+    """While the eigenvalue is still positive the state is in transit: the losing option can
+    drop below the threshold for a frame or two and come back (the closed loop does this when
+    the yaw moves the other target towards the image edge). The commitment is taken when the
+    spike ends, with the direction the robot then really takes."""
+    det = DecisionDetector()
+    samples = [(0.0, -0.2, 2, None), (0.1, 0.2, 2, None)]  # indecision
+    samples += [(0.2, 0.3, 1, LEFT), (0.25, 0.5, 2, LEFT), (0.3, 0.2, 2, RIGHT)]
+    samples += [(0.35, -0.3, 1, RIGHT), (0.4, -0.4, 1, RIGHT)]
+    events = feed(det, samples)
+    assert [type(e).__name__ for e in events] == ["Indecision", "Commitment"]
+    com = events[1]
+    assert isinstance(com, Commitment) and com.kind == "bifurcation"
+    assert com.t_s == pytest.approx(0.35) and com.azimuth_deg == pytest.approx(30.0)
+
+
+def test_a_single_option_commits_when_the_spike_ends_or_after_single_option_s() -> None:
+    # the other target left the view and the eigenvalue is back below -off: at once
+    det = DecisionDetector()
+    events = feed(det, [(0.0, -0.2, 2, None), (0.1, 0.2, 2, None), (0.2, -0.01, 1, LEFT)])
+    assert isinstance(events[-1], Commitment) and events[-1].t_s == pytest.approx(0.2)
+    # still positive: only after the single option has lasted single_option_s
+    det = DecisionDetector(DecisionConfig(single_option_s=0.3))
+    samples = [(0.0, -0.2, 2, None), (0.1, 0.2, 2, None)]
+    samples += [(0.1 + 0.1 * i, 0.3, 1, LEFT) for i in range(1, 6)]
+    events = feed(det, samples)
+    assert [type(e).__name__ for e in events] == ["Indecision", "Commitment"]
+    assert events[1].t_s == pytest.approx(0.5)
+    # single_option_s = 0: the first single-option update commits
+    det = DecisionDetector(DecisionConfig(single_option_s=0.0))
+    events = feed(det, [(0.0, -0.2, 2, None), (0.1, 0.2, 2, None), (0.2, 0.3, 1, LEFT)])
+    assert isinstance(events[-1], Commitment) and events[-1].t_s == pytest.approx(0.2)

@@ -77,6 +77,9 @@ def test_sym2_closed_loop_200_trials_decide_in_view_at_the_predicted_separation(
     left, right = s["reached_counts"]
     assert 0.40 <= left / 200 <= 0.60 and 0.40 <= right / 200 <= 0.60
     assert s["stalled"] == 0
+    # the commitment names the target the robot then flies to (a commitment declared while the
+    # state was still in transit pointed at the other one in 8 of these 200 runs)
+    assert s["commit_toward_reached"] >= 196
     predicted = decision_separation_deg(sc.controller.alpha_eff, sc.controller.kappa)
     for r in results:
         assert r.commit_kind == "bifurcation"  # the neural bifurcation, not a target leaving
@@ -92,6 +95,10 @@ def test_asym2_prefers_the_larger_target() -> None:
     s = summarise(sc, results)
     assert s["larger_chosen_rate"] >= 0.90
     assert s["stalled"] == 0 and s["reach_rate"] >= 0.97
+    # here the state first leans to the smaller target, then the larger one wins: the
+    # commitment must report the final choice (it named the smaller one in 41 of 100 runs when
+    # a single option while the eigenvalue was still positive counted as committed)
+    assert s["commit_toward_reached"] >= 95
 
 
 @pytest.mark.slow
