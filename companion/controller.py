@@ -25,8 +25,10 @@ Per frame (``NeuralController.update``):
 7. **Decision events** from :class:`companion.decision.DecisionDetector`.
 
 All-zero evidence (nothing above ``evidence_floor``) gives the zero command and phase
-``NO_EVIDENCE``; the dynamics keep running so the state relaxes. Bad evidence (NaN, inf, negative,
-wrong shape) raises :class:`companion.errors.InputError`.
+``NO_EVIDENCE``; for ``dropout_hold_s`` after the last frame with evidence the neural state is
+held (a dropped frame would otherwise relax it almost to uniform and the robot could re-decide
+for the other target), then the dynamics run again and the state relaxes. Bad evidence (NaN,
+inf, negative, wrong shape) raises :class:`companion.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -129,6 +131,15 @@ class ControllerConfig(BaseModel):
         "units; the state sums to 1). 0 = none. 0..1.",
     )
     noise_seed: int | None = Field(None, description="Seed of the noise generator (None: OS).")
+    dropout_hold_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=60.0,
+        description="With no evidence (nothing above evidence_floor) the neural state is held, "
+        "not advanced, for this long after the last frame with evidence, so a dropped frame "
+        "does not erase the decision (zero evidence relaxes the state almost to uniform within "
+        "one frame); after it the state relaxes. 0 = always advance. 0..60 s.",
+    )
 
     # --- threshold / background ---
     threshold_mode: Literal["background", "centre"] = Field(
@@ -250,6 +261,7 @@ class NeuralController:
         self._pop.reset()
         self._detector.reset()
         self._t_s = 0.0
+        self._t_evidence_s: float | None = None  # clock of the last frame with evidence
         self._err_prev_deg: float | None = None
         self.last_events: tuple[DecisionEvent, ...] = ()
         self.last_gain = float("nan")
@@ -309,6 +321,13 @@ class NeuralController:
         u_max = float(u_pop.max())
         n_prev = self._pop.state
         has_evidence = u_max > cfg.evidence_floor
+        hold = (
+            not has_evidence
+            and self._t_evidence_s is not None
+            and self._t_s - self._t_evidence_s <= cfg.dropout_hold_s
+        )
+        if has_evidence:
+            self._t_evidence_s = self._t_s
 
         # gain
         if cfg.gain_mode == "adaptive":
@@ -323,7 +342,8 @@ class NeuralController:
         u = np.multiply(u_pop, g, out=self._u_eff)
         self.last_gain = g
 
-        n = self._pop.advance(u)
+        # a dropout keeps the state (and the last evidence, so the eigenvalue is the last one)
+        n = self._pop.state if hold else self._pop.advance(u)
         eig = self._pop.dominant_tangent_eigenvalue()  # at the new state, under u
 
         if not has_evidence:

@@ -228,3 +228,24 @@ def test_target_filling_the_view_is_no_deadlock() -> None:
     assert out.command.forward_m_s > 0.8 * 2.0
     assert abs(out.command.right_m_s) < 1e-6 and abs(out.command.yawspeed_deg_s) < 1e-6
     assert 0.0 < ctrl.last_threshold < float(ctrl.state.max())
+
+
+def test_a_dropped_frame_does_not_erase_the_decision() -> None:
+    """An all-zero frame (dropped or corrupted) relaxes the paper's state almost to uniform in
+    one frame; the controller holds the state for dropout_hold_s instead, then lets it relax."""
+    e = blob(60, H // 2)
+    ctrl = NeuralController.from_config(ControllerConfig())
+    run(ctrl, e, 20)
+    decided = ctrl.state.copy()
+    out = ctrl.update(np.zeros((H, W), np.float32), DT)
+    assert out.command.is_zero() and out.phase == DecisionPhase.NO_EVIDENCE
+    np.testing.assert_array_equal(ctrl.state, decided)
+    for _ in range(int(ControllerConfig().dropout_hold_s / DT) + 3):
+        ctrl.update(np.zeros((H, W), np.float32), DT)
+    uniform = 1.0 / ctrl.k
+    assert np.abs(ctrl.state - uniform).max() < 0.01 * np.abs(decided - uniform).max()
+    # dropout_hold_s = 0: the paper's behaviour, one zero frame wipes most of the decision
+    ctrl0 = NeuralController.from_config(ControllerConfig(dropout_hold_s=0.0))
+    run(ctrl0, e, 20)
+    ctrl0.update(np.zeros((H, W), np.float32), DT)
+    assert np.abs(ctrl0.state - uniform).max() < 0.2 * np.abs(decided - uniform).max()

@@ -192,3 +192,16 @@ def test_position_noise_is_seeded_and_moves_the_vehicle() -> None:
     assert gap.max() > 0.02
     assert a.reached >= 0 and not a.stalled
     assert a.commit_kind == "bifurcation" and a.both_in_view_at_commit
+
+
+@pytest.mark.slow
+def test_dropped_frames_do_not_flip_the_choice() -> None:
+    """20 % of frames all-zero: the commitment names the target the robot then reaches (with
+    the state relaxing on every dropped frame, 9 of these 40 runs flew to the other target
+    after committing, and the split was 10 / 30)."""
+    sc = replace(get_scenario("sym2"), evidence_dropout_prob=0.2)
+    s = summarise(sc, run_batch(sc, 40, seed=9))
+    assert s["reach_rate"] == 1.0 and s["stalled"] == 0 and s["both_in_view_at_commit"] == 40
+    assert s["commit_toward_reached"] >= 38
+    left, right = s["reached_counts"]
+    assert min(left, right) >= 12
