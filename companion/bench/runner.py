@@ -13,6 +13,7 @@ executor or the number of processes.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -164,6 +165,12 @@ def limit_blas_threads() -> None:
 
 
 def _ray_pool(jobs: int | None):  # type: ignore[no-untyped-def]
+    """``ray.util.multiprocessing.Pool`` of ``jobs`` actors (None: one per CPU of the cluster).
+
+    The pool joins the Ray instance this process already runs, else the cluster at
+    ``RAY_ADDRESS``, else it starts a local one. Ray refuses a pool larger than the cluster's
+    CPUs with a bare ValueError; that becomes a :class:`ConfigError` naming both numbers.
+    """
     try:
         from ray.util.multiprocessing import Pool
     except ImportError as exc:
@@ -171,12 +178,18 @@ def _ray_pool(jobs: int | None):  # type: ignore[no-untyped-def]
             "executor 'ray' needs Ray: pip install 'neuromorphic-companion[ray]' "
             "(or use --executor local)"
         ) from exc
-    return Pool(processes=jobs, initializer=limit_blas_threads)
+    try:
+        return Pool(processes=jobs, initializer=limit_blas_threads)
+    except ValueError as exc:
+        raise ConfigError(
+            f"executor 'ray' cannot start {jobs} workers: {exc} "
+            "(leave --jobs out to use every CPU of the cluster)"
+        ) from exc
 
 
 def run_trials(
     specs: Sequence[TrialSpec],
-    jobs: int = 1,
+    jobs: int | None = 1,
     executor: str = "local",
     on_result: Callable[[TrialResult], None] | None = None,
 ) -> list[TrialResult]:
@@ -185,10 +198,11 @@ def run_trials(
     ``executor='local'`` with ``jobs == 1`` runs in this process; with ``jobs > 1`` it uses a
     ``spawn`` multiprocessing pool. ``executor='ray'`` uses ``ray.util.multiprocessing.Pool``
     (connects to a running cluster if ``RAY_ADDRESS`` is set, else starts a local one).
+    ``jobs=None`` means every CPU: this machine's for ``local``, the Ray cluster's for ``ray``.
     """
     if executor not in EXECUTORS:
         raise ConfigError(f"unknown executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
-    if jobs < 1:
+    if jobs is not None and jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
     results: list[TrialResult] = []
 
@@ -199,23 +213,31 @@ def run_trials(
                 on_result(res)
 
     if executor == "ray":
-        pool = _ray_pool(jobs)
+        pool = _ray_pool(min(jobs, len(specs)) if jobs else None)
         try:
             collect(pool.imap_unordered(run_trial, specs, chunksize=1))
         finally:
             pool.terminate()
-    elif jobs == 1 or len(specs) <= 1:
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1):
-            collect(run_trial(s) for s in specs)
     else:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(processes=min(jobs, len(specs)), initializer=limit_blas_threads) as pool:
-            collect(pool.imap_unordered(run_trial, specs, chunksize=1))
+        _run_local(specs, jobs or os.cpu_count() or 1, collect)
     results.sort(
         key=lambda r: (PLANNER_NAMES.index(r.planner), LAYOUT_NAMES.index(r.layout), r.run_index)
     )
     return results
+
+
+def _run_local(
+    specs: Sequence[TrialSpec], jobs: int, collect: Callable[[Iterable[TrialResult]], None]
+) -> None:
+    """In this process (one job or one trial), else in a ``spawn`` pool of ``jobs`` processes."""
+    if jobs == 1 or len(specs) <= 1:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            collect(run_trial(s) for s in specs)
+        return
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(processes=min(jobs, len(specs)), initializer=limit_blas_threads) as pool:
+        collect(pool.imap_unordered(run_trial, specs, chunksize=1))

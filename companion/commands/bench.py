@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -28,8 +27,11 @@ def register(app: typer.Typer) -> None:
         layouts: str = typer.Option(DEFAULT_LAYOUTS, help="Comma-separated layout names."),
         runs: int = typer.Option(20, min=1, help="Seeded runs per planner and layout."),
         seed: int = typer.Option(0, help="Base seed (run r uses SeedSequence([seed, layout, r]))."),
-        jobs: int = typer.Option(
-            os.cpu_count() or 1, min=1, help="Worker processes (1: run in this process)."
+        jobs: int | None = typer.Option(
+            None,
+            min=1,
+            help="Worker processes (1: run in this process). Default: every CPU, this machine's "
+            "with --executor local, the Ray cluster's with --executor ray.",
         ),
         executor: str = typer.Option("local", help="local (process pool) or ray (needs [ray])."),
         out: Annotated[Path, typer.Option(help="Directory for tables, JSON and figure.")] = Path(
