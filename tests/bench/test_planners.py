@@ -120,3 +120,25 @@ def test_mpc_respects_acceleration_and_velocity_bounds_over_a_run() -> None:
         assert np.all(np.abs(u) <= cfg.a_max_m_s2 + 1e-9)
         env.step(Command.acceleration(u))
         assert np.all(np.abs(env.z[[1, 3]]) <= cfg.v_max_m_s + 1e-6)
+
+
+def test_nd_is_the_papers_coarse_model_with_a_2_alpha_6() -> None:
+    from companion.bench.planners.config import NDConfig
+    from companion.bench.planners.nd import NeuralDynamicsPlanner
+    from companion.dynamics import coarse_step
+
+    cfg = NDConfig()
+    assert (cfg.a, cfg.alpha, cfg.v0_m_s) == (2.0, 6.0, 1.0)
+    goals = get_layout("asym3").goals_m
+    p = NeuralDynamicsPlanner(NDConfig(noise_sigma=0.0))
+    p.reset(goals, np.random.default_rng(0))
+    np.testing.assert_allclose(p.n, [1 / 3] * 3)
+    n = p.n
+    for z in (np.zeros(4), np.array([2.0, 0.5, -0.7, -0.1]), np.array([4.5, 0.8, -1.6, -0.4])):
+        d = goals - z[0::2]
+        unit = (d / np.linalg.norm(d, axis=1)[:, None]).T  # (2, K) unit vectors to the goals
+        n = coarse_step(n, unit, np.ones(3), 2.0, 6.0, cfg.neural_dt)
+        cmd = p.act(Observation(z, goals, 0, 0.1))
+        assert cmd.kind is CommandKind.VELOCITY
+        np.testing.assert_allclose(p.n, n, atol=1e-12)
+        np.testing.assert_allclose(cmd.value, unit @ n, atol=1e-12)  # v = v0 P n, v0 = 1 m/s

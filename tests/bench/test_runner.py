@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from companion.bench.env import EnvConfig
+from companion.bench.layouts import get_layout
 from companion.bench.runner import TrialSpec, make_specs, run_trial, run_trials
 from companion.errors import ConfigError, OptionalDependencyError
 
@@ -100,3 +101,15 @@ def test_process_pool_gives_the_same_outcomes_as_in_process() -> None:
     ]
     for a, b in zip(serial, pooled, strict=True):
         np.testing.assert_array_equal(a.trajectory_m, b.trajectory_m)
+
+
+@pytest.mark.parametrize(("layout", "mpc1_steps"), [("sym3", 30), ("asym3", 90)])
+def test_soft_min_mpc_reaches_and_weighted_sum_mpc_settles_at_the_centroid(
+    layout: str, mpc1_steps: int
+) -> None:
+    # The goals' centroid: the start in sym3, (5.5, -1.17) m in asym3 (0.97 m from goal 1).
+    centroid = get_layout(layout).goals_m.mean(axis=0)
+    mpc1 = run_trial(TrialSpec("mpc1", layout, 0, 0, env=EnvConfig(max_steps=mpc1_steps)))
+    assert mpc1.trapped
+    np.testing.assert_allclose(mpc1.trajectory_m[-1], centroid, atol=0.25)
+    assert run_trial(TrialSpec("mpc2", layout, 0, 0, env=EnvConfig(max_steps=80))).goal is not None
