@@ -26,14 +26,18 @@ def register(app: typer.Typer) -> None:
         planners: str = typer.Option(DEFAULT_PLANNERS, help="Comma-separated planner names."),
         layouts: str = typer.Option(DEFAULT_LAYOUTS, help="Comma-separated layout names."),
         runs: int = typer.Option(20, min=1, help="Seeded runs per planner and layout."),
-        seed: int = typer.Option(0, help="Base seed (run r uses SeedSequence([seed, layout, r]))."),
+        seed: int = typer.Option(
+            0, help="Base seed (run r uses SeedSequence(\\[seed, layout, r]))."
+        ),
         jobs: int | None = typer.Option(
             None,
             min=1,
             help="Worker processes (1: run in this process). Default: every CPU, this machine's "
             "with --executor local, the Ray cluster's with --executor ray.",
         ),
-        executor: str = typer.Option("local", help="local (process pool) or ray (needs [ray])."),
+        executor: str = typer.Option(
+            "local", help="local (process pool) or ray (needs the \\[ray] extra)."
+        ),
         out: Annotated[Path, typer.Option(help="Directory for tables, JSON and figure.")] = Path(
             "bench_out"
         ),

@@ -51,3 +51,13 @@ def test_unknown_planner_is_a_clear_error(tmp_path: Path) -> None:
     )
     assert result.exit_code == 2
     assert "rrt" in result.output and "allowed: nd, pf, mpc1, mpc2, rl" in result.output
+
+
+def test_help_shows_the_bracketed_text_and_every_option() -> None:
+    # Typer renders help as rich markup: an unescaped "[ray]" vanished from the text.
+    result = CliRunner().invoke(app, ["bench", "paper", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    assert "SeedSequence([seed, layout, r])" in result.output
+    assert "[ray] extra" in result.output
+    for option in ("--planners", "--layouts", "--runs", "--seed", "--json", "--executor", "--jobs"):
+        assert option in result.output
