@@ -20,6 +20,7 @@ def _repo_on_path() -> None:
 
 def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__main__
     _repo_on_path()
+    from companion.bench.claims import check_claims, claim_lines
     from companion.bench.env import EnvConfig
     from companion.bench.layouts import LAYOUT_NAMES
     from companion.bench.planners import PLANNER_NAMES
@@ -32,7 +33,16 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
     specs = make_specs(PLANNER_NAMES, LAYOUT_NAMES, runs, seed=0, env=env)
     summaries = summarize(run_trials(specs, jobs=1))
     lines = print_tables(args.console, summaries, "paper: outcomes", "paper: per-step CPU time")
-    return {"runs": runs, "max_steps": env.max_steps, "cells": to_json(summaries), "ratios": lines}
+    claims = claim_lines(check_claims(summaries))
+    for line in claims:
+        args.console.print(line, markup=False, highlight=False, soft_wrap=True)
+    return {
+        "runs": runs,
+        "max_steps": env.max_steps,
+        "cells": to_json(summaries),
+        "ratios": lines,
+        "claims": claims,
+    }
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,6 +7,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from companion.bench.claims import check_claims, claim_lines
 from companion.bench.figures import plot_fig2
 from companion.bench.runner import TrialResult
 from companion.bench.tables import (
@@ -27,7 +28,7 @@ def write_outputs(
     out_dir: Path,
     reach_radius_m: float,
 ) -> list[Path]:
-    """Write ``trials.csv``, ``outcomes.md``, ``timing.md``, ``summary.json`` and the panels."""
+    """Write trials.csv, outcomes.md, timing.md, claims.md, summary.json and the panels."""
     out_dir.mkdir(parents=True, exist_ok=True)
     trials = out_dir / "trials.csv"
     with trials.open("w", newline="") as fh:
@@ -53,7 +54,9 @@ def write_outputs(
     timing = out_dir / "timing.md"
     lines = "".join(f"- {x}\n" for x in ratio_lines(summaries))
     timing.write_text(markdown_table(TIMING_HEADER, timing_rows(summaries)) + "\n" + lines)
+    claims = out_dir / "claims.md"
+    claims.write_text("".join(f"- {x}\n" for x in claim_lines(check_claims(summaries))))
     summary = out_dir / "summary.json"
     summary.write_text(json.dumps(to_json(summaries), indent=2) + "\n")
     figure = plot_fig2(results, out_dir / "fig2_panels.png", reach_radius_m)
-    return [trials, outcomes, timing, summary, figure]
+    return [trials, outcomes, timing, claims, summary, figure]

@@ -52,6 +52,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
+        from companion.bench.claims import check_claims, claim_lines
         from companion.bench.env import EnvConfig
         from companion.bench.report import write_outputs
         from companion.bench.runner import make_specs, run_trials
@@ -80,6 +81,8 @@ def register(app: typer.Typer) -> None:
         summaries = summarize(results)
         paths = write_outputs(results, summaries, out, env.reach_radius_m)
         print_tables(console, summaries)
+        for line in claim_lines(check_claims(summaries)):
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
         console.print(f"wrote {', '.join(str(p) for p in paths)}")
         if json_out:
             typer.echo(json.dumps(to_json(summaries)))

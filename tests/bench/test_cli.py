@@ -40,7 +40,16 @@ def test_json_is_the_last_line_with_the_documented_shape(tmp_path: Path) -> None
     assert set(nd) == {"goals", "trapped", "steps_mean", "step_ms_mean", "step_ms_std"}
     assert len(nd["goals"]) == 3 and sum(nd["goals"]) + nd["trapped"] == 2
     assert summary["pf"]["sym2"]["trapped"] == 2 and summary["pf"]["sym2"]["steps_mean"] is None
-    for name in ("trials.csv", "outcomes.md", "timing.md", "summary.json", "fig2_panels.png"):
+    assert "[holds] PF trapped in every run of the symmetric layouts" in result.stdout
+    files = (
+        "trials.csv",
+        "outcomes.md",
+        "timing.md",
+        "claims.md",
+        "summary.json",
+        "fig2_panels.png",
+    )
+    for name in files:
         assert (tmp_path / name).stat().st_size > 0
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
 
