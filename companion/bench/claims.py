@@ -2,9 +2,9 @@
 
 Each :class:`ClaimCheck` states one claim (the paper's, in the issue's numbers), what this run
 measured, and a verdict: ``True`` (holds), ``False`` (does not), ``None`` (this run cannot say:
-the cell was not run, or it has fewer runs than the claim needs). The split claims need at
-least :data:`MIN_SPLIT_RUNS` runs per cell: with 20 runs a fair coin leaves 40-60 % one time
-in four.
+the cell was not run, or it has fewer runs than the claim needs). The claims on shares of runs
+(the splits, the lower group) need at least :data:`MIN_STAT_RUNS` runs per cell: with 20 runs a
+fair coin leaves 40-60 % one time in four.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from companion.bench.layouts import get_layout
 from companion.bench.tables import PAPER_LABELS, CellSummary
 
-MIN_SPLIT_RUNS = 200
+MIN_STAT_RUNS = 200
 ND_STEP_MS_PAPER = 0.09  # the paper's ND per-step cost (Tables S1-S2)
 SYMMETRIC_LAYOUTS = ("sym2", "sym3")
 SPLIT_BOUNDS = {"sym2": (0.40, 0.60), "sym3": (0.20, 0.47)}  # share of runs per goal
@@ -66,25 +66,31 @@ def _reaches_everywhere(summaries: Summaries, planner: str) -> ClaimCheck:
 
 def _split(summaries: Summaries, layout: str) -> ClaimCheck:
     lo, hi = SPLIT_BOUNDS[layout]
-    claim = f"ND splits {layout} evenly: each goal {lo:.0%}-{hi:.0%} of >= {MIN_SPLIT_RUNS} runs"
+    claim = f"ND splits {layout} evenly: each goal {lo:.0%}-{hi:.0%} of >= {MIN_STAT_RUNS} runs"
     cell = summaries.get(("nd", layout))
     if cell is None:
         return ClaimCheck(claim, "not run", None)
     shares = [g / cell.runs for g in cell.goals]
     measured = " / ".join(f"{s:.0%}" for s in shares) + f" of {cell.runs} runs"
-    if cell.runs < MIN_SPLIT_RUNS:
+    if cell.runs < MIN_STAT_RUNS:
         return ClaimCheck(claim, measured, None)
     return ClaimCheck(claim, measured, all(lo <= s <= hi for s in shares))
 
 
 def _lower_group(summaries: Summaries) -> ClaimCheck:
-    claim = f"ND goes to the lower group in asym3 in >= {LOWER_GROUP_MIN:.0%} of runs"
+    claim = (
+        f"ND goes to the lower group in asym3 in >= {LOWER_GROUP_MIN:.0%} "
+        f"of >= {MIN_STAT_RUNS} runs"
+    )
     cell = summaries.get(("nd", "asym3"))
     if cell is None:
         return ClaimCheck(claim, "not run", None)
     lower = sum(cell.goals[i] for i in get_layout("asym3").lower_group)
     share = lower / cell.runs
-    return ClaimCheck(claim, f"{lower}/{cell.runs} ({share:.0%})", share >= LOWER_GROUP_MIN)
+    measured = f"{lower}/{cell.runs} ({share:.0%})"
+    if cell.runs < MIN_STAT_RUNS:
+        return ClaimCheck(claim, measured, None)
+    return ClaimCheck(claim, measured, share >= LOWER_GROUP_MIN)
 
 
 def _nd_cost(summaries: Summaries) -> ClaimCheck:

@@ -53,11 +53,13 @@ def test_an_uneven_split_a_stray_run_and_a_slow_nd_fail() -> None:
 
 
 def test_too_few_runs_or_cells_not_run_cannot_decide() -> None:
-    checks = _by_claim(check_claims(summarize(_runs("nd", "sym2", [0, 1] * 10))))
+    few = _runs("nd", "sym2", [0, 1] * 10) + _runs("nd", "asym3", [1] * 20)
+    checks = _by_claim(check_claims(summarize(few)))
     assert checks["ND splits sym2 evenly"].ok is None  # 20 runs < 200
     assert "50% / 50% of 20 runs" in checks["ND splits sym2 evenly"].measured
     assert checks["PF trapped in every run of the symmetric layouts"].ok is None
-    assert checks["ND goes to the lower group in asym3 in >= 90% of runs"].ok is None
+    assert checks["ND goes to the lower group in asym3 in >= 90% of >= 200 runs"].ok is None
+    assert checks["PF trapped in every run of the symmetric layouts"].measured == "not run"
     assert all(
         line.startswith(("[holds]", "[n/a]", "[FAILS]"))
         for line in claim_lines(list(checks.values()))
