@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from companion.cli import app
@@ -70,3 +71,23 @@ def test_help_shows_the_bracketed_text_and_every_option() -> None:
     assert "[ray] extra" in result.output
     for option in ("--planners", "--layouts", "--runs", "--seed", "--json", "--executor", "--jobs"):
         assert option in result.output
+
+
+def test_without_jobs_the_local_executor_uses_one_process_per_cpu(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from companion.bench import runner
+
+    seen: list[int] = []
+    real = runner._run_local
+
+    def spy(specs, jobs, collect):  # noqa: ANN001, ANN202 - same signature as _run_local
+        seen.append(jobs)
+        return real(specs, 1, collect)  # record the pool size, run in-process
+
+    monkeypatch.setattr(runner, "_run_local", spy)
+    monkeypatch.setattr(runner.os, "cpu_count", lambda: 3)
+    args = ["bench", "paper", "--planners", "pf", "--layouts", "sym2", "--runs", "2"]
+    result = CliRunner().invoke(app, [*args, "--max-steps", "5", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert seen == [3]
