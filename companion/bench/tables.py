@@ -134,9 +134,28 @@ TIMING_HEADER = [
 ]
 
 
+# Tables S1-S2 list the methods in this order within each layout.
+PAPER_METHOD_ORDER: tuple[str, ...] = ("mpc1", "mpc2", "pf", "rl", "nd")
+
+
+def _paper_order(summaries: dict[tuple[str, str], CellSummary]) -> list[CellSummary]:
+    """Cells grouped by layout (first-seen order), methods in :data:`PAPER_METHOD_ORDER`."""
+    layouts = list(dict.fromkeys(layout for _, layout in summaries))
+
+    def rank(name: str) -> int:
+        return (
+            PAPER_METHOD_ORDER.index(name)
+            if name in PAPER_METHOD_ORDER
+            else len(PAPER_METHOD_ORDER)
+        )
+
+    return sorted(summaries.values(), key=lambda c: (layouts.index(c.layout), rank(c.planner)))
+
+
 def timing_rows(summaries: dict[tuple[str, str], CellSummary]) -> list[list[str]]:
+    """Rows in the order of the paper's Tables S1-S2 (by layout; MPC1, MPC2, PF, RL, ND)."""
     rows = []
-    for cell in summaries.values():
+    for cell in _paper_order(summaries):
         rows.append(
             [
                 PAPER_LABELS.get(cell.planner, cell.planner),

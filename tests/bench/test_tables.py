@@ -63,3 +63,17 @@ def test_print_tables_shows_both_tables_and_returns_the_ratio_lines() -> None:
     assert "paper: outcomes" in text and "paper: per-step CPU time" in text
     assert lines[0] in text
     assert text.index("paper: outcomes") < text.index("paper: per-step CPU time")
+
+
+def test_timing_rows_follow_the_papers_tables_by_layout_then_method() -> None:
+    results = [
+        _result(p, lay, 0, 0, 10, 0.05)
+        for p in ("nd", "pf", "mpc1", "mpc2", "rl")
+        for lay in ("sym2", "asym3")
+    ]
+    rows = timing_rows(summarize(results))
+    assert [(r[0], r[1]) for r in rows] == [
+        (m, lay)
+        for lay in ("sym2", "asym3")
+        for m in ("MPC1 (weighted sum)", "MPC2 (soft-min)", "PF", "RL", "ND")
+    ]
