@@ -87,6 +87,45 @@ def register(app: typer.Typer) -> None:
         if json_out:
             typer.echo(json.dumps(to_json(summaries)))
 
+    @bench.command("rl-bias")
+    def rl_bias(
+        configs: int = typer.Option(200, min=1, help="Random configurations per goal count."),
+        seed: int = typer.Option(
+            0, help="Base seed (configuration i of K goals: SeedSequence(\\[seed, K, i]))."
+        ),
+        json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON last."),
+    ) -> None:
+        """Order-bias metrics M1-M3 of the committed RL policy (paper Supp. Sec. 1.6)."""
+        import json
+
+        from rich.console import Console
+        from rich.table import Table
+
+        from companion.bench.rl_bias import order_bias_study
+        from companion.errors import ConfigError
+
+        console = Console()
+        try:
+            study = order_bias_study(configs, seed)
+        except ConfigError as exc:
+            Console(stderr=True).print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2) from exc
+        table = Table(title="RL order bias (M1: to the closest goal; M2, M3 by observation slot)")
+        for h in ("Goals", "Configs", "Reached", "M1", "M2 (closest)", "M3 (first reached)"):
+            table.add_column(h)
+        for k, m in study.items():
+            table.add_row(
+                str(k),
+                str(m.configs),
+                str(m.reached),
+                f"{m.m1:.2f}",
+                " / ".join(f"{x:.2f}" for x in m.m2),
+                " / ".join(f"{x:.2f}" for x in m.m3),
+            )
+        console.print(table)
+        if json_out:
+            typer.echo(json.dumps({str(k): m.to_json() for k, m in study.items()}))
+
     @bench.command("train-rl")
     def train_rl(
         steps: int = typer.Option(300_000, min=1024, help="PPO environment steps."),
