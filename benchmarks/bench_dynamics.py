@@ -6,7 +6,8 @@ and loaded by other work, so numbers vary run to run by tens of percent: the one
 average is printed with the results; compare ratios measured in the same run.
 
 Evidence maps: "sparse" = two target blobs covering ~6 % of the grid (an HSV-mask situation);
-"dense" = positive evidence on every neuron (worst case for the sparse sub-stepping).
+"dense" = positive evidence on every neuron. The compiled kernels cost the same for both (no
+sparse path); both are kept to show it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from benchmarks.timing import sample_ns
 from companion.dynamics import (
     NeuralPopulation,
     coarse_step,
-    direction_products,
     dominant_tangent_eigenvalue,
     paper_lambda1,
     step,
@@ -124,9 +124,10 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
 
     # ---------------------------------------------------------------- k = 2304 (36 x 64)
     P = pinhole_rays(64, 36, 120.0)
-    PP = direction_products(P)
     k = P.shape[1]
     a = a_c / k
+    # compile (or load from numba's cache) outside the timings
+    step(np.full(k, 1.0 / k), np.ones(k), P, a, alpha, dt)
     for kind in ("sparse", "dense"):
         u = _evidence(36, 64, kind, rng)
         n = np.full(k, 1.0 / k)
@@ -142,17 +143,13 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         for _ in range(3 if quick else 10):
             (P * u).T @ (P * u)
         w_build_us = (time.perf_counter_ns() - t0) / 1e3 / (3 if quick else 10)
-        pops, frames = {}, {}
-        for dtype in (np.float64, np.float32):
-            pop = NeuralPopulation(P, a, alpha, dt, dtype=dtype)
-            pops[np.dtype(dtype).name] = _time_us(
-                lambda pop=pop, u=u: pop.advance(u, 10), reps(1500), per_call=10
-            )
-            # what the controller does per camera frame (default 3 sub-steps, then the eigenvalue)
-            frames[np.dtype(dtype).name] = _time_us(
-                lambda pop=pop, u=u: (pop.advance(u, 3), pop.dominant_tangent_eigenvalue()),
-                reps(1500),
-            )
+        pop = NeuralPopulation(P, a, alpha, dt)
+        r_sub = _time_us(lambda pop=pop, u=u: pop.advance(u, 10), reps(1500), per_call=10)
+        # what the controller does per camera frame (default 3 sub-steps, then the eigenvalue)
+        r_frame = _time_us(
+            lambda pop=pop, u=u: (pop.advance(u, 3), pop.dominant_tangent_eigenvalue()),
+            reps(1500),
+        )
         pop_eig = NeuralPopulation(P, a, alpha, dt)
         pop_eig.advance(u, 200)
         r_pop_eig = _time_us(pop_eig.dominant_tangent_eigenvalue, reps(3000))
@@ -162,10 +159,6 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         r_eig = _time_us(
             lambda n_eq=n_eq, u=u: dominant_tangent_eigenvalue(n_eq, u, P, a, alpha), reps(3000)
         )
-        r_eig_pp = _time_us(
-            lambda n_eq=n_eq, u=u: dominant_tangent_eigenvalue(n_eq, u, P, a, alpha, PP=PP),
-            reps(3000),
-        )
         r_paper = _time_us(lambda n_eq=n_eq, u=u: paper_lambda1(n_eq, u, P, a, alpha), reps(1000))
         share = float(np.count_nonzero(u)) / k
         entry = {
@@ -174,14 +167,11 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             "dense_W_cached": r_dense,
             "dense_W_build_us": w_build_us,
             "speedup_step_vs_dense": r_dense["median_us"] / r_step["median_us"],
-            "population_substep_float64": pops["float64"],
-            "population_substep_float32": pops["float32"],
-            "speedup_substep_vs_dense": r_dense["median_us"] / pops["float64"]["median_us"],
+            "population_substep": r_sub,
+            "speedup_substep_vs_dense": r_dense["median_us"] / r_sub["median_us"],
             "tangent_eigenvalue": r_eig,
-            "tangent_eigenvalue_precomputed_PP": r_eig_pp,
             "population_tangent_eigenvalue": r_pop_eig,
-            "population_frame_3_substeps_plus_eigenvalue_float64": frames["float64"],
-            "population_frame_3_substeps_plus_eigenvalue_float32": frames["float32"],
+            "population_frame_3_substeps_plus_eigenvalue": r_frame,
             "paper_lambda1": r_paper,
         }
         res[f"k2304_{kind}"] = entry
@@ -189,21 +179,10 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         rows_out += [
             (f"{tag}: step() pure, validated", r_step, f"target <= {TARGETS['step_k2304_us']:g}"),
             (f"{tag}: dense, W cached", r_dense, ""),
-            (
-                f"{tag}: NeuralPopulation sub-step f64",
-                pops["float64"],
-                f"target <= {TARGETS['step_k2304_us']:g}",
-            ),
-            (f"{tag}: NeuralPopulation sub-step f32", pops["float32"], ""),
+            (f"{tag}: NeuralPopulation sub-step", r_sub, ""),
             (f"{tag}: tangent eigenvalue", r_eig, f"target <= {TARGETS['eig_k2304_us']:g}"),
-            (f"{tag}: tangent eigenvalue, PP given", r_eig_pp, ""),
-            (
-                f"{tag}: NeuralPopulation.dominant_tangent_eigenvalue",
-                r_pop_eig,
-                f"target <= {TARGETS['eig_k2304_us']:g}",
-            ),
-            (f"{tag}: frame = advance(u, 3) + eigenvalue, f64", frames["float64"], "controller"),
-            (f"{tag}: frame = advance(u, 3) + eigenvalue, f32", frames["float32"], ""),
+            (f"{tag}: NeuralPopulation.dominant_tangent_eigenvalue", r_pop_eig, ""),
+            (f"{tag}: frame = advance(u, 3) + eigenvalue", r_frame, "controller"),
             (f"{tag}: paper lambda_1", r_paper, "comparison"),
         ]
 
@@ -214,8 +193,6 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         u = _evidence(144, 256, kind, rng)
         popf = NeuralPopulation(Pf, a_c / kf, alpha, dt)
         r_full = _time_us(lambda popf=popf, u=u: popf.advance(u, 10), reps(300), per_call=10)
-        popf32 = NeuralPopulation(Pf, a_c / kf, alpha, dt, dtype=np.float32)
-        r_full32 = _time_us(lambda popf=popf32, u=u: popf.advance(u, 10), reps(300), per_call=10)
         nf = np.full(kf, 1.0 / kf)
         outf = np.empty(kf)
         r_full_step = _time_us(
@@ -226,21 +203,18 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
         )
         res[f"full_res_{kind}"] = {
             "k": kf,
-            "population_substep_float64": r_full,
-            "population_substep_float32": r_full32,
-            "steps_per_s_float64": 1e6 / r_full["median_us"],
-            "steps_per_s_float32": 1e6 / r_full32["median_us"],
+            "population_substep": r_full,
+            "steps_per_s": 1e6 / r_full["median_us"],
             "step": r_full_step,
             "tangent_eigenvalue": r_full_eig,
         }
         tag = f"144x256 {kind}"
         rows_out += [
             (
-                f"{tag}: NeuralPopulation sub-step f64",
+                f"{tag}: NeuralPopulation sub-step",
                 r_full,
                 f"target >= {TARGETS['full_res_steps_per_s']:g}/s",
             ),
-            (f"{tag}: NeuralPopulation sub-step f32", r_full32, ""),
             (f"{tag}: step() pure", r_full_step, ""),
             (f"{tag}: tangent eigenvalue", r_full_eig, ""),
         ]
@@ -276,9 +250,8 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
     res["summary"] = {
         "step_k2304_median_us": {"sparse": s["step"]["median_us"], "dense": d["step"]["median_us"]},
         "substep_k2304_median_us": {
-            "sparse_f64": s["population_substep_float64"]["median_us"],
-            "dense_f64": d["population_substep_float64"]["median_us"],
-            "dense_f32": d["population_substep_float32"]["median_us"],
+            "sparse": s["population_substep"]["median_us"],
+            "dense": d["population_substep"]["median_us"],
         },
         "speedup_step_vs_dense": {
             "sparse": s["speedup_step_vs_dense"],
@@ -290,11 +263,7 @@ def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__ma
             "population_sparse": s["population_tangent_eigenvalue"]["median_us"],
             "population_dense": d["population_tangent_eigenvalue"]["median_us"],
         },
-        "full_res_steps_per_s": {
-            "sparse_f64": fs["steps_per_s_float64"],
-            "dense_f64": fd["steps_per_s_float64"],
-            "dense_f32": fd["steps_per_s_float32"],
-        },
+        "full_res_steps_per_s": {"sparse": fs["steps_per_s"], "dense": fd["steps_per_s"]},
     }
     _print(args, rows_out, res)
     return res
@@ -333,7 +302,6 @@ def _print(args, rows_out, res) -> None:  # noqa: ANN001
         f"tangent eigenvalue k=2304 (median us): pure sparse {eg['sparse']:.0f}, "
         f"dense {eg['dense']:.0f}; NeuralPopulation sparse {eg['population_sparse']:.0f}, "
         f"dense {eg['population_dense']:.0f} (target <= {TARGETS['eig_k2304_us']:g})\n"
-        f"full resolution sub-steps/s: sparse f64 {fr['sparse_f64']:.0f}, "
-        f"dense f64 {fr['dense_f64']:.0f}, dense f32 {fr['dense_f32']:.0f} "
+        f"full resolution sub-steps/s: sparse {fr['sparse']:.0f}, dense {fr['dense']:.0f} "
         f"(target >= {TARGETS['full_res_steps_per_s']:g})"
     )

@@ -34,7 +34,9 @@ import math
 
 import numpy as np
 
+from companion import kernels
 from companion.errors import InputError
+from companion.kernels import _cardano, _depressed_cubic, _newton_cubic
 
 __all__ = [
     "NeuralPopulation",
@@ -42,7 +44,6 @@ __all__ = [
     "coarse_step",
     "coarse_tangent_jacobian",
     "coarse_vector_field",
-    "direction_products",
     "dominant_tangent_eigenvalue",
     "full_jacobian_dense",
     "paper_lambda1",
@@ -59,7 +60,7 @@ __all__ = [
 # exp() of float64 overflows above ~709.78; arguments are clipped to this only when needed.
 _EXP_LIMIT = 700.0
 # Tolerance on sum(n) == 1 for the functions whose derivation needs n on the simplex.
-_SIMPLEX_ATOL = 1e-6
+_SIMPLEX_ATOL = kernels.SIMPLEX_ATOL
 
 
 # --------------------------------------------------------------------------------------------
@@ -172,22 +173,6 @@ def _coupled_input(n: np.ndarray, u: np.ndarray, P: np.ndarray) -> np.ndarray:
     return z
 
 
-def _one_plus_exp_neg_alpha_wn(
-    y: np.ndarray, yl: list[float], P: np.ndarray, u: np.ndarray, alpha: float, out: np.ndarray
-) -> np.ndarray:
-    """``1 + exp(-alpha W(u) n)`` (k,), written into ``out``, from ``y = P (u * n)`` (d,) and
-    ``yl = y.tolist()``; ``y`` is overwritten. The hot kernel of :func:`step` and the tangent
-    eigenvalue; ``out`` may be the buffer that held ``u * n``. The caller handles floating-point
-    errors (``exp`` overflow gives ``inf``, the correct limit)."""
-    for i, yi in enumerate(yl):  # y *= -alpha in Python floats (a ufunc call costs more)
-        y[i] = yi * -alpha
-    t = np.dot(y, P, out=out)
-    t *= u  # t = -alpha W n
-    np.exp(t, out=t)
-    t += 1.0
-    return t
-
-
 def vector_field(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> np.ndarray:
     """Continuous-time dynamics ``dn/dt = f - (1^T f) n``, ``f = -n + S(W(u) n)``.
 
@@ -221,16 +206,14 @@ def step(
     written into ``out`` if given (``out`` may not be ``n``). All-zero evidence is legal:
     ``S(0) = a/2`` for every neuron, so the state relaxes toward uniform.
 
-    Validation is folded into the computation (one reduction over ``u`` and one over ``n``; a
-    NaN/inf anywhere shows up in the d-vector ``P (u * n)``); the precise error message is built
-    only on failure. For many steps under the same evidence use :class:`NeuralPopulation`.
+    The update runs in one compiled kernel (:mod:`companion.kernels`) that also checks the
+    values (a NaN/inf or a negative entry anywhere); the precise error message is built only on
+    failure. For many steps under the same evidence use :class:`NeuralPopulation`.
     """
-    P = _directions(P) if not (type(P) is np.ndarray and P.dtype == np.float64) else P
-    if P.ndim != 2:
-        raise InputError(f"P must have shape (d, k), got {P.shape}")
+    P = _fast_directions(P)
     k = P.shape[1]
-    u = np.asarray(u, dtype=np.float64)
-    n = np.asarray(n, dtype=np.float64)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    n = np.ascontiguousarray(n, dtype=np.float64)
     if u.shape != (k,) or n.shape != (k,):
         raise InputError(
             f"u and n must have shape ({k},) to match P (d, {k}), got u {u.shape}, n {n.shape}"
@@ -240,28 +223,39 @@ def step(
     dt = _positive("dt", dt, upper=1.0)
     if out is None:
         out = np.empty(k)
-    elif out.shape != (k,) or out.dtype != np.float64 or out is n:
+    elif type(out) is not np.ndarray or out.shape != (k,) or out.dtype != np.float64 or out is n:
         raise InputError(f"out must be a new float64 array of shape ({k},), not n")
-    # one errstate for the whole kernel: bad input (0 * inf) is reported below as InputError, and
-    # exp -> inf gives S = 0, the correct limit.
-    with np.errstate(over="ignore", invalid="ignore"):
-        x = u * n
-        y = P @ x
-        yl = y.tolist()
-        if not (u.min() >= 0.0 and n.min() >= 0.0 and all(map(math.isfinite, yl))):
-            _directions(P)
-            _evidence(u, k)
-            _state(n, k, simplex=False)
-            raise InputError("state n must be >= 0 (a point of the simplex)")
-        t = _one_plus_exp_neg_alpha_wn(y, yl, P, u, alpha, out=x)
-    if dt < 1.0:
-        # (1 - dt) n + dt S, up to a positive factor that the normalisation removes
-        np.divide(a * dt / (1.0 - dt), t, out=t)
-        np.add(n, t, out=out)
-    else:
-        np.divide(a, t, out=out)
-    out /= out.sum()
+    elif not out.flags.c_contiguous:
+        raise InputError("out must be C-contiguous")
+    keep, gain = _euler_factors(a, dt)
+    if not kernels.step_into(n, u, P, alpha, keep, gain, np.empty(P.shape[0]), out):
+        _raise_bad_values(n, u, P)
     return out
+
+
+def _fast_directions(P: np.ndarray) -> np.ndarray:
+    """``P`` as the kernels take it (float64, C-contiguous, 2-D); values are checked later."""
+    if type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2 and P.size:
+        return np.ascontiguousarray(P)  # P itself when it is contiguous
+    return _directions(P)
+
+
+def _euler_factors(a: float, dt: float) -> tuple[float, float]:
+    """``(keep, gain)`` with ``n_hat = keep n + gain S / a`` equal to the Euler step up to a
+    positive factor (removed by the normalisation): ``(1, a dt / (1 - dt))``, or ``(0, a)`` at
+    ``dt = 1``."""
+    return (1.0, a * dt / (1.0 - dt)) if dt < 1.0 else (0.0, a)
+
+
+def _raise_bad_values(n: np.ndarray, u: np.ndarray, P: np.ndarray, simplex: bool = False) -> None:
+    """A kernel refused the values: name the culprit (the full checks raise)."""
+    k = P.shape[1]
+    _directions(P)
+    _evidence(u, k)
+    _state(n, k, simplex=simplex)
+    if float(n.min()) < 0.0:
+        raise InputError("state n must be >= 0 (a point of the simplex)")
+    raise InputError("non-finite coupling P (u * n): evidence and state must be finite")
 
 
 class NeuralPopulation:
@@ -271,19 +265,12 @@ class NeuralPopulation:
     sub-step), ``substeps >= 1`` (default sub-steps per :meth:`advance`), ``noise_sigma >= 0``:
     standard deviation of Gaussian noise added to the state after every sub-step (then clipped
     at 0 and renormalised, so the state stays on the simplex); needs ``rng``
-    (a :class:`numpy.random.Generator`) when > 0. ``dtype``: ``float64`` (default) or
-    ``float32`` for the hot loop (faster ``exp``: about 1.5-2x per sub-step with evidence on
-    every neuron; the state and the eigenvalue are still reported in float64, agreement with
-    float64 about 1e-5 relative).
+    (a :class:`numpy.random.Generator`) when > 0.
 
-    The state starts uniform (``1/k``). :meth:`advance` validates the evidence once per call and
-    runs the sub-steps with no allocation. Inside one call it carries the state unnormalised
-    (``n_true = n / sigma``) and folds the ``1 - dt`` factor into the normalisation, which is
-    exact algebra (the result equals repeated :func:`step` to rounding) and saves two passes
-    over the array per sub-step; ``sigma`` comes out of the same matrix-vector product as
-    ``P U n`` (a row of ones appended to ``P U``). :attr:`state` and the array returned by
-    :meth:`advance` are read-only *views*: they change on the next call; copy them to keep a
-    history.
+    The state starts uniform (``1/k``). :meth:`advance` runs all its sub-steps in one compiled
+    kernel (:mod:`companion.kernels`), with no allocation without noise; the numbers equal
+    repeated :func:`step` to rounding. :attr:`state` and the array returned by :meth:`advance`
+    are read-only *views*: they change on the next call; copy them to keep a history.
     """
 
     def __init__(
@@ -295,7 +282,6 @@ class NeuralPopulation:
         substeps: int = 1,
         noise_sigma: float = 0.0,
         rng: np.random.Generator | None = None,
-        dtype: type | np.dtype = np.float64,
     ) -> None:
         self._P = _directions(P).copy()
         d, k = self._P.shape
@@ -312,35 +298,23 @@ class NeuralPopulation:
             raise InputError("noise_sigma > 0 needs rng, a numpy.random.Generator (seeded)")
         self.noise_sigma = sigma
         self._rng = rng
-        dt_ = np.dtype(dtype)
-        if dt_ not in (np.dtype(np.float64), np.dtype(np.float32)):
-            raise InputError(f"dtype must be float64 or float32, got {dtype!r}")
-        self.dtype = dt_
-        self._n = np.full(k, 1.0 / k)  # float64 state, always normalised between calls
+        self._keep, self._gain = _euler_factors(self.a, self.dt)
+        self._n = np.full(k, 1.0 / k)  # always normalised between calls
         self._u = np.zeros(k)
-        self._u_max = 0.0
-        self._mask = np.empty(k, dtype=bool)
-        self._active: np.ndarray | None = None  # neurons with evidence, if the last call was sparse
-        self._Pw = self._P.astype(dt_)  # P in the work dtype
-        self._w = np.empty(k, dtype=dt_)  # work state (unnormalised inside advance)
-        self._t = np.empty(k, dtype=dt_)
-        # (d + 1) x m blocks [P U; 1] for m neurons (m = k on the dense path), flat so that the
-        # first m columns are a contiguous block: one product gives P U w and sum(w)
-        self._A = np.empty((d + 1) * k, dtype=dt_)
-        self._y = np.empty(d + 1, dtype=dt_)
-        self._ys = np.empty(d + 1, dtype=dt_)
-        self._ua = np.empty(k, dtype=dt_)
-        self._noise = np.empty(k, dtype=dt_) if sigma > 0.0 else None
-        # |alpha (W n)_i| <= alpha max(u)^2 max|p|^2 on the simplex: below this bound exp cannot
-        # overflow (float64 above 709.8, float32 above 88.7) and no errstate is needed
-        self._p2max = float(np.max(np.einsum("ij,ij->j", self._P, self._P)))
-        self._exp_safe = 700.0 if dt_ == np.dtype(np.float64) else 80.0
-        # renormalise the unnormalised carry above this (far from the dtype's overflow)
-        self._sigma_max = 1e30 if dt_ == np.dtype(np.float64) else 1e15
+        self._u_next = np.empty(k)
+        self._t = np.empty(k)
+        self._w = np.empty(k)
+        self._y = np.empty(d)
+        self._pv = np.empty(d)
+        self._G = np.empty((d, d))
+        self._no_noise = [np.empty((m, 0)) for m in range(self.substeps + 1)]
         self._view = self._n.view()
         self._view.flags.writeable = False
-        self._PP: np.ndarray | None = None  # direction_products(P), built on first use
-        self._Q: np.ndarray | None = None  # [P; PP]
+        # compile the kernels (or load them from numba's cache) now, not in the first frame
+        kernels.advance(
+            self._n, self._u, self._P, 1.0, 1.0, 1.0, self._no_noise[0], self._y, self._t, self._w
+        )
+        self.dominant_tangent_eigenvalue()
 
     @staticmethod
     def _check_substeps(substeps: int) -> int:
@@ -376,182 +350,61 @@ class NeuralPopulation:
             np.maximum(self._n, 0.0, out=self._n)
             self._n /= self._n.sum()
 
-    #: use the sparse path when at most this fraction of the neurons has non-zero evidence
-    SPARSE_FRACTION = 0.5
-
     def advance(self, u: np.ndarray, substeps: int | None = None) -> np.ndarray:
         """Integrate ``substeps`` (default: the constructor's) Euler+normalise steps under ``u``.
 
         ``u``: evidence, shape (k,) or any 2-D grid with k cells in row-major order (e.g.
-        (rows, cols)), finite and >= 0. Returns the new state (read-only view).
-
-        When at most :attr:`SPARSE_FRACTION` of the neurons have evidence (and there is no
-        noise), the sub-steps run over those neurons only: a neuron with ``u_i = 0`` has
-        ``(W n)_i = 0`` and ``S = a/2`` exactly, so all of them receive the same increment,
-        which is carried as one number and applied once per call. Exact algebra, O(m) per
-        sub-step for m neurons with evidence, O(k) once per call.
+        (rows, cols)), finite and >= 0. Returns the new state (read-only view). On bad evidence
+        the state is left as it was and :class:`~companion.errors.InputError` says what was
+        wrong.
         """
         m = self.substeps if substeps is None else self._check_substeps(substeps)
         u_arr = np.asarray(u)
-        if u_arr.ndim == 2 and u_arr.size == self.k:
-            u_arr = u_arr.reshape(self.k)
-        u_arr, u_max = _evidence(u_arr, self.k)
-        np.copyto(self._u, u_arr)
-        self._u_max = u_max
-        gain = self.a * self.dt / (1.0 - self.dt) if self.dt < 1.0 else self.a
-        active = None
-        if self._noise is None:
-            mask = np.greater(self._u, 0.0, out=self._mask)
-            if np.count_nonzero(mask) <= self.SPARSE_FRACTION * self.k:
-                active = np.flatnonzero(mask)
-        self._active = active
-        # the exp argument is -alpha z - ln(gain sigma), sigma >= 1 without noise
-        bound = self.alpha * u_max * u_max * self._p2max + max(0.0, -math.log(gain))
-        if self._noise is None and bound < self._exp_safe:
-            self._run(active, m, gain)
+        if u_arr.shape != (self.k,) and not (u_arr.ndim == 2 and u_arr.size == self.k):
+            raise InputError(
+                f"evidence u must have shape ({self.k},) or a 2-D grid of {self.k} cells, "
+                f"got {u_arr.shape}"
+            )
+        if u_arr.dtype.kind not in "biuf":
+            raise InputError(f"evidence u must be numeric, got dtype {u_arr.dtype}")
+        u_next = self._u_next
+        np.copyto(u_next, u_arr.reshape(self.k))
+        if self.noise_sigma > 0.0:
+            noise = self._rng.standard_normal((m, self.k))  # type: ignore[union-attr]
+            noise *= self.noise_sigma
         else:
-            with np.errstate(over="ignore"):  # exp -> inf gives S = 0, the correct limit
-                self._run(active, m, gain)
+            noise = self._no_noise[m] if m < len(self._no_noise) else np.empty((m, 0))
+        # the kernel checks u on its first pass, before it writes the state
+        if not kernels.advance(
+            self._n,
+            u_next,
+            self._P,
+            self.alpha,
+            self._keep,
+            self._gain,
+            noise,
+            self._y,
+            self._t,
+            self._w,
+        ):
+            _evidence(u_next, self.k)
+            raise InputError("non-finite coupling P (u * n): evidence must be finite")
+        self._u, self._u_next = u_next, self._u
         return self._view
-
-    def _run(self, active: np.ndarray | None, m: int, gain: float) -> None:
-        if active is None:
-            self._advance_dense(m, gain)
-        else:
-            self._advance_sparse(active, m, gain)
-
-    def _advance_dense(self, m: int, gain: float) -> None:
-        d, k = self._d, self.k
-        A = self._A.reshape(d + 1, k)
-        u = self._u
-        if self._ua.dtype != u.dtype:  # a same-dtype multiply is much cheaper than a mixed one
-            u = self._ua
-            np.copyto(u, self._u)
-        np.multiply(self._Pw, u, out=A[:d])  # P U, once per frame
-        A[d].fill(1.0)
-        w, t, y, ys, noise = self._w, self._t, self._y, self._ys, self._noise
-        np.copyto(w, self._n)
-        neg_alpha, full_step, sigma_max = -self.alpha, self.dt >= 1.0, self._sigma_max
-        for _ in range(m):
-            np.dot(A, w, out=y)  # [P U w; sum(w)]
-            vals = y.tolist()
-            sigma = vals[d]
-            c = neg_alpha / sigma
-            if sigma > sigma_max:
-                w /= sigma
-                sigma = 1.0
-            for i in range(d):
-                ys[i] = vals[i] * c
-            gs = gain * sigma
-            ys[d] = -math.log(gs)
-            # g S = 1 / (1/g + exp(-alpha z - ln g)), g = sigma dt/(1-dt): the row of ones in
-            # A adds -ln g inside the same product, and a reciprocal is cheaper than a divide
-            np.dot(ys, A, out=t)
-            np.exp(t, out=t)
-            t += 1.0 / gs
-            np.reciprocal(t, out=t)  # sigma * dt/(1-dt) * S
-            if full_step:
-                w, t = t, w
-            else:
-                w += t
-            if noise is not None:
-                s = float(w.sum())
-                self._rng.standard_normal(out=noise)  # type: ignore[union-attr]
-                noise *= self.noise_sigma * s
-                w += noise
-                np.maximum(w, 0.0, out=w)
-                if not float(w.sum()) > 0.0:  # every neuron clipped to zero: restart uniform
-                    w.fill(1.0 / k)
-        n = self._n
-        np.copyto(n, w)
-        n /= n.sum()
-        if w is not self._w:  # dt == 1 swapped the buffers an odd number of times
-            self._w, self._t = w, t
-
-    def _advance_sparse(self, active: np.ndarray, m: int, gain: float) -> None:
-        d, k = self._d, self.k
-        n_act = active.size
-        n_rest = k - n_act
-        A = self._A[: (d + 1) * n_act].reshape(d + 1, n_act)
-        B = A[:d]  # P U over the active neurons; A = [P U; 1]
-        wa, ta, ua, y, ys = self._w[:n_act], self._t[:n_act], self._ua[:n_act], self._y, self._ys
-        n = self._n
-        np.take(self._Pw, active, axis=1, out=B)
-        np.take(self._u, active, out=ua)
-        B *= ua
-        A[d].fill(1.0)
-        np.take(n, active, out=wa)
-        # inactive neurons: w_i = keep * n_i + off (the same keep and off for all of them);
-        # their total is keep * rest + n_rest * off, rest = 1 - sum(n_active) (from the first
-        # product: n is normalised between calls)
-        rest = -1.0
-        keep, off = 1.0, 0.0
-        neg_alpha, full_step, sigma_max = -self.alpha, self.dt >= 1.0, self._sigma_max
-        for _ in range(m):
-            np.dot(A, wa, out=y)  # [P U w; sum(w)] over the active neurons
-            vals = y.tolist()
-            if rest < 0.0:
-                rest = max(0.0, 1.0 - vals[d])
-            sigma = vals[d] + keep * rest + n_rest * off
-            c = neg_alpha / sigma
-            if sigma > sigma_max:
-                wa /= sigma
-                keep, off, sigma = keep / sigma, off / sigma, 1.0
-            for i in range(d):
-                ys[i] = vals[i] * c
-            gs = gain * sigma
-            ys[d] = -math.log(gs)
-            np.dot(ys, A, out=ta)  # -alpha z - ln g (see _advance_dense)
-            np.exp(ta, out=ta)
-            ta += 1.0 / gs
-            np.reciprocal(ta, out=ta)
-            inc = 0.5 * gs  # the same for every inactive neuron: S(0) = a/2
-            if full_step:
-                np.copyto(wa, ta)
-                keep, off = 0.0, inc
-            else:
-                wa += ta
-                off += inc
-        if keep != 1.0:
-            n *= keep
-        n += off
-        n[active] = wa
-        n /= n.sum()
 
     def vector_field(self) -> np.ndarray:
         """:func:`vector_field` at the current state under the last evidence."""
         return vector_field(self._n, self._u, self._P, self.a, self.alpha)
 
     def dominant_tangent_eigenvalue(self) -> complex:
-        """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence.
-
-        Same numbers (float64), without re-validating the state and evidence the population
-        already owns; after a sparse :meth:`advance` the sums run over the neurons with
-        evidence only (a neuron with ``u_i = 0`` adds ``S = a/2`` to ``beta`` and nothing to
-        ``M``): O(m) for m neurons with evidence.
-        """
-        if self._PP is None:
-            self._PP = direction_products(self._P)
-            self._Q = np.concatenate([self._P, self._PP])  # [P; PP], constant
-        d, k = self._d, self.k
-        if k <= d + 1:
-            return dominant_tangent_eigenvalue(
-                self._n, self._u, self._P, self.a, self.alpha, PP=self._PP
-            )
-        active = self._active
-        if active is None:
-            n, u, P, PP, rest = self._n, self._u, self._P, self._PP, 0
-        else:  # neurons with evidence only; [P; PP] gathered in one call
-            Q = self._Q.take(active, axis=1)  # type: ignore[union-attr]
-            n, u, P, PP = self._n[active], self._u[active], Q[:d], Q[d:]
-            rest = k - active.size
-        if self.alpha * self._u_max * self._u_max * self._p2max < 700.0:
-            eigs, beta = _tangent_core(n, u, P, self.a, self.alpha, PP, 1.0, rest)
-        else:
-            with np.errstate(over="ignore"):
-                eigs, beta = _tangent_core(n, u, P, self.a, self.alpha, PP, 1.0, rest)
-        eigs.append(complex(-beta))
-        return max(eigs, key=_dominance_key)
+        """:func:`dominant_tangent_eigenvalue` at the current state under the last evidence,
+        without re-validating the state and evidence the population owns and with no
+        allocation."""
+        if self.k <= self._d + 1:
+            return dominant_tangent_eigenvalue(self._n, self._u, self._P, self.a, self.alpha)
+        return _tangent_dominant(
+            self._n, self._u, self._P, self.a, self.alpha, self._y, self._pv, self._G, self._t
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -574,7 +427,6 @@ def dominant_tangent_eigenvalue(
     P: np.ndarray,
     a: float,
     alpha: float,
-    PP: np.ndarray | None = None,
 ) -> complex:
     """Dominant decision eigenvalue at ``n``: largest-real-part eigenvalue of the Jacobian of
     :func:`vector_field` restricted to the tangent space ``{v : 1^T v = 0}`` of the simplex.
@@ -583,173 +435,72 @@ def dominant_tangent_eigenvalue(
     evidence >= 0, ``P`` (d, k).
     Units: 1 / model time. Positive real part = the current (undecided) state is unstable.
 
-    O(k d + d^3): with ``z = W n``, ``s = S(z)``, ``D = diag(S'(z))``, ``beta = 1 + 1^T f`` and
+    O(k d^2 + d^3): with ``z = W n``, ``s = S(z)``, ``D = diag(S'(z))``, ``beta = 1 + 1^T f`` and
     ``Q = I - n 1^T``, the Jacobian is ``J = -beta I + n 1^T + Q D W``; on the tangent space the
     ``n 1^T`` term vanishes and ``Q D W = (Q D U P^T)(P U)`` has rank <= d with range inside the
     tangent space, so the tangent spectrum is ``-beta + eig(M)`` (M the d x d matrix
     ``P diag(u^2 S') P^T - (P (u n)) (P (u S'))^T``) plus ``-beta`` repeated ``k - 1 - d`` times.
-    For ``k <= d`` a dense solve is used (tiny). For ``k = 1`` there is no tangent space and
-    ``-inf`` is returned (nothing to decide). ``PP``: optional :func:`direction_products` of
-    ``P``, precomputed once per geometry (saves a few microseconds per call).
+    The sums run in one compiled kernel (:mod:`companion.kernels`). For ``k <= d + 1`` a dense
+    solve is used (tiny). For ``k = 1`` there is no tangent space and ``-inf`` is returned
+    (nothing to decide).
     """
-    if not (type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2):
-        P = _directions(P)
+    P = _fast_directions(P)
     d, k = P.shape
-    u = np.asarray(u, dtype=np.float64)
-    n = np.asarray(n, dtype=np.float64)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    n = np.ascontiguousarray(n, dtype=np.float64)
     a = _positive("a", a)
     alpha = _positive("alpha", alpha)
-    if u.shape != (k,) or n.shape != (k,) or k <= d:
+    if u.shape != (k,) or n.shape != (k,) or k <= d + 1:
         u, _ = _evidence(u, k)
         n = _state(n, k, simplex=True)
         if k == 1:
             return complex(-math.inf, 0.0)
         return _pick_dominant(tangent_eigenvalues_dense(n, u, P, a, alpha))
-    # cheap checks; NaN/inf anywhere make M non-finite, then the full checks name the culprit
-    # (the derivation needs 1^T n = 1 only, not n >= 0, so the state's sign is not checked here)
-    n_sum = float(n.sum())
-    if not (u.min() >= 0.0 and abs(n_sum - 1.0) <= _SIMPLEX_ATOL):
-        _evidence(u, k)
-        _state(n, k, simplex=True)
-    if PP is not None and (
-        not isinstance(PP, np.ndarray)
-        or PP.shape != (d * (d + 1) // 2, k)
-        or PP.dtype != np.float64
-    ):
-        raise InputError(f"PP must be direction_products(P), shape ({d * (d + 1) // 2}, {k})")
-    with np.errstate(invalid="ignore", over="ignore"):
-        eigs, beta = _tangent_core(n, u, P, a, alpha, PP, n_sum)
-    if not (all(cmath.isfinite(e) for e in eigs) and math.isfinite(beta)):
-        _directions(P)
-        _evidence(u, k)
-        _state(n, k, simplex=True)
-        raise InputError("non-finite Jacobian; inputs must be finite")
-    if k - 1 > d:
-        eigs.append(complex(-beta))
-    return max(eigs, key=_dominance_key)
+    return _tangent_dominant(
+        n, u, P, a, alpha, np.empty(d), np.empty(d), np.empty((d, d)), np.empty(k)
+    )
 
 
-def direction_products(P: np.ndarray) -> np.ndarray:
-    """``(d (d + 1) / 2, k)`` rows ``P[i] * P[j]`` for ``i <= j`` (row-major upper triangle).
-
-    Precompute once per geometry and pass to :func:`dominant_tangent_eigenvalue` as ``PP``:
-    the weighted Gram matrix ``sum_k w_k p_k p_k^T`` is then one matrix-vector product
-    (a (d, k) x (k, d) matrix product costs 5-10x more here).
-    """
-    P = _directions(P)
-    iu, ju = np.triu_indices(P.shape[0])
-    return np.ascontiguousarray(P[iu] * P[ju])
-
-
-def _tangent_core(
+def _tangent_dominant(
     n: np.ndarray,
     u: np.ndarray,
     P: np.ndarray,
     a: float,
     alpha: float,
-    PP: np.ndarray | None = None,
-    n_sum: float | None = None,
-    rest: int = 0,
-) -> tuple[list[complex], float]:
-    """``[-beta + (dominant eigenvalue of M)]`` and ``beta``, for validated inputs, k > d.
-
-    With ``r = 1 / (1 + exp(-alpha z))``: ``S = a r``, ``S' = a alpha r (1 - r)``,
-    ``beta = 1 + 1^T S - 1^T n = a 1^T r`` on the simplex. ``n, u, P, PP`` may be restricted to
-    the m neurons with evidence: each of the ``rest`` neurons without evidence adds ``r = 1/2``
-    to ``beta`` and nothing to ``M``. The caller handles floating-point errors (``exp``
-    overflow gives ``r = 0``, the correct limit).
-    """
-    x = u * n
-    y = P @ x  # P U n
-    yl = y.tolist()
-    t = _one_plus_exp_neg_alpha_wn(y, yl, P, u, alpha, out=x)
-    r = np.reciprocal(t, out=t)
-    beta = a * (float(r.sum()) + 0.5 * rest) + 1.0 - (float(n.sum()) if n_sum is None else n_sum)
-    v = r * r
-    np.subtract(r, v, out=v)  # r (1 - r) = S' / (a alpha)
-    v *= u
-    Pv = P @ v  # P U S' / (a alpha)
-    v *= u
-    d = P.shape[0]
-    if PP is None:
-        Pw = P * v
-        G = np.empty((d, d))  # sum_k v_k p_k p_k^T
-        for i in range(d):  # d matrix-vector products: much cheaper here than one (d,k)x(k,d)
-            np.dot(P, Pw[i], out=G[i])
-        g = G.tolist()
-    else:
-        up = (PP @ v).tolist()  # upper triangle, row-major
-        g = [[0.0] * d for _ in range(d)]
-        pos = 0
-        for i in range(d):
-            for j in range(i, d):
-                g[i][j] = g[j][i] = up[pos]
-                pos += 1
-    return _tangent_tail(yl, Pv.tolist(), g, a, alpha, beta)
+    y: np.ndarray,
+    pv: np.ndarray,
+    G: np.ndarray,
+    t: np.ndarray,
+) -> complex:
+    """The dominant tangent eigenvalue for ``k > d + 1`` and ``n`` on the simplex (scratch
+    ``y, pv`` (d,), ``G`` (d, d), ``t`` (k,)). With ``r = 1 / (1 + exp(-alpha z))``:
+    ``S = a r``, ``S' = a alpha r (1 - r)``, ``beta = 1 + 1^T S - 1^T n``."""
+    if P.shape[0] == 3:
+        lam = kernels.dominant_tangent3(n, u, P, a, alpha, y, pv, G, t)
+        if not cmath.isfinite(lam):
+            _raise_bad_values(n, u, P, simplex=True)
+        return lam
+    r_sum, n_sum = kernels.tangent_sums(n, u, P, alpha, y, pv, G, t)
+    if not abs(n_sum - 1.0) <= _SIMPLEX_ATOL:
+        _state(n, P.shape[1], simplex=True)
+    beta = a * r_sum + 1.0 - n_sum
+    eigs, _ = _tangent_tail(y.tolist(), pv.tolist(), G.tolist(), a, alpha, beta)
+    if not (math.isfinite(beta) and all(cmath.isfinite(e) for e in eigs)):
+        _raise_bad_values(n, u, P)
+    return max([*eigs, complex(-beta)], key=_dominance_key)
 
 
 def _tangent_tail(
     yl: list[float], pl: list[float], g: list[list[float]], a: float, alpha: float, beta: float
 ) -> tuple[list[complex], float]:
     """``M = a alpha (G - y p^T)`` in plain Python floats (numpy's per-call overhead dominates
-    at this size); returns ``[-beta + dominant eig(M)]`` and ``beta``."""
+    at this size); returns ``[-beta + dominant eig(M)]`` and ``beta``. (``d = 3`` runs compiled:
+    :func:`companion.kernels.dominant_tangent3`.)"""
     d, c = len(yl), a * alpha
-    if d == 3:  # unrolled: only the characteristic polynomial is needed
-        y0, y1, y2 = yl
-        p0, p1, p2 = pl
-        (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = g
-        m00, m01, m02 = c * (g00 - y0 * p0), c * (g01 - y0 * p1), c * (g02 - y0 * p2)
-        m10, m11, m12 = c * (g10 - y1 * p0), c * (g11 - y1 * p1), c * (g12 - y1 * p2)
-        m20, m21, m22 = c * (g20 - y2 * p0), c * (g21 - y2 * p1), c * (g22 - y2 * p2)
-        tr = m00 + m11 + m22
-        c2 = m00 * m11 - m01 * m10 + m00 * m22 - m02 * m20 + m11 * m22 - m12 * m21
-        det = (
-            m00 * (m11 * m22 - m12 * m21)
-            - m01 * (m10 * m22 - m12 * m20)
-            + m02 * (m10 * m21 - m11 * m20)
-        )
-        if not math.isfinite(tr + c2 + det):  # a NaN/inf entry reaches c2 or det
-            return [complex(math.nan)], beta
-        return [_dominant_cubic_root(tr, c2, det) - beta], beta
     M = [[c * (g[i][j] - yl[i] * pl[j]) for j in range(d)] for i in range(d)]
     if not all(math.isfinite(x) for row in M for x in row):
         return [complex(math.nan)], beta
     return [max(_small_eigvals(M), key=_dominance_key) - beta], beta
-
-
-def _dominant_cubic_root(tr: float, c2: float, det: float) -> complex:
-    """Largest-real-part root of ``lambda^3 - tr lambda^2 + c2 lambda - det`` (positive
-    imaginary part for a pair): only the candidates for the maximum are computed and polished."""
-    sh, A, B, disc, rad = _depressed_cubic(tr, c2, det)
-    if disc > 0.0:  # one real root and a complex pair
-        x1, re, im = _cardano(A, B, disc)
-        lam1 = complex(_newton_cubic(x1 + sh, tr, c2, det))
-        pair = _newton_cubic(complex(re + sh, abs(im)), tr, c2, det)
-        return max(lam1, pair, key=_dominance_key)
-    if A * rad != 0.0:  # three real roots: the j = 0 one of the trigonometric form is the largest
-        arg = max(-1.0, min(1.0, 3.0 * B / (A * rad)))
-        return complex(_newton_cubic(rad * math.cos(math.acos(arg) / 3.0) + sh, tr, c2, det))
-    return complex(_newton_cubic(-math.copysign(abs(B) ** (1.0 / 3.0), B) + sh, tr, c2, det))
-
-
-def _depressed_cubic(tr: float, c2: float, det: float) -> tuple[float, float, float, float, float]:
-    """``lambda^3 - tr lambda^2 + c2 lambda - det`` as ``x^3 + A x + B`` (``lambda = x + sh``):
-    returns ``sh, A, B``, the discriminant and ``2 sqrt(-A/3)``."""
-    sh = tr / 3.0
-    A = c2 - tr * tr / 3.0
-    B = -2.0 * tr**3 / 27.0 + tr * c2 / 3.0 - det
-    disc = (0.5 * B) ** 2 + (A / 3.0) ** 3
-    rad = 2.0 * math.sqrt(-A / 3.0) if A < 0.0 else 0.0
-    return sh, A, B, disc, rad
-
-
-def _cardano(A: float, B: float, disc: float) -> tuple[float, float, float]:
-    """Real root and the complex pair ``re +- i im`` of ``x^3 + A x + B`` when ``disc > 0``."""
-    sq = math.sqrt(disc)
-    p1 = math.copysign(abs(-0.5 * B + sq) ** (1.0 / 3.0), -0.5 * B + sq)
-    p2 = math.copysign(abs(-0.5 * B - sq) ** (1.0 / 3.0), -0.5 * B - sq)
-    x1 = p1 + p2
-    return x1, -0.5 * x1, 0.5 * math.sqrt(3.0) * (p1 - p2)
 
 
 def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
@@ -794,17 +545,6 @@ def _small_eigvals(M: np.ndarray | list[list[float]]) -> list[complex]:
     else:  # triple root
         real = [-math.copysign(abs(B) ** (1.0 / 3.0), B) + sh] * 3
     return [complex(_newton_cubic(x, tr, c2, det)) for x in real]
-
-
-def _newton_cubic(lam, tr: float, c2: float, det: float):  # noqa: ANN001, ANN202 - float|complex
-    """Two Newton steps on ``lambda^3 - tr lambda^2 + c2 lambda - det`` (real stays real)."""
-    for _ in range(2):
-        f = ((lam - tr) * lam + c2) * lam - det
-        df = (3.0 * lam - 2.0 * tr) * lam + c2
-        if df == 0:
-            break
-        lam -= f / df
-    return lam
 
 
 def paper_lambda1(n: np.ndarray, u: np.ndarray, P: np.ndarray, a: float, alpha: float) -> complex:

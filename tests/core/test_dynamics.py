@@ -142,11 +142,6 @@ def test_population_advance_equals_repeated_step() -> None:
             for _ in range(4):
                 n = step(n, u, P, 5.0 / k, 3.0, dt)
             np.testing.assert_allclose(pop.advance(u), n, rtol=1e-10, atol=1e-15)
-    pop32 = NeuralPopulation(P, 5.0 / k, 3.0, 0.05, substeps=4, dtype=np.float32)
-    pop64 = NeuralPopulation(P, 5.0 / k, 3.0, 0.05, substeps=4)
-    u = rng.exponential(2.0, k)
-    np.testing.assert_allclose(pop32.advance(u), pop64.advance(u), rtol=1e-4)
-    assert pop32.state.dtype == np.float64
 
 
 def test_population_state_is_read_only_and_reset_works() -> None:
@@ -242,7 +237,7 @@ def test_bad_parameters_are_clear_errors() -> None:
 
 @pytest.mark.parametrize("dt", [0.05, 0.5, 1.0])
 @pytest.mark.parametrize("share", [0.0, 0.1, 0.45, 0.9, 1.0])
-def test_sparse_and_dense_paths_both_equal_repeated_step(dt, share) -> None:
+def test_population_equals_repeated_step_for_any_evidence_share(dt, share) -> None:
     rng = np.random.default_rng(int(share * 100) + int(dt * 10))
     P = pinhole_rays(20, 6, 110.0)
     k = P.shape[1]
@@ -253,18 +248,6 @@ def test_sparse_and_dense_paths_both_equal_repeated_step(dt, share) -> None:
         for _ in range(6):
             n = step(n, u, P, 6.0 / k, 5.0, dt)
         np.testing.assert_allclose(pop.advance(u), n, rtol=1e-10, atol=1e-15)
-
-
-def test_float32_population_agrees_on_sparse_and_dense_evidence() -> None:
-    rng = np.random.default_rng(2)
-    P = pinhole_rays(32, 8, 110.0)
-    k = P.shape[1]
-    for share in (0.05, 1.0):
-        u = rng.exponential(2.0, k) * (rng.random(k) < share)
-        p32 = NeuralPopulation(P, 4.0 / k, 4.0, 0.1, substeps=10, dtype=np.float32)
-        p64 = NeuralPopulation(P, 4.0 / k, 4.0, 0.1, substeps=10)
-        for _ in range(5):
-            np.testing.assert_allclose(p32.advance(u), p64.advance(u), rtol=1e-4)
 
 
 @settings(max_examples=60, deadline=None)

@@ -1,5 +1,6 @@
-"""The optimised internals give the reference numbers: population eigenvalue over the neurons with
-evidence only, the dominant-root cubic, the population loop at extreme gains and evidence."""
+"""The compiled internals give the reference numbers: the population eigenvalue, the dominant-root
+cubic, the population loop and step() against the paper's update written out in numpy at extreme
+gains and evidence."""
 
 from __future__ import annotations
 
@@ -8,12 +9,12 @@ import pytest
 
 from companion.dynamics import (
     NeuralPopulation,
-    _dominant_cubic_root,
     dominant_tangent_eigenvalue,
     step,
     tangent_eigenvalues_dense,
 )
 from companion.geometry import pinhole_rays
+from companion.kernels import dominant_cubic_root
 
 
 @pytest.mark.parametrize("share", [0.0, 0.03, 0.3, 0.6, 1.0])
@@ -22,12 +23,11 @@ def test_population_eigenvalue_equals_the_pure_function_for_any_evidence_share(s
     P = pinhole_rays(24, 10, 115.0)
     k = P.shape[1]
     u = rng.exponential(2.0, k) * (rng.random(k) < share)
-    for dtype, tol in ((np.float64, 1e-12), (np.float32, 1e-5)):
-        pop = NeuralPopulation(P, 5.0 / k, 4.0, 0.1, dtype=dtype)
-        for _ in range(3):
-            pop.advance(u, substeps=15)
-            ref = dominant_tangent_eigenvalue(pop.state, u, P, 5.0 / k, 4.0)
-            assert pop.dominant_tangent_eigenvalue() == pytest.approx(ref, abs=tol)
+    pop = NeuralPopulation(P, 5.0 / k, 4.0, 0.1)
+    for _ in range(3):
+        pop.advance(u, substeps=15)
+        ref = dominant_tangent_eigenvalue(pop.state, u, P, 5.0 / k, 4.0)
+        assert pop.dominant_tangent_eigenvalue() == pytest.approx(ref, abs=1e-12)
 
 
 def test_population_eigenvalue_matches_a_dense_solve_on_sparse_evidence() -> None:
@@ -61,7 +61,7 @@ def test_dominant_cubic_root_is_the_largest_real_part_eigenvalue() -> None:
             - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
         )
-        lam = _dominant_cubic_root(tr, c2, det)
+        lam = dominant_cubic_root(tr, c2, det)
         ref = np.linalg.eigvals(M)
         best = ref[np.argmax(ref.real)]
         scale = 1.0 + np.abs(ref).max()
@@ -80,16 +80,25 @@ def test_dominant_cubic_root_is_the_largest_real_part_eigenvalue() -> None:
     ],
 )
 @pytest.mark.parametrize("share", [0.1, 1.0])
-def test_population_loop_equals_repeated_step_at_extreme_gains(a, dt, u_scale, share) -> None:
+def test_step_and_population_equal_the_papers_update_at_extreme_gains(
+    a, dt, u_scale, share
+) -> None:
     rng = np.random.default_rng(7)
     P = pinhole_rays(16, 6, 120.0)
     k = P.shape[1]
     u = u_scale * rng.random(k) * (rng.random(k) < share)
     pop = NeuralPopulation(P, a, 3.0, dt, substeps=40)
     n = np.full(k, 1.0 / k)
+    ref = n.copy()
+    W = (P * u).T @ (P * u)
     with np.errstate(over="raise", invalid="raise", divide="raise"):
         for _ in range(40):
             n = step(n, u, P, a, 3.0, dt)
         m = pop.advance(u)
-    np.testing.assert_allclose(m, n, rtol=1e-9, atol=1e-14)
+    with np.errstate(over="ignore"):  # exp -> inf: S = 0, the correct limit
+        for _ in range(40):
+            ref = (1.0 - dt) * ref + dt * a / (1.0 + np.exp(-3.0 * (W @ ref)))
+            ref /= ref.sum()
+    np.testing.assert_allclose(n, ref, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(m, ref, rtol=1e-9, atol=1e-14)
     assert m.sum() == pytest.approx(1.0, abs=1e-12)

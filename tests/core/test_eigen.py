@@ -216,19 +216,3 @@ def test_closed_form_small_eigenvalues_match_numpy() -> None:
         ref = np.sort_complex(np.linalg.eigvals(M).astype(complex))
         scale = 1.0 + np.abs(ref).max()
         np.testing.assert_allclose(ours, ref, atol=1e-7 * scale)
-
-
-def test_precomputed_direction_products_give_the_same_eigenvalue() -> None:
-    from companion.dynamics import NeuralPopulation, direction_products
-
-    n, u, P, a, alpha = _case(21, 30, 3)
-    PP = direction_products(P)
-    assert PP.shape == (6, 30)
-    ref = dominant_tangent_eigenvalue(n, u, P, a, alpha)
-    assert dominant_tangent_eigenvalue(n, u, P, a, alpha, PP=PP) == pytest.approx(ref, abs=1e-12)
-    with pytest.raises(InputError, match="PP"):
-        dominant_tangent_eigenvalue(n, u, P, a, alpha, PP=PP[:, :5])
-    pop = NeuralPopulation(P, a, alpha, 0.1)
-    pop.advance(u, substeps=20)
-    lam = pop.dominant_tangent_eigenvalue()
-    assert lam == pytest.approx(dominant_tangent_eigenvalue(pop.state, u, P, a, alpha), abs=1e-12)
