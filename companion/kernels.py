@@ -100,6 +100,44 @@ def _exponent(u: np.ndarray, P: np.ndarray, y: np.ndarray, alpha: float, t: np.n
         t[i] *= u[i]
 
 
+@njit(fastmath=_REDUCE, **_opts)
+def _coupled3(n: np.ndarray, u: np.ndarray, P: np.ndarray, y: np.ndarray) -> bool:
+    """:func:`coupled` for ``d = 3`` in one pass."""
+    k = n.shape[0]
+    p0, p1, p2 = P[0], P[1], P[2]
+    ok = True
+    y0 = y1 = y2 = 0.0
+    for i in range(k):
+        ui, ni = u[i], n[i]
+        ok &= (ui >= 0.0) & (ni >= 0.0)
+        x = ui * ni
+        y0 += p0[i] * x
+        y1 += p1[i] * x
+        y2 += p2[i] * x
+    y[0], y[1], y[2] = y0, y1, y2
+    return ok & math.isfinite(y0) & math.isfinite(y1) & math.isfinite(y2)
+
+
+@njit(fastmath=_EXACT, **_opts)
+def _sigmoid3_into(
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    y: np.ndarray,
+    alpha: float,
+    keep: float,
+    gain: float,
+    out: np.ndarray,
+) -> None:
+    """``out = keep n + gain / (1 + exp(-alpha u (P^T y)))`` for ``d = 3`` in one pass
+    (:func:`_exponent` and :func:`_sigmoid_into` fused)."""
+    p0, p1, p2 = P[0], P[1], P[2]
+    c0, c1, c2 = -alpha * y[0], -alpha * y[1], -alpha * y[2]
+    for i in range(n.shape[0]):
+        t = u[i] * (p0[i] * c0 + p1[i] * c1 + p2[i] * c2)
+        out[i] = keep * n[i] + gain / (1.0 + exp(t))
+
+
 @njit(fastmath=_EXACT, **_opts)
 def _sigmoid_into(n: np.ndarray, keep: float, gain: float, t: np.ndarray, out: np.ndarray) -> None:
     """``out = keep n + gain / (1 + exp(t))``. ``out`` must be a third array: when it overlaps
@@ -133,17 +171,22 @@ def step_into(
     alpha: float,
     keep: float,
     gain: float,
-    y: np.ndarray,
     out: np.ndarray,
 ) -> bool:
-    """One step ``out = normalise(keep n + gain S(W n) / a)`` (``out`` is not ``n``; ``y``
-    (d,) scratch). ``keep, gain = 1, a dt / (1 - dt)`` for ``dt < 1`` (the Euler step up to a
-    positive factor), ``0, a`` for ``dt = 1``. False (``out`` untouched) on bad values."""
-    if not coupled(n, u, P, y):
-        return False
-    t = np.empty(n.shape[0])
-    _exponent(u, P, y, alpha, t)
-    _sigmoid_into(n, keep, gain, t, out)
+    """One step ``out = normalise(keep n + gain S(W n) / a)`` (``out`` is not ``n``).
+    ``keep, gain = 1, a dt / (1 - dt)`` for ``dt < 1`` (the Euler step up to a positive factor),
+    ``0, a`` for ``dt = 1``. False (``out`` untouched) on bad values."""
+    y = np.empty(P.shape[0])
+    if P.shape[0] == 3:
+        if not _coupled3(n, u, P, y):
+            return False
+        _sigmoid3_into(n, u, P, y, alpha, keep, gain, out)
+    else:
+        if not coupled(n, u, P, y):
+            return False
+        t = np.empty(n.shape[0])
+        _exponent(u, P, y, alpha, t)
+        _sigmoid_into(n, keep, gain, t, out)
     _normalise(out)
     return True
 
@@ -169,11 +212,17 @@ def advance(
     m = noise.shape[0]
     k = n.shape[0]
     src, dst = n, w
+    d3 = P.shape[0] == 3
     for s in range(m):
-        if not coupled(src, u, P, y):
-            return False
-        _exponent(u, P, y, alpha, t)
-        _sigmoid_into(src, keep, gain, t, dst)
+        if d3:
+            if not _coupled3(src, u, P, y):
+                return False
+            _sigmoid3_into(src, u, P, y, alpha, keep, gain, dst)
+        else:
+            if not coupled(src, u, P, y):
+                return False
+            _exponent(u, P, y, alpha, t)
+            _sigmoid_into(src, keep, gain, t, dst)
         _normalise(dst)
         if noise.shape[1] == k:
             acc = 0.0
