@@ -434,3 +434,137 @@ def test_auto_disarm_can_be_disabled(flavour, param):
     h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     h.run(12.0)
     assert h.ap.armed
+
+
+def _per_second(sent: list, seconds: float) -> dict[str, float]:
+    counts: dict[str, int] = {}
+    for m in sent:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return {k: n / seconds for k, n in counts.items()}
+
+
+# PX4's telemetry as documented in docs/sitl.md (Hz); realistic for a PX4 UDP link.
+PX4_RATES_HZ = {
+    "HEARTBEAT": 1.0,
+    "ATTITUDE": 20.0,
+    "ATTITUDE_QUATERNION": 10.0,
+    "LOCAL_POSITION_NED": 10.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "VFR_HUD": 4.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "BATTERY_STATUS": 1.0,
+    "GPS_RAW_INT": 1.0,
+    "HOME_POSITION": 0.5,
+}
+
+
+def test_px4_streams_every_telemetry_message_at_its_rate_unasked():
+    h = Harness("px4")
+    h.run(1.0)
+    h.sent.clear()
+    h.run(10.0)
+    rates = _per_second(h.sent, 10.0)
+    assert set(rates) == set(PX4_RATES_HZ)  # nothing else unasked (no STATUSTEXT while idle)
+    for name, hz in PX4_RATES_HZ.items():
+        assert rates[name] == pytest.approx(hz, rel=0.12, abs=0.1), name
+    hb = [m for m in h.sent if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.system_status == M.MAV_STATE_STANDBY
+    h.sent.clear()
+    h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert [m.text for m in h.sent if m.get_type() == "STATUSTEXT"] == ["Armed"]
+
+
+def test_ardupilot_streams_each_group_at_the_requested_rate():
+    h = Harness("ardupilot")
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 4, 1))
+    h.rx(GCS.param_set_encode(1, 1, b"MAV1_POSITION", 10.0, M.MAV_PARAM_TYPE_INT16))
+    h.run(1.0)
+    h.sent.clear()
+    h.run(10.0)
+    rates = _per_second(h.sent, 10.0)
+    expected = {
+        "HEARTBEAT": 1.0,
+        "GLOBAL_POSITION_INT": 10.0,
+        "LOCAL_POSITION_NED": 10.0,
+        **dict.fromkeys(
+            [
+                "SYS_STATUS",
+                "GPS_RAW_INT",
+                "ATTITUDE",
+                "VFR_HUD",
+                "BATTERY_STATUS",
+                "EXTENDED_SYS_STATE",
+                "EKF_STATUS_REPORT",
+                "SYSTEM_TIME",
+            ],
+            4.0,
+        ),
+    }
+    assert set(rates) == set(expected)
+    for name, hz in expected.items():
+        assert rates[name] == pytest.approx(hz, rel=0.12), name
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 0, 0))  # stop them all
+    h.run(0.5)
+    h.sent.clear()
+    h.run(3.0)
+    assert {m.get_type() for m in h.sent} == {"HEARTBEAT"}
+
+
+# custom_mode values on the wire, written out (not computed with the code under test).
+PX4_WIRE_MODES = [
+    ("MANUAL", 1, 0, 0x00010000),
+    ("ALTCTL", 2, 0, 0x00020000),
+    ("POSCTL", 3, 0, 0x00030000),
+    ("STABILIZED", 7, 0, 0x00070000),
+    ("OFFBOARD", 6, 0, 0x00060000),
+    ("HOLD", 4, 3, 0x03040000),
+    ("RTL", 4, 5, 0x05040000),
+    ("LAND", 4, 6, 0x06040000),
+    ("TAKEOFF", 4, 2, 0x02040000),
+]
+ARDUCOPTER_WIRE_MODES = [
+    ("ALT_HOLD", 2),
+    ("GUIDED", 4),
+    ("LOITER", 5),
+    ("RTL", 6),
+    ("LAND", 9),
+    ("POSHOLD", 16),
+    ("BRAKE", 17),
+    ("STABILIZE", 0),
+]
+
+
+def _last_heartbeat(h: Harness):
+    return [m for m in h.sent if m.get_type() == "HEARTBEAT"][-1]
+
+
+def test_px4_modes_by_main_and_sub_mode_on_the_wire():
+    h = Harness("px4")
+    assert _last_heartbeat_after(h, 1.1).custom_mode == 0x03040000  # boots in HOLD
+    h.fly_px4()
+    for name, main, sub, wire in PX4_WIRE_MODES:
+        if name == "OFFBOARD":
+            h.stream(0.3)
+        assert h.set_mode_px4(main, sub) == M.MAV_RESULT_ACCEPTED, name
+        hb = _last_heartbeat(h)  # a mode change is announced by a heartbeat at once
+        assert (hb.custom_mode, h.ap.mode.name) == (wire, name)
+        assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+        assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+def test_arducopter_mode_numbers_on_the_wire():
+    h = Harness("ardupilot")
+    hb = _last_heartbeat_after(h, 1.1)
+    assert (hb.custom_mode, hb.autopilot) == (0, M.MAV_AUTOPILOT_ARDUPILOTMEGA)  # STABILIZE
+    h.fly_ap()
+    for name, number in ARDUCOPTER_WIRE_MODES:
+        assert h.set_mode_ap(number) == M.MAV_RESULT_ACCEPTED, name
+        hb = _last_heartbeat(h)
+        assert (hb.custom_mode, h.ap.mode.name) == (number, name)
+    assert h.set_mode_ap(3) == M.MAV_RESULT_DENIED  # AUTO: not simulated, refused
+
+
+def _last_heartbeat_after(h: Harness, seconds: float):
+    h.run(seconds)
+    return _last_heartbeat(h)
