@@ -217,3 +217,25 @@ def test_camera_on_the_ground_sees_ground_below_the_horizon() -> None:
     assert np.abs(_gray(landed)[-10:].mean() - _gray(flying)[-10:].mean()) < 40
     assert _gray(landed)[-10:].mean() < _gray(landed)[:10].mean() - 30  # ground darker than sky
     assert _mask(landed, GREEN).any()
+
+
+def test_moving_target_is_drawn_where_it_is_at_the_frame_time() -> None:
+    """The renderer asks the world for the targets at the frame's scenario time."""
+    s = _scenario(
+        [
+            {
+                "id": "m",
+                "radius_m": 0.4,
+                "color_rgb": GREEN,
+                "position_ned_m": [10.0, 0.0, -2.5],
+                "trajectory": {"kind": "circle", "radius_m": 3.0, "period_s": 8.0},
+            }
+        ]
+    )
+    r = Renderer(s.camera, World(s))
+    pose = Pose((0.0, 0.0, -2.5), 0.0)
+    for t_s in (0.0, 2.0, 6.0):  # north, east, west of the circle's centre
+        (state,) = World(s).targets_at(t_s)
+        u, v, _ = _project(state.position_ned_m, pose, s.camera)
+        rows, cols = np.nonzero(_mask(r.render(t_s, pose), GREEN))
+        assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0, t_s

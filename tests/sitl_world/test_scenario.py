@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -193,3 +194,38 @@ def test_scenario_objects_are_frozen() -> None:
     s = load_scenario("sym2")
     with pytest.raises(ValueError):
         s.camera.rate_hz = 30  # type: ignore[misc]
+
+
+def _sphere_radii(name: str) -> dict[str, float]:
+    return {t.id: t.radius_m for t in load_scenario(name).targets}
+
+
+def test_paper_scenarios_have_the_papers_layout() -> None:
+    """What makes each scenario the paper's: symmetry, the one asymmetry, the counts."""
+    sym2 = load_scenario("sym2")
+    left, right = sym2.targets
+    (ln, le, ld), (rn, re, rd) = left.position_ned_m, right.position_ned_m
+    assert (ln, ld) == (rn, rd) and le == -re != 0  # mirror images about the start heading
+    assert left.shape == right.shape == "sphere" and left.radius_m == right.radius_m
+    assert sym2.vehicle.start_yaw_deg == 0 and sym2.vehicle.start_ned_m == (0, 0, 0)
+
+    asym2 = _sphere_radii("asym2")
+    assert asym2["left_large"] == pytest.approx(1.5 * asym2["right_small"])
+    assert [t.position_ned_m for t in load_scenario("asym2").targets] == [
+        left.position_ned_m,
+        right.position_ned_m,
+    ]
+
+    asym3 = load_scenario("asym3")
+    assert len(asym3.targets) == 3 and len(set(_sphere_radii("asym3").values())) == 1
+    by_id = {t.id: t.position_ned_m for t in asym3.targets}
+    assert by_id["left"] == left.position_ned_m and by_id["right"] == right.position_ned_m
+    gap_m = math.dist(by_id["left"], by_id["left_outer"])
+    assert gap_m < math.dist(by_id["left"], by_id["right"]) / 2  # a group of two on the left
+
+    six = load_scenario("six")
+    assert len(six.targets) == 6 and {t.shape for t in six.targets} == {"sphere", "box"}
+    assert all(t.trajectory is None and t.vanish_on_reach for t in six.targets)
+
+    track3 = load_scenario("track3")
+    assert len(track3.targets) == 3 and all(t.trajectory is not None for t in track3.targets)

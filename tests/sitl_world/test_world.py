@@ -51,8 +51,9 @@ def test_moving_targets_are_smooth_and_bounded() -> None:
     vel = np.diff(pos, axis=0) / dt
     acc = np.diff(vel, axis=0) / dt
     speed = np.linalg.norm(vel, axis=-1)
-    assert speed.max() < 3.0  # a quadrotor's pace, m/s
-    assert np.abs(acc).max() < 1.5  # no jumps in velocity, m/s^2
+    assert speed.max() < 1.25  # a quadrotor's unhurried pace (docs: below 1.2 m/s)
+    assert np.linalg.norm(acc, axis=-1).max() < 0.3  # smooth (docs: below 0.25 m/s^2)
+    assert speed[ts[:-1] >= 80.0].max() < 1e-9  # from 80 s each hovers
     # the reported velocity is the derivative of the position
     reported = np.array([[s.velocity_ned_m_s for s in w.targets_at(t)] for t in ts[:-1]])
     assert np.abs(reported - vel).max() < 0.05
