@@ -91,3 +91,46 @@ async def test_sitl_process_helper_ardupilot_and_errors(tmp_path):
     with pytest.raises(SitlProcessError, match="exited with 2"):
         async with sitl_process("--scenario", "no-such-scenario", "--truth", str(truth)):
             pass
+
+
+async def test_companion_sitl_defaults_prints_addresses_and_stops_on_sigint(tmp_path):
+    """`companion sitl` with no scenario named: sym2 on PX4, addresses on stderr, the ready line
+    on stdout; it runs until interrupted (Ctrl-C) and then leaves a complete truth file."""
+    truth = tmp_path / "truth.jsonl"
+    mav_port = free_udp_port()
+    cmd = [
+        sys.executable, "-m", "companion", "sitl",
+        "--mavlink-port", str(mav_port),
+        "--bind-port", "0",
+        "--camera-port", "0",
+        "--control-port", "0",
+        "--truth", str(truth),
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, cwd=REPO, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+    )
+    try:
+        async with asyncio.timeout(30):
+            info = json.loads(await proc.stdout.readline())
+        assert info["ready"] is True
+        assert (info["scenario"], info["autopilot"]) == ("sym2", "px4")
+        assert info["mavlink_url"] == f"udpin://127.0.0.1:{mav_port}"
+        await asyncio.sleep(1.5)  # still running: it only stops when told
+        assert proc.returncode is None
+        status = await control(info["control_port"], {"cmd": "status"})
+        assert status["ok"] and status["t_s"] > 1.0
+        proc.send_signal(signal.SIGINT)
+        async with asyncio.timeout(10):
+            stdout_rest, stderr = await proc.communicate()
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+    assert proc.returncode == 0 and stdout_rest == b""  # one JSON line on stdout, nothing else
+    text = stderr.decode()
+    for address in (info["mavlink_url"], info["camera_url"], str(info["control_port"]), str(truth)):
+        assert address in text, (address, text)
+    assert "stopped (SIGINT)" in text
+    records = read_truth(truth)
+    assert records[0]["scenario"] == "sym2" and records[-1]["event"] == "stop"
