@@ -568,3 +568,35 @@ def test_arducopter_mode_numbers_on_the_wire():
 def _last_heartbeat_after(h: Harness, seconds: float):
     h.run(seconds)
     return _last_heartbeat(h)
+
+
+def _flown_path(seed: int, wind_ned_m_s=(0.0, 0.0, 0.0), noise_m_s: float = 0.0) -> np.ndarray:
+    """PX4: take off, hover in OFFBOARD at zero body velocity for 3 s; positions at 10 Hz."""
+    h = Harness("px4")
+    h.ap = SimulatedAutopilot(
+        Px4(),
+        AutopilotConfig(wind_ned_m_s=wind_ned_m_s, velocity_noise_m_s=noise_m_s),
+        np.random.default_rng(seed),
+        send=h.sent.append,
+        events=lambda name, fields: h.events.append((name, fields)),
+    )
+    h.fly_px4()
+    h.stream(0.5)
+    assert h.set_mode_px4(6) == M.MAV_RESULT_ACCEPTED
+    path = []
+    for _ in range(30):
+        h.stream(0.1)
+        path.append(h.ap.state.position_ned_m.copy())
+    return np.array(path)
+
+
+def test_vehicle_noise_is_deterministic_from_the_seed_and_wind_pushes_it():
+    calm = _flown_path(0)
+    assert np.ptp(calm, axis=0).max() < 0.01  # no noise, no wind: it sits still
+    a, b, c = (_flown_path(s, noise_m_s=0.3) for s in (7, 7, 8))
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 0.05 and np.abs(a - calm).max() > 0.05
+    windy = _flown_path(0, wind_ned_m_s=(0.0, 5.0, 0.0))
+    drift_m_s = (windy[-1] - windy[9]) / 2.0  # over the last 2 s
+    assert drift_m_s[1] == pytest.approx(0.5, abs=0.02)  # 10 % of the wind leaks through
+    assert abs(drift_m_s[0]) < 0.01 and abs(drift_m_s[2]) < 0.01

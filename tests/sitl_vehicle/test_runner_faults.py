@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 
+import numpy as np
 import pytest
 
 from sitl.faults import validate_fault
@@ -129,3 +130,23 @@ async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_pat
     assert rates and 15 <= max(rates) <= 22
     assert {t["id"] for t in events(records, "targets")[-1]["targets"]} == {"beside", "far"}
     assert 22 in [r["command"] for r in events(records, "command")]
+
+
+@pytest.mark.parametrize(("seed_option", "seed"), [(None, 11), (5, 5)])
+async def test_scenario_wind_noise_and_seed_reach_the_vehicle(tmp_path, seed_option, seed):
+    sc = scenario(noise_m_s=0.25, wind_ned_m_s=(1.0, -2.0, 0.0)).model_copy(update={"seed": 11})
+    opts = SitlOptions(
+        mavlink_port=free_udp_port(),
+        bind_port=0,
+        control_port=0,
+        camera=False,
+        seed=seed_option,
+        truth_path=tmp_path / "truth.jsonl",
+    )
+    async with run_sitl(opts, scenario=sc) as sitl:
+        config = sitl.autopilot.config
+        first_draw = sitl.autopilot._rng.random()
+    assert config.wind_ned_m_s == (1.0, -2.0, 0.0) and config.velocity_noise_m_s == 0.25
+    (start,) = events(read_truth(tmp_path / "truth.jsonl"), "start")
+    assert start["seed"] == seed
+    assert first_draw == np.random.default_rng(seed).random()  # the noise comes from the seed
