@@ -5,6 +5,7 @@ independent pinhole model puts them, and carries each frame's capture time."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import time
 from urllib.parse import urlsplit
@@ -16,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from sitl.runner import SitlOptions, run_sitl
 from sitl.scenario import CameraSpec, VehicleSpec, load_scenario
+from sitl.truth import events, read_truth
 from tests.sitl_vehicle.helpers import free_udp_port
 
 from .mjpeg_client import MjpegReader
@@ -100,3 +102,47 @@ async def test_runner_stream_shows_targets_from_the_vehicle_pose_at_its_rate(tmp
     assert float(np.median(periods)) == pytest.approx(1.0 / rate_hz, rel=0.15)
     delays = np.array([p.t_arrival_s - p.t_capture_s for p in parts])
     assert delays.min() >= 0.0 and float(np.median(delays)) < 0.2
+
+
+async def test_camera_fault_triggered_at_run_time_through_the_control_endpoint(tmp_path):
+    """A frame drop asked for over the control TCP endpoint while the stream runs: every 2nd
+    sequence number goes missing for the fault's duration, none before or after."""
+    base = load_scenario("sym2")
+    sc = base.model_copy(
+        update={"camera": base.camera.model_copy(update={"rate_hz": 30.0}), "faults": ()}
+    )
+    opts = SitlOptions(
+        mavlink_port=free_udp_port(),
+        bind_port=0,
+        camera_port=0,
+        control_port=0,
+        truth_path=tmp_path / "truth.jsonl",
+    )
+    async with run_sitl(opts, scenario=sc) as sitl:
+        url = urlsplit(sitl.camera_url)
+        reader = await MjpegReader.open(url.hostname, url.port)
+        parts = []
+        try:
+            for _ in range(10):
+                parts.append(await asyncio.wait_for(reader.next_part(), 5))
+            r, w = await asyncio.open_connection("127.0.0.1", sitl.control_port)
+            w.write(b'{"fault": "frame_drop", "duration_s": 1.0, "params": {"every_nth": 2}}\n')
+            await w.drain()
+            reply = json.loads(await r.readline())
+            w.close()
+            await w.wait_closed()
+            t_end = time.time() + 2.0
+            while time.time() < t_end:
+                parts.append(await asyncio.wait_for(reader.next_part(), 5))
+        finally:
+            await reader.close()
+        dropped = sitl.camera.frames_dropped
+    assert reply["ok"] and reply["fault"] == "frame_drop"
+    seqs = [p.seq for p in parts]
+    missing = sorted(set(range(seqs[0], seqs[-1] + 1)) - set(seqs))
+    assert missing and all(s % 2 == 0 for s in missing)
+    assert missing == list(range(missing[0], missing[-1] + 1, 2))  # every 2nd, one stretch
+    assert 12 <= len(missing) <= 18 and dropped == len(missing)  # 1 s at 30 Hz, halved
+    assert seqs[:10] == list(range(seqs[0], seqs[0] + 10))  # nothing lost before
+    (begin,) = events(read_truth(tmp_path / "truth.jsonl"), "fault_begin")
+    assert begin["kind"] == "frame_drop" and begin["source"] == "control"
