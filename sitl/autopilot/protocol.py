@@ -19,6 +19,7 @@ from sitl.autopilot.ardupilot import DATA_STREAM_GROUPS
 from sitl.autopilot.messages import BUILDERS
 from sitl.autopilot.modes import Behaviour
 from sitl.autopilot.setpoints import SetpointError, decode_local_ned
+from sitl.autopilot.telemetry import MAX_STREAM_RATE_HZ
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (disarm in the air)
 
@@ -185,9 +186,9 @@ class MavlinkHandlers:
         self._send_param(name)
 
     def _on_request_data_stream(self, msg: Any, now_s: float) -> None:
-        if self.flavour.name != "ardupilot":
-            return
-        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        if self.flavour.name != "ardupilot" or int(msg.start_stop) not in (0, 1):
+            return  # start_stop other than 0 (stop) / 1 (start) is ignored, as ArduPilot does
+        rate = min(float(msg.req_message_rate), MAX_STREAM_RATE_HZ) if msg.start_stop else 0.0
         for group in DATA_STREAM_GROUPS.get(int(msg.req_stream_id), ()):
             self.params.set(group, rate)
             for msg_id, r in self.flavour.stream_rates_from_param(group, rate).items():

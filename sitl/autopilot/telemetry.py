@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 EARTH_RADIUS_M = 6_378_137.0
 UINT16_MAX = 65535
 INT16_MAX = 32767
+MAX_STREAM_RATE_HZ = 100.0  # the fastest any message is streamed
 
 # Sensors reported present, enabled and healthy: gyro, accel, mag, baro, GPS, pre-arm check.
 SENSORS_OK = (
@@ -70,7 +71,7 @@ class StreamScheduler:
             self._interval.pop(msg_id, None)
             self._due.pop(msg_id, None)
             return
-        interval = 1.0 / min(rate_hz, 100.0)
+        interval = 1.0 / min(rate_hz, MAX_STREAM_RATE_HZ)
         self._interval[msg_id] = interval
         self._due[msg_id] = min(self._due.get(msg_id, now_s), now_s + interval)
 

@@ -600,3 +600,16 @@ def test_vehicle_noise_is_deterministic_from_the_seed_and_wind_pushes_it():
     drift_m_s = (windy[-1] - windy[9]) / 2.0  # over the last 2 s
     assert drift_m_s[1] == pytest.approx(0.5, abs=0.02)  # 10 % of the wind leaks through
     assert abs(drift_m_s[0]) < 0.01 and abs(drift_m_s[2]) < 0.01
+
+
+def test_ardupilot_request_data_stream_with_hostile_values_is_handled_not_raised():
+    h = Harness("ardupilot")
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 4, 2))  # not 0/1
+    assert h.ap.params.get("MAV1_POSITION") == 0  # ignored, as ArduPilot does
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 65535, 1))
+    assert h.ap.params.get("MAV1_POSITION") == 100  # clamped to the fastest stream rate
+    h.run(1.0)
+    h.sent.clear()
+    h.run(1.0)
+    rates = _per_second(h.sent, 1.0)
+    assert rates["GLOBAL_POSITION_INT"] == pytest.approx(100, abs=2)
