@@ -239,3 +239,26 @@ def test_moving_target_is_drawn_where_it_is_at_the_frame_time() -> None:
         u, v, _ = _project(state.position_ned_m, pose, s.camera)
         rows, cols = np.nonzero(_mask(r.render(t_s, pose), GREEN))
         assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0, t_s
+
+
+@pytest.mark.parametrize(
+    ("width_px", "height_px", "hfov_deg"), [(320, 200, 60.0), (160, 120, 120.0), (256, 144, 90.0)]
+)
+def test_resolution_and_fov_set_the_projection_and_size(width_px, height_px, hfov_deg) -> None:
+    target = (9.0, 1.5, -3.5)
+    s = _scenario(
+        [{"id": "g", "radius_m": 0.5, "color_rgb": GREEN, "position_ned_m": target}],
+        width_px=width_px,
+        height_px=height_px,
+        hfov_deg=hfov_deg,
+        mount_pitch_deg=-10.0,
+    )
+    pose = Pose((0.0, 0.0, -2.5), 5.0)
+    img = Renderer(s.camera, World(s)).render(0.0, pose)
+    assert img.shape == (height_px, width_px, 3)
+    u, v, depth = _project(target, pose, s.camera)
+    rows, cols = np.nonzero(_mask(img, GREEN))
+    assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0
+    f = width_px / 2 / math.tan(math.radians(hfov_deg) / 2)
+    r_px = f * math.tan(math.asin(0.5 / depth))  # on-axis apparent radius, for scale
+    assert len(rows) == pytest.approx(math.pi * r_px**2, rel=0.25, abs=6)
