@@ -262,3 +262,19 @@ def test_resolution_and_fov_set_the_projection_and_size(width_px, height_px, hfo
     f = width_px / 2 / math.tan(math.radians(hfov_deg) / 2)
     r_px = f * math.tan(math.asin(0.5 / depth))  # on-axis apparent radius, for scale
     assert len(rows) == pytest.approx(math.pi * r_px**2, rel=0.25, abs=6)
+
+
+def test_stabilised_camera_ignores_vehicle_pitch_and_roll_but_not_yaw() -> None:
+    target = (10.0, 2.0, -3.0)
+    tilted = Pose((0.0, 0.0, -2.5), 20.0, -12.0, 9.0)
+    for stabilised in (False, True):
+        s = _scenario(
+            [{"id": "g", "radius_m": 0.4, "color_rgb": GREEN, "position_ned_m": target}],
+            stabilised=stabilised,
+            mount_pitch_deg=-5.0,
+        )
+        img = Renderer(s.camera, World(s)).render(0.0, tilted)
+        seen_from = Pose(tilted.position_ned_m, tilted.yaw_deg) if stabilised else tilted
+        u, v, _ = _project(target, seen_from, s.camera)
+        rows, cols = np.nonzero(_mask(img, GREEN))
+        assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0, stabilised
