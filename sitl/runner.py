@@ -43,6 +43,7 @@ BIND_BASE_PORT = 14580
 CAMERA_BASE_PORT = 5600
 CONTROL_BASE_PORT = 14600
 STATE_RATE_HZ = 10.0
+MAX_INSTANCE = BIND_BASE_PORT - MAVLINK_BASE_PORT - 1  # 39
 
 
 class SitlError(RuntimeError):
@@ -68,8 +69,13 @@ class SitlOptions:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.arming_delay_s) and self.arming_delay_s >= 0):
             raise SitlError(f"arming_delay_s must be >= 0, got {self.arming_delay_s}")
-        if not 0 <= self.instance <= 99:
-            raise SitlError(f"instance must be 0-99, got {self.instance}")
+        if not 0 <= self.instance <= MAX_INSTANCE:
+            # From 40 on, instance N would send to 14540+N = 14580+(N-40): another instance's
+            # vehicle.
+            raise SitlError(
+                f"instance must be 0-{MAX_INSTANCE} (ports 14540+N and 14580+N must not "
+                f"overlap), got {self.instance}"
+            )
         if self.autopilot not in (None, "px4", "ardupilot"):
             raise SitlError(f"autopilot must be 'px4' or 'ardupilot', got {self.autopilot!r}")
         for name in ("mavlink_port", "bind_port", "camera_port", "control_port"):

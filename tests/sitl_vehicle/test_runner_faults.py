@@ -87,6 +87,22 @@ def test_bad_options_are_rejected():
     assert SitlOptions(instance=3).port("mavlink_port") == 14543
     assert SitlOptions(instance=3).port("bind_port") == 14583
     assert SitlOptions(instance=3).port("camera_port") == 5603
+    assert SitlOptions(instance=3).port("control_port") == 14603
+
+
+def test_default_ports_of_parallel_instances_never_collide():
+    """Every allowed instance number gets its own UDP and TCP ports: no instance sends its
+    MAVLink to another's vehicle, no two servers share a port."""
+    allowed = []
+    for n in range(100):
+        try:
+            allowed.append(SitlOptions(instance=n))
+        except SitlError as exc:
+            assert "instance" in str(exc)
+    assert len(allowed) >= 10  # enough for parallel runs
+    udp = [o.port(k) for o in allowed for k in ("mavlink_port", "bind_port")]
+    tcp = [o.port(k) for o in allowed for k in ("camera_port", "control_port")]
+    assert len(set(udp)) == len(udp) and len(set(tcp)) == len(tcp)
 
 
 async def test_unknown_scenario_is_a_clear_error(tmp_path):
