@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from sitl.pose import Pose
 from sitl.render import Renderer
-from sitl.scenario import CameraSpec, Scenario, TargetSpec, load_scenario
+from sitl.scenario import BackgroundSpec, CameraSpec, Scenario, TargetSpec, load_scenario
 from sitl.world import World
 
 GREEN = (0, 200, 0)
@@ -278,3 +278,27 @@ def test_stabilised_camera_ignores_vehicle_pitch_and_roll_but_not_yaw() -> None:
         u, v, _ = _project(target, seen_from, s.camera)
         rows, cols = np.nonzero(_mask(img, GREEN))
         assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0, stabilised
+
+
+@pytest.mark.parametrize("texture", ["tiles", "checker", "noise"])
+def test_every_ground_texture_gives_flow_something_to_see(texture: str) -> None:
+    h, d_east = 4.0, 0.3
+    s = _scenario([], mount_pitch_deg=-90.0).model_copy(
+        update={"background": BackgroundSpec(ground_texture=texture)}
+    )
+    r = Renderer(s.camera, World(s))
+    f = s.camera.width_px / 2 / math.tan(math.radians(s.camera.hfov_deg) / 2)
+    a = r.render(0.0, Pose((3.0, -7.0, -h), 0.0))
+    b = r.render(0.0, Pose((3.0, -7.0 + d_east, -h), 0.0))
+    assert _gray(a).std() > 5.0  # not a flat colour
+    (dx, dy), response = cv2.phaseCorrelate(_gray(a), _gray(b))
+    assert response > 0.2 and dx == pytest.approx(-f * d_east / h, abs=0.5) and abs(dy) < 0.5
+
+
+def test_sky_texture_clouds_or_plain() -> None:
+    up = Pose((0.0, 0.0, -2.5), 0.0, 40.0)  # pitched up: all sky
+    spread = {}
+    for sky in ("clouds", "plain"):
+        s = _scenario([]).model_copy(update={"background": BackgroundSpec(sky_texture=sky)})
+        spread[sky] = float(_gray(Renderer(s.camera, World(s)).render(0.0, up))[:40].std())
+    assert spread["clouds"] > 3.0 * spread["plain"]
