@@ -170,6 +170,13 @@ def test_ardupilot_guided_velocity_lapses_after_guid_timeout_and_stays_guided():
     assert h.ap.mode.name == "GUIDED"
     h.run(2.0)
     assert np.linalg.norm(h.ap.state.velocity_ned_m_s) < 0.05  # stopped and holding
+    p = h.ap.state.position_ned_m.copy()
+    h.run(2.0)
+    assert np.linalg.norm(h.ap.state.position_ned_m - p) < 0.02  # holding, not drifting
+    h.stream(2.0, fwd=1.0)  # fresh targets: GUIDED flies them again
+    assert np.linalg.norm(h.ap.state.velocity_ned_m_s[:2]) == pytest.approx(1.0, abs=0.05)
+    h.run(4.0)
+    assert len(h.events_of("failsafe")) == 2  # and lapses again
 
 
 def test_ardupilot_velocity_keeps_flying_until_guid_timeout():

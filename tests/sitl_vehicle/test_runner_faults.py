@@ -114,6 +114,13 @@ async def test_unknown_scenario_is_a_clear_error(tmp_path):
 async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_path):
     targets = (
         TargetSpec(id="beside", radius_m=0.2, position_ned_m=(0.0, 0.4, -0.2), reach_radius_m=0.5),
+        TargetSpec(
+            id="vanishing",
+            radius_m=0.2,
+            position_ned_m=(0.0, -0.4, -0.2),
+            reach_radius_m=0.5,
+            vanish_on_reach=True,
+        ),
         TargetSpec(id="far", radius_m=0.5, position_ned_m=(30.0, 0.0, -2.5), reach_radius_m=1.0),
     )
     sc = scenario().model_copy(update={"targets": targets})
@@ -136,15 +143,18 @@ async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_pat
     finally:
         gcs.close()
     records = read_truth(tmp_path / "truth.jsonl")
-    (reached,) = events(records, "target_reached")
+    reached = {r["id"]: r for r in events(records, "target_reached")}
     (lift,) = events(records, "takeoff")
-    assert reached["id"] == "beside" and reached["t_s"] >= lift["t_s"]
-    assert reached["distance_m"] <= 0.5
+    assert set(reached) == {"beside", "vanishing"}  # each once
+    assert all(r["t_s"] >= lift["t_s"] and r["distance_m"] <= 0.5 for r in reached.values())
     rates = [
         r["setpoint_rate_hz"] for r in events(records, "state") if r["t_s"] > lift["t_s"] + 1.2
     ]
     assert rates and 15 <= max(rates) <= 22
-    assert {t["id"] for t in events(records, "targets")[-1]["targets"]} == {"beside", "far"}
+    seen = [(r["t_s"], {t["id"] for t in r["targets"]}) for r in events(records, "targets")]
+    assert all("vanishing" in ids for t, ids in seen if t <= reached["vanishing"]["t_s"])
+    after = [ids for t, ids in seen if t > reached["vanishing"]["t_s"]]
+    assert after and all(ids == {"beside", "far"} for ids in after)  # gone once reached
     assert 22 in [r["command"] for r in events(records, "command")]
 
 
