@@ -620,3 +620,25 @@ def test_ardupilot_request_data_stream_with_hostile_values_is_handled_not_raised
     h.run(1.0)
     rates = _per_second(h.sent, 1.0)
     assert rates["GLOBAL_POSITION_INT"] == pytest.approx(100, abs=2)
+
+
+def test_setpoint_frames_decode_offsets_and_body_rotation():
+    from sitl.autopilot.setpoints import decode_local_ned
+
+    here, yaw = np.array([5.0, -2.0, -3.0]), 90.0  # facing east
+    pos_only, vel_only = 0b110111111000, 0b110111000111
+
+    def decode(frame, mask, xyz=(0, 0, 0), vxyz=(0, 0, 0)):
+        return decode_local_ned(frame, mask, xyz, vxyz, 0.0, 0.0, here, yaw, 1.0)
+
+    np.testing.assert_allclose(decode(1, pos_only, (2, 1, -4)).position_ned_m, [2, 1, -4])
+    np.testing.assert_allclose(decode(7, pos_only, (2, 1, 0)).position_ned_m, [7, -1, -3])
+    np.testing.assert_allclose(decode(9, pos_only, (2, 1, 0)).position_ned_m, [4, 0, -3])
+    np.testing.assert_allclose(decode(8, pos_only, (2, 0, 0)).position_ned_m, [5, 0, -3])
+    np.testing.assert_allclose(decode(1, vel_only, vxyz=(1, 0, 0)).velocity_ned_m_s, [1, 0, 0])
+    np.testing.assert_allclose(decode(7, vel_only, vxyz=(1, 0, 0)).velocity_ned_m_s, [1, 0, 0])
+    np.testing.assert_allclose(
+        decode(8, vel_only, vxyz=(1, 0.5, 0.2)).velocity_ned_m_s, [-0.5, 1, 0.2], atol=1e-12
+    )
+    both = decode(1, 0b110111000000, (2, 1, -4), (9, 9, 9))  # position wins
+    assert both.velocity_ned_m_s is None and both.position_ned_m is not None
