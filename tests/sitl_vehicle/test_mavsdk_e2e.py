@@ -172,3 +172,34 @@ async def test_mavsdk_telemetry_agrees_with_truth_frames_and_signs(tmp_path):
     assert pos.longitude_deg > home.longitude_deg  # moved east
     assert pos.latitude_deg == pytest.approx(home.latitude_deg, abs=2e-6)
     assert pos.relative_altitude_m == pytest.approx(-truth_p[2], abs=0.25)
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+async def test_mavsdk_hold_and_return_to_launch(tmp_path, flavour):
+    """MAVSDK's action.hold() and action.return_to_launch() select the flavour's modes, and the
+    vehicle does what they mean (stays put; climbs to the return altitude first)."""
+    opts, ardupilot = options(tmp_path, flavour), flavour == "ardupilot"
+    async with (
+        run_sitl(opts, scenario=scenario()) as sitl,
+        connect(sitl.mavlink_url, ardupilot=ardupilot) as c,
+    ):
+        await c.take_off()
+        await c.start_offboard()
+        await c.velocity_body(2.0)
+        await asyncio.sleep(2.0)
+        await c.action.hold()
+        await c.wait_flight_mode(FlightMode.HOLD)
+        await asyncio.sleep(1.0)  # braking
+        held = sitl.autopilot.state.position_ned_m.copy()
+        await asyncio.sleep(1.0)
+        drift_m = float(np.linalg.norm(sitl.autopilot.state.position_ned_m - held))
+        hold_mode = sitl.autopilot.mode.name
+        away_m = float(np.linalg.norm(held[:2]))
+        await c.action.return_to_launch()
+        await c.wait_flight_mode(FlightMode.RETURN_TO_LAUNCH)
+        await asyncio.sleep(1.5)
+        rtl_mode = sitl.autopilot.mode.name
+        climbed_m = float(held[2] - sitl.autopilot.state.position_ned_m[2])
+    assert hold_mode == ("HOLD" if flavour == "px4" else "BRAKE")  # MAVSDK 4.1's choice
+    assert away_m > 2.0 and drift_m < 0.1
+    assert rtl_mode == "RTL" and climbed_m > 1.0  # RTL_RETURN_ALT 10 m / RTL_ALT 15 m first
