@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from sitl.pose import Pose
 from sitl.render import Renderer
-from sitl.scenario import CameraSpec, Scenario, TargetSpec, load_scenario
+from sitl.scenario import BackgroundSpec, CameraSpec, Scenario, TargetSpec, load_scenario
 from sitl.world import World
 
 GREEN = (0, 200, 0)
@@ -217,3 +217,88 @@ def test_camera_on_the_ground_sees_ground_below_the_horizon() -> None:
     assert np.abs(_gray(landed)[-10:].mean() - _gray(flying)[-10:].mean()) < 40
     assert _gray(landed)[-10:].mean() < _gray(landed)[:10].mean() - 30  # ground darker than sky
     assert _mask(landed, GREEN).any()
+
+
+def test_moving_target_is_drawn_where_it_is_at_the_frame_time() -> None:
+    """The renderer asks the world for the targets at the frame's scenario time."""
+    s = _scenario(
+        [
+            {
+                "id": "m",
+                "radius_m": 0.4,
+                "color_rgb": GREEN,
+                "position_ned_m": [10.0, 0.0, -2.5],
+                "trajectory": {"kind": "circle", "radius_m": 3.0, "period_s": 8.0},
+            }
+        ]
+    )
+    r = Renderer(s.camera, World(s))
+    pose = Pose((0.0, 0.0, -2.5), 0.0)
+    for t_s in (0.0, 2.0, 6.0):  # north, east, west of the circle's centre
+        (state,) = World(s).targets_at(t_s)
+        u, v, _ = _project(state.position_ned_m, pose, s.camera)
+        rows, cols = np.nonzero(_mask(r.render(t_s, pose), GREEN))
+        assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0, t_s
+
+
+@pytest.mark.parametrize(
+    ("width_px", "height_px", "hfov_deg"), [(320, 200, 60.0), (160, 120, 120.0), (256, 144, 90.0)]
+)
+def test_resolution_and_fov_set_the_projection_and_size(width_px, height_px, hfov_deg) -> None:
+    target = (9.0, 1.5, -3.5)
+    s = _scenario(
+        [{"id": "g", "radius_m": 0.5, "color_rgb": GREEN, "position_ned_m": target}],
+        width_px=width_px,
+        height_px=height_px,
+        hfov_deg=hfov_deg,
+        mount_pitch_deg=-10.0,
+    )
+    pose = Pose((0.0, 0.0, -2.5), 5.0)
+    img = Renderer(s.camera, World(s)).render(0.0, pose)
+    assert img.shape == (height_px, width_px, 3)
+    u, v, depth = _project(target, pose, s.camera)
+    rows, cols = np.nonzero(_mask(img, GREEN))
+    assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0
+    f = width_px / 2 / math.tan(math.radians(hfov_deg) / 2)
+    r_px = f * math.tan(math.asin(0.5 / depth))  # on-axis apparent radius, for scale
+    assert len(rows) == pytest.approx(math.pi * r_px**2, rel=0.25, abs=6)
+
+
+def test_stabilised_camera_ignores_vehicle_pitch_and_roll_but_not_yaw() -> None:
+    target = (10.0, 2.0, -3.0)
+    tilted = Pose((0.0, 0.0, -2.5), 20.0, -12.0, 9.0)
+    for stabilised in (False, True):
+        s = _scenario(
+            [{"id": "g", "radius_m": 0.4, "color_rgb": GREEN, "position_ned_m": target}],
+            stabilised=stabilised,
+            mount_pitch_deg=-5.0,
+        )
+        img = Renderer(s.camera, World(s)).render(0.0, tilted)
+        seen_from = Pose(tilted.position_ned_m, tilted.yaw_deg) if stabilised else tilted
+        u, v, _ = _project(target, seen_from, s.camera)
+        rows, cols = np.nonzero(_mask(img, GREEN))
+        assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0, stabilised
+
+
+@pytest.mark.parametrize("texture", ["tiles", "checker", "noise"])
+def test_every_ground_texture_gives_flow_something_to_see(texture: str) -> None:
+    h, d_east = 4.0, 0.3
+    s = _scenario([], mount_pitch_deg=-90.0).model_copy(
+        update={"background": BackgroundSpec(ground_texture=texture)}
+    )
+    r = Renderer(s.camera, World(s))
+    f = s.camera.width_px / 2 / math.tan(math.radians(s.camera.hfov_deg) / 2)
+    a = r.render(0.0, Pose((3.0, -7.0, -h), 0.0))
+    b = r.render(0.0, Pose((3.0, -7.0 + d_east, -h), 0.0))
+    assert _gray(a).std() > 5.0  # not a flat colour
+    (dx, dy), response = cv2.phaseCorrelate(_gray(a), _gray(b))
+    assert response > 0.2 and dx == pytest.approx(-f * d_east / h, abs=0.5) and abs(dy) < 0.5
+
+
+def test_sky_texture_clouds_or_plain() -> None:
+    up = Pose((0.0, 0.0, -2.5), 0.0, 40.0)  # pitched up: all sky
+    spread = {}
+    for sky in ("clouds", "plain"):
+        s = _scenario([]).model_copy(update={"background": BackgroundSpec(sky_texture=sky)})
+        spread[sky] = float(_gray(Renderer(s.camera, World(s)).render(0.0, up))[:40].std())
+    assert spread["clouds"] > 3.0 * spread["plain"]
