@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-from numba import njit
 
 __all__ = [
     "advance",
@@ -36,7 +36,24 @@ __all__ = [
 
 _EXACT = {"contract"}  # FMA only: the range reduction must not be reassociated
 _REDUCE = {"contract", "reassoc"}  # sums may be reordered (vectorised), rounding differs ~1 ulp
-_opts = {"cache": True, "nogil": True, "error_model": "numpy"}
+_opts = {"nogil": True, "error_model": "numpy"}
+
+
+def njit(**flags):  # noqa: ANN003, ANN201 - a decorator factory, as numba.njit
+    """``numba.njit`` with an on-disk cache when a writable cache location exists (the package
+    directory, ``NUMBA_CACHE_DIR`` or the user's cache directory); without one (a read-only
+    install run by a user without a home) numba refuses ``cache=True``, and the kernels are then
+    compiled in every process instead."""
+
+    def decorate(fn):  # noqa: ANN001, ANN202
+        try:
+            return numba.njit(cache=True, **flags)(fn)
+        except RuntimeError:  # "cannot cache function ...: no locator available"
+            return numba.njit(cache=False, **flags)(fn)
+
+    return decorate
+
+
 #: tolerance on sum(n) == 1 where a derivation needs n on the simplex
 SIMPLEX_ATOL = 1e-6
 

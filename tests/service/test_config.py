@@ -44,8 +44,10 @@ def test_empty_file_gives_the_defaults(tmp_path: Path) -> None:
         ("safty: {}\n", ["safty: unknown key", "allowed keys here: behaviour, camera"]),
         ("link:\n  adress: x\n", ["link.adress: unknown key", "address"]),
         ("camera: {kind: mjpeg, urll: x}\n", ["camera.urll: unknown key", "url"]),
-        ("safety: {max_speed_m_s: 100}\n",
-         ["safety.max_speed_m_s", "got 100", "allowed: > 0.0 and <= 20.0"]),
+        (
+            "safety: {max_speed_m_s: 100}\n",
+            ["safety.max_speed_m_s", "got 100", "allowed: > 0.0 and <= 20.0"],
+        ),
         ("safety: {max_speed_m_s: fast}\n", ["safety.max_speed_m_s", "valid number", "'fast'"]),
         ("loop: {setpoint_rate_hz: 1}\n", ["loop.setpoint_rate_hz", ">= 2.0 and <= 100.0"]),
         ("freshness: {escalate_to: crash}\n", ["freshness.escalate_to", "'land' or 'return'"]),
@@ -54,8 +56,10 @@ def test_empty_file_gives_the_defaults(tmp_path: Path) -> None:
         ("safety: {altitude_floor_m: 40}\n", ["altitude_floor_m (40.0) must be below"]),
         ("camera: {kind: webcam}\n", ["camera", "'device', 'gstreamer'"]),
         ("control_socket: {mode: '0666'}\n", ["control_socket.mode", "every local user"]),
-        ("camera: {kind: mjpeg, width_px: 320, height_px: 240}\n",
-         ["camera size 320 x 240", "controller.evidence_width"]),
+        (
+            "camera: {kind: mjpeg, width_px: 320, height_px: 240}\n",
+            ["camera size 320 x 240", "controller.evidence_width"],
+        ),
         ("safety: {max_speed_m_s: .nan}\n", ["safety.max_speed_m_s"]),
     ],
 )
@@ -116,3 +120,9 @@ def test_systemd_unit_has_the_required_settings_and_matches_the_config() -> None
     # The control socket lives in the RuntimeDirectory systemd creates for the service.
     assert cfg.control_socket.path.parent == Path("/run") / service["RuntimeDirectory"]
     assert "companion run --config" in service["ExecStart"]
+    # the numba kernel cache sits in a directory systemd creates writable under ProtectSystem
+    env = dict(kv.split("=", 1) for kv in service["Environment"].split())
+    assert env["OPENBLAS_NUM_THREADS"] == "1"
+    assert Path(env["NUMBA_CACHE_DIR"]).is_relative_to(
+        Path("/var/cache") / service["CacheDirectory"]
+    )
