@@ -170,6 +170,13 @@ def test_ardupilot_guided_velocity_lapses_after_guid_timeout_and_stays_guided():
     assert h.ap.mode.name == "GUIDED"
     h.run(2.0)
     assert np.linalg.norm(h.ap.state.velocity_ned_m_s) < 0.05  # stopped and holding
+    p = h.ap.state.position_ned_m.copy()
+    h.run(2.0)
+    assert np.linalg.norm(h.ap.state.position_ned_m - p) < 0.02  # holding, not drifting
+    h.stream(2.0, fwd=1.0)  # fresh targets: GUIDED flies them again
+    assert np.linalg.norm(h.ap.state.velocity_ned_m_s[:2]) == pytest.approx(1.0, abs=0.05)
+    h.run(4.0)
+    assert len(h.events_of("failsafe")) == 2  # and lapses again
 
 
 def test_ardupilot_velocity_keeps_flying_until_guid_timeout():
@@ -434,3 +441,204 @@ def test_auto_disarm_can_be_disabled(flavour, param):
     h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     h.run(12.0)
     assert h.ap.armed
+
+
+def _per_second(sent: list, seconds: float) -> dict[str, float]:
+    counts: dict[str, int] = {}
+    for m in sent:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return {k: n / seconds for k, n in counts.items()}
+
+
+# PX4's telemetry as documented in docs/sitl.md (Hz); realistic for a PX4 UDP link.
+PX4_RATES_HZ = {
+    "HEARTBEAT": 1.0,
+    "ATTITUDE": 20.0,
+    "ATTITUDE_QUATERNION": 10.0,
+    "LOCAL_POSITION_NED": 10.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "VFR_HUD": 4.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "BATTERY_STATUS": 1.0,
+    "GPS_RAW_INT": 1.0,
+    "HOME_POSITION": 0.5,
+}
+
+
+def test_px4_streams_every_telemetry_message_at_its_rate_unasked():
+    h = Harness("px4")
+    h.run(1.0)
+    h.sent.clear()
+    h.run(10.0)
+    rates = _per_second(h.sent, 10.0)
+    assert set(rates) == set(PX4_RATES_HZ)  # nothing else unasked (no STATUSTEXT while idle)
+    for name, hz in PX4_RATES_HZ.items():
+        assert rates[name] == pytest.approx(hz, rel=0.12, abs=0.1), name
+    hb = [m for m in h.sent if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.system_status == M.MAV_STATE_STANDBY
+    h.sent.clear()
+    h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert [m.text for m in h.sent if m.get_type() == "STATUSTEXT"] == ["Armed"]
+
+
+def test_ardupilot_streams_each_group_at_the_requested_rate():
+    h = Harness("ardupilot")
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 4, 1))
+    h.rx(GCS.param_set_encode(1, 1, b"MAV1_POSITION", 10.0, M.MAV_PARAM_TYPE_INT16))
+    h.run(1.0)
+    h.sent.clear()
+    h.run(10.0)
+    rates = _per_second(h.sent, 10.0)
+    expected = {
+        "HEARTBEAT": 1.0,
+        "GLOBAL_POSITION_INT": 10.0,
+        "LOCAL_POSITION_NED": 10.0,
+        **dict.fromkeys(
+            [
+                "SYS_STATUS",
+                "GPS_RAW_INT",
+                "ATTITUDE",
+                "VFR_HUD",
+                "BATTERY_STATUS",
+                "EXTENDED_SYS_STATE",
+                "EKF_STATUS_REPORT",
+                "SYSTEM_TIME",
+            ],
+            4.0,
+        ),
+    }
+    assert set(rates) == set(expected)
+    for name, hz in expected.items():
+        assert rates[name] == pytest.approx(hz, rel=0.12), name
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 0, 0))  # stop them all
+    h.run(0.5)
+    h.sent.clear()
+    h.run(3.0)
+    assert {m.get_type() for m in h.sent} == {"HEARTBEAT"}
+
+
+# custom_mode values on the wire, written out (not computed with the code under test).
+PX4_WIRE_MODES = [
+    ("MANUAL", 1, 0, 0x00010000),
+    ("ALTCTL", 2, 0, 0x00020000),
+    ("POSCTL", 3, 0, 0x00030000),
+    ("STABILIZED", 7, 0, 0x00070000),
+    ("OFFBOARD", 6, 0, 0x00060000),
+    ("HOLD", 4, 3, 0x03040000),
+    ("RTL", 4, 5, 0x05040000),
+    ("LAND", 4, 6, 0x06040000),
+    ("TAKEOFF", 4, 2, 0x02040000),
+]
+ARDUCOPTER_WIRE_MODES = [
+    ("ALT_HOLD", 2),
+    ("GUIDED", 4),
+    ("LOITER", 5),
+    ("RTL", 6),
+    ("LAND", 9),
+    ("POSHOLD", 16),
+    ("BRAKE", 17),
+    ("STABILIZE", 0),
+]
+
+
+def _last_heartbeat(h: Harness):
+    return [m for m in h.sent if m.get_type() == "HEARTBEAT"][-1]
+
+
+def test_px4_modes_by_main_and_sub_mode_on_the_wire():
+    h = Harness("px4")
+    assert _last_heartbeat_after(h, 1.1).custom_mode == 0x03040000  # boots in HOLD
+    h.fly_px4()
+    for name, main, sub, wire in PX4_WIRE_MODES:
+        if name == "OFFBOARD":
+            h.stream(0.3)
+        assert h.set_mode_px4(main, sub) == M.MAV_RESULT_ACCEPTED, name
+        hb = _last_heartbeat(h)  # a mode change is announced by a heartbeat at once
+        assert (hb.custom_mode, h.ap.mode.name) == (wire, name)
+        assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+        assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+def test_arducopter_mode_numbers_on_the_wire():
+    h = Harness("ardupilot")
+    hb = _last_heartbeat_after(h, 1.1)
+    assert (hb.custom_mode, hb.autopilot) == (0, M.MAV_AUTOPILOT_ARDUPILOTMEGA)  # STABILIZE
+    h.fly_ap()
+    for name, number in ARDUCOPTER_WIRE_MODES:
+        assert h.set_mode_ap(number) == M.MAV_RESULT_ACCEPTED, name
+        hb = _last_heartbeat(h)
+        assert (hb.custom_mode, h.ap.mode.name) == (number, name)
+    assert h.set_mode_ap(3) == M.MAV_RESULT_DENIED  # AUTO: not simulated, refused
+
+
+def _last_heartbeat_after(h: Harness, seconds: float):
+    h.run(seconds)
+    return _last_heartbeat(h)
+
+
+def _flown_path(seed: int, wind_ned_m_s=(0.0, 0.0, 0.0), noise_m_s: float = 0.0) -> np.ndarray:
+    """PX4: take off, hover in OFFBOARD at zero body velocity for 3 s; positions at 10 Hz."""
+    h = Harness("px4")
+    h.ap = SimulatedAutopilot(
+        Px4(),
+        AutopilotConfig(wind_ned_m_s=wind_ned_m_s, velocity_noise_m_s=noise_m_s),
+        np.random.default_rng(seed),
+        send=h.sent.append,
+        events=lambda name, fields: h.events.append((name, fields)),
+    )
+    h.fly_px4()
+    h.stream(0.5)
+    assert h.set_mode_px4(6) == M.MAV_RESULT_ACCEPTED
+    path = []
+    for _ in range(30):
+        h.stream(0.1)
+        path.append(h.ap.state.position_ned_m.copy())
+    return np.array(path)
+
+
+def test_vehicle_noise_is_deterministic_from_the_seed_and_wind_pushes_it():
+    calm = _flown_path(0)
+    assert np.ptp(calm, axis=0).max() < 0.01  # no noise, no wind: it sits still
+    a, b, c = (_flown_path(s, noise_m_s=0.3) for s in (7, 7, 8))
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 0.05 and np.abs(a - calm).max() > 0.05
+    windy = _flown_path(0, wind_ned_m_s=(0.0, 5.0, 0.0))
+    drift_m_s = (windy[-1] - windy[9]) / 2.0  # over the last 2 s
+    assert drift_m_s[1] == pytest.approx(0.5, abs=0.02)  # 10 % of the wind leaks through
+    assert abs(drift_m_s[0]) < 0.01 and abs(drift_m_s[2]) < 0.01
+
+
+def test_ardupilot_request_data_stream_with_hostile_values_is_handled_not_raised():
+    h = Harness("ardupilot")
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 4, 2))  # not 0/1
+    assert h.ap.params.get("MAV1_POSITION") == 0  # ignored, as ArduPilot does
+    h.rx(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 65535, 1))
+    assert h.ap.params.get("MAV1_POSITION") == 100  # clamped to the fastest stream rate
+    h.run(1.0)
+    h.sent.clear()
+    h.run(1.0)
+    rates = _per_second(h.sent, 1.0)
+    assert rates["GLOBAL_POSITION_INT"] == pytest.approx(100, abs=2)
+
+
+def test_setpoint_frames_decode_offsets_and_body_rotation():
+    from sitl.autopilot.setpoints import decode_local_ned
+
+    here, yaw = np.array([5.0, -2.0, -3.0]), 90.0  # facing east
+    pos_only, vel_only = 0b110111111000, 0b110111000111
+
+    def decode(frame, mask, xyz=(0, 0, 0), vxyz=(0, 0, 0)):
+        return decode_local_ned(frame, mask, xyz, vxyz, 0.0, 0.0, here, yaw, 1.0)
+
+    np.testing.assert_allclose(decode(1, pos_only, (2, 1, -4)).position_ned_m, [2, 1, -4])
+    np.testing.assert_allclose(decode(7, pos_only, (2, 1, 0)).position_ned_m, [7, -1, -3])
+    np.testing.assert_allclose(decode(9, pos_only, (2, 1, 0)).position_ned_m, [4, 0, -3])
+    np.testing.assert_allclose(decode(8, pos_only, (2, 0, 0)).position_ned_m, [5, 0, -3])
+    np.testing.assert_allclose(decode(1, vel_only, vxyz=(1, 0, 0)).velocity_ned_m_s, [1, 0, 0])
+    np.testing.assert_allclose(decode(7, vel_only, vxyz=(1, 0, 0)).velocity_ned_m_s, [1, 0, 0])
+    np.testing.assert_allclose(
+        decode(8, vel_only, vxyz=(1, 0.5, 0.2)).velocity_ned_m_s, [-0.5, 1, 0.2], atol=1e-12
+    )
+    both = decode(1, 0b110111000000, (2, 1, -4), (9, 9, 9))  # position wins
+    assert both.velocity_ned_m_s is None and both.position_ned_m is not None
