@@ -193,7 +193,25 @@ def step_into(
     """One step ``out = normalise(keep n + gain S(W n) / a)`` (``out`` is not ``n``).
     ``keep, gain = 1, a dt / (1 - dt)`` for ``dt < 1`` (the Euler step up to a positive factor),
     ``0, a`` for ``dt = 1``. False (``out`` untouched) on bad values."""
-    y = np.empty(P.shape[0])
+    d = P.shape[0]
+    return _euler_step(
+        n, u, P, alpha, keep, gain, np.empty(d), np.empty(0 if d == 3 else n.size), out
+    )
+
+
+@njit(fastmath=_REDUCE, **_opts)
+def _euler_step(
+    n: np.ndarray,
+    u: np.ndarray,
+    P: np.ndarray,
+    alpha: float,
+    keep: float,
+    gain: float,
+    y: np.ndarray,
+    t: np.ndarray,
+    out: np.ndarray,
+) -> bool:
+    """The body of :func:`step_into`; ``y`` (d,) and, unless ``d = 3``, ``t`` (k,) scratch."""
     if P.shape[0] == 3:
         if not _coupled3(n, u, P, y):
             return False
@@ -201,7 +219,6 @@ def step_into(
     else:
         if not coupled(n, u, P, y):
             return False
-        t = np.empty(n.shape[0])
         _exponent(u, P, y, alpha, t)
         _sigmoid_into(n, keep, gain, t, out)
     _normalise(out)
@@ -229,18 +246,9 @@ def advance(
     m = noise.shape[0]
     k = n.shape[0]
     src, dst = n, w
-    d3 = P.shape[0] == 3
     for s in range(m):
-        if d3:
-            if not _coupled3(src, u, P, y):
-                return False
-            _sigmoid3_into(src, u, P, y, alpha, keep, gain, dst)
-        else:
-            if not coupled(src, u, P, y):
-                return False
-            _exponent(u, P, y, alpha, t)
-            _sigmoid_into(src, keep, gain, t, dst)
-        _normalise(dst)
+        if not _euler_step(src, u, P, alpha, keep, gain, y, t, dst):
+            return False
         if noise.shape[1] == k:
             acc = 0.0
             for i in range(k):
