@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -27,11 +26,18 @@ def register(app: typer.Typer) -> None:
         planners: str = typer.Option(DEFAULT_PLANNERS, help="Comma-separated planner names."),
         layouts: str = typer.Option(DEFAULT_LAYOUTS, help="Comma-separated layout names."),
         runs: int = typer.Option(20, min=1, help="Seeded runs per planner and layout."),
-        seed: int = typer.Option(0, help="Base seed (run r uses SeedSequence([seed, layout, r]))."),
-        jobs: int = typer.Option(
-            os.cpu_count() or 1, min=1, help="Worker processes (1: run in this process)."
+        seed: int = typer.Option(
+            0, help="Base seed (run r uses SeedSequence(\\[seed, layout, r]))."
         ),
-        executor: str = typer.Option("local", help="local (process pool) or ray (needs [ray])."),
+        jobs: int | None = typer.Option(
+            None,
+            min=1,
+            help="Worker processes (1: run in this process). Default: every CPU, this machine's "
+            "with --executor local, the Ray cluster's with --executor ray.",
+        ),
+        executor: str = typer.Option(
+            "local", help="local (process pool) or ray (needs the \\[ray] extra)."
+        ),
         out: Annotated[Path, typer.Option(help="Directory for tables, JSON and figure.")] = Path(
             "bench_out"
         ),
@@ -46,6 +52,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
+        from companion.bench.claims import check_claims, claim_lines
         from companion.bench.env import EnvConfig
         from companion.bench.report import write_outputs
         from companion.bench.runner import make_specs, run_trials
@@ -74,9 +81,50 @@ def register(app: typer.Typer) -> None:
         summaries = summarize(results)
         paths = write_outputs(results, summaries, out, env.reach_radius_m)
         print_tables(console, summaries)
+        for line in claim_lines(check_claims(summaries)):
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
         console.print(f"wrote {', '.join(str(p) for p in paths)}")
         if json_out:
             typer.echo(json.dumps(to_json(summaries)))
+
+    @bench.command("rl-bias")
+    def rl_bias(
+        configs: int = typer.Option(200, min=1, help="Random configurations per goal count."),
+        seed: int = typer.Option(
+            0, help="Base seed (configuration i of K goals: SeedSequence(\\[seed, K, i]))."
+        ),
+        json_out: bool = typer.Option(False, "--json", help="Print the metrics as JSON last."),
+    ) -> None:
+        """Order-bias metrics M1-M3 of the committed RL policy (paper Supp. Sec. 1.6)."""
+        import json
+
+        from rich.console import Console
+        from rich.table import Table
+
+        from companion.bench.rl_bias import order_bias_study
+        from companion.errors import ConfigError
+
+        console = Console()
+        try:
+            study = order_bias_study(configs, seed)
+        except ConfigError as exc:
+            Console(stderr=True).print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2) from exc
+        table = Table(title="RL order bias (M1: to the closest goal; M2, M3 by observation slot)")
+        for h in ("Goals", "Configs", "Reached", "M1", "M2 (closest)", "M3 (first reached)"):
+            table.add_column(h)
+        for k, m in study.items():
+            table.add_row(
+                str(k),
+                str(m.configs),
+                str(m.reached),
+                f"{m.m1:.2f}",
+                " / ".join(f"{x:.2f}" for x in m.m2),
+                " / ".join(f"{x:.2f}" for x in m.m3),
+            )
+        console.print(table)
+        if json_out:
+            typer.echo(json.dumps({str(k): m.to_json() for k, m in study.items()}))
 
     @bench.command("train-rl")
     def train_rl(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 
+import numpy as np
 import pytest
 
 from sitl.faults import validate_fault
@@ -86,6 +87,22 @@ def test_bad_options_are_rejected():
     assert SitlOptions(instance=3).port("mavlink_port") == 14543
     assert SitlOptions(instance=3).port("bind_port") == 14583
     assert SitlOptions(instance=3).port("camera_port") == 5603
+    assert SitlOptions(instance=3).port("control_port") == 14603
+
+
+def test_default_ports_of_parallel_instances_never_collide():
+    """Every allowed instance number gets its own UDP and TCP ports: no instance sends its
+    MAVLink to another's vehicle, no two servers share a port."""
+    allowed = []
+    for n in range(100):
+        try:
+            allowed.append(SitlOptions(instance=n))
+        except SitlError as exc:
+            assert "instance" in str(exc)
+    assert len(allowed) >= 10  # enough for parallel runs
+    udp = [o.port(k) for o in allowed for k in ("mavlink_port", "bind_port")]
+    tcp = [o.port(k) for o in allowed for k in ("camera_port", "control_port")]
+    assert len(set(udp)) == len(udp) and len(set(tcp)) == len(tcp)
 
 
 async def test_unknown_scenario_is_a_clear_error(tmp_path):
@@ -97,6 +114,13 @@ async def test_unknown_scenario_is_a_clear_error(tmp_path):
 async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_path):
     targets = (
         TargetSpec(id="beside", radius_m=0.2, position_ned_m=(0.0, 0.4, -0.2), reach_radius_m=0.5),
+        TargetSpec(
+            id="vanishing",
+            radius_m=0.2,
+            position_ned_m=(0.0, -0.4, -0.2),
+            reach_radius_m=0.5,
+            vanish_on_reach=True,
+        ),
         TargetSpec(id="far", radius_m=0.5, position_ned_m=(30.0, 0.0, -2.5), reach_radius_m=1.0),
     )
     sc = scenario().model_copy(update={"targets": targets})
@@ -119,13 +143,36 @@ async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_pat
     finally:
         gcs.close()
     records = read_truth(tmp_path / "truth.jsonl")
-    (reached,) = events(records, "target_reached")
+    reached = {r["id"]: r for r in events(records, "target_reached")}
     (lift,) = events(records, "takeoff")
-    assert reached["id"] == "beside" and reached["t_s"] >= lift["t_s"]
-    assert reached["distance_m"] <= 0.5
+    assert set(reached) == {"beside", "vanishing"}  # each once
+    assert all(r["t_s"] >= lift["t_s"] and r["distance_m"] <= 0.5 for r in reached.values())
     rates = [
         r["setpoint_rate_hz"] for r in events(records, "state") if r["t_s"] > lift["t_s"] + 1.2
     ]
     assert rates and 15 <= max(rates) <= 22
-    assert {t["id"] for t in events(records, "targets")[-1]["targets"]} == {"beside", "far"}
+    seen = [(r["t_s"], {t["id"] for t in r["targets"]}) for r in events(records, "targets")]
+    assert all("vanishing" in ids for t, ids in seen if t <= reached["vanishing"]["t_s"])
+    after = [ids for t, ids in seen if t > reached["vanishing"]["t_s"]]
+    assert after and all(ids == {"beside", "far"} for ids in after)  # gone once reached
     assert 22 in [r["command"] for r in events(records, "command")]
+
+
+@pytest.mark.parametrize(("seed_option", "seed"), [(None, 11), (5, 5)])
+async def test_scenario_wind_noise_and_seed_reach_the_vehicle(tmp_path, seed_option, seed):
+    sc = scenario(noise_m_s=0.25, wind_ned_m_s=(1.0, -2.0, 0.0)).model_copy(update={"seed": 11})
+    opts = SitlOptions(
+        mavlink_port=free_udp_port(),
+        bind_port=0,
+        control_port=0,
+        camera=False,
+        seed=seed_option,
+        truth_path=tmp_path / "truth.jsonl",
+    )
+    async with run_sitl(opts, scenario=sc) as sitl:
+        config = sitl.autopilot.config
+        first_draw = sitl.autopilot._rng.random()
+    assert config.wind_ned_m_s == (1.0, -2.0, 0.0) and config.velocity_noise_m_s == 0.25
+    (start,) = events(read_truth(tmp_path / "truth.jsonl"), "start")
+    assert start["seed"] == seed
+    assert first_draw == np.random.default_rng(seed).random()  # the noise comes from the seed
