@@ -63,9 +63,11 @@ controller:                   # evidence -> neural decision dynamics -> command 
   yaw_kp: 1.5                 # yaw PD on the chosen azimuth, (deg/s)/deg
   yaw_kd: 0.05
   yaw_rate_limit_deg_s: 60.0  # the controller's own yaw limit (the safety envelope still applies)
+  dropout_hold_s: 1.0         # hold the neural state this long through frames without evidence
   decision:
     "on": 0.0                 # indecision when Re(lambda)/rate_ref rises above this
     "off": 0.002              # commitment when it falls below -off (hysteresis)
+    single_option_s: 0.2      # a lone option commits after this long even if the spike has not ended
 
 link:                         # MAVSDK (in process) to the autopilot
   address: "udpin://127.0.0.1:14540"   # listen for the vehicle (PX4 SITL convention). Others:
