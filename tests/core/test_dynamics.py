@@ -75,11 +75,13 @@ def test_mirror_symmetric_evidence_gives_mirror_symmetric_state(
     # One step maps a mirror-symmetric state to a mirror-symmetric state (to rounding) ...
     n1 = pop.advance(grid, substeps=1).reshape(rows, cols)
     np.testing.assert_allclose(n1, n1[:, ::-1], rtol=1e-12, atol=1e-15)
-    # ... and many steps keep it symmetric wherever the symmetric state is not itself unstable
-    # (where it is, rounding-level asymmetry grows like exp(lambda t): that is the decision).
-    n = pop.advance(grid, substeps=49)
-    lam = dominant_tangent_eigenvalue(n, grid.ravel(), P, a, alpha).real
-    if lam < 0.0:
+    # ... and many steps keep it symmetric as long as the symmetric state they pass through is
+    # stable (once it is not, rounding-level asymmetry grows like exp(lambda t): that is the
+    # decision, and the decided state it ends in is stable again, so the check stops there).
+    for _ in range(49):
+        n = pop.advance(grid, substeps=1)
+        if dominant_tangent_eigenvalue(n, grid.ravel(), P, a, alpha).real >= 0.0:
+            break
         n = n.reshape(rows, cols)
         np.testing.assert_allclose(n, n[:, ::-1], rtol=1e-9, atol=1e-15)
 
