@@ -774,45 +774,162 @@ class CoarseModel:
     one implementation of the update (:func:`coarse_step` validates its inputs and calls it);
     it does not re-validate the constants, and still checks the shapes of ``n`` and ``P_bar``,
     which change every call. ``P_bar`` (d, K) must hold unit vectors (the caller builds
-    them). At this size numpy's per-call overhead (a few microseconds) is the whole cost, so the
-    update runs on plain Python floats.
+    them). At this size numpy's per-call overhead (1.5-4 us a call) is the whole cost, so the
+    update is one compiled kernel (:meth:`update_into`, a few microseconds a step with the call).
     """
 
     def __init__(self, C: np.ndarray, a: float, alpha: float, dt: float) -> None:
         C = np.asarray(C)
         if C.ndim != 1 or C.shape[0] < 1:
             raise InputError(f"C must be a non-empty 1-D array of cluster weights, got {C.shape}")
-        C = C.astype(np.float64)
+        C = np.ascontiguousarray(C, dtype=np.float64)
         if not (np.all(np.isfinite(C)) and float(C.min()) > 0.0):
             raise InputError("cluster weights C must be finite and > 0")
-        self._C = C.tolist()
+        C.setflags(write=False)
+        self._C = C
         self._a = _positive("a", a)
         self._alpha = _positive("alpha", alpha)
         self._dt = _positive("dt", dt, upper=1.0)
 
     @property
     def K(self) -> int:
-        return len(self._C)
+        return self._C.shape[0]
+
+    @property
+    def C(self) -> np.ndarray:
+        """(K,) the cluster weights, float64, read-only."""
+        return self._C
+
+    @property
+    def a(self) -> float:
+        return self._a
+
+    @property
+    def alpha(self) -> float:
+        return self._alpha
+
+    @property
+    def dt(self) -> float:
+        return self._dt
 
     def step(self, n: np.ndarray, P_bar: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
-        """One update of the (K,) state ``n``; see :func:`coarse_step`. Returns a new array."""
-        K = len(self._C)
+        """One update of the (K,) state ``n``; see :func:`coarse_step`. Returns a new array.
+
+        A caller that steps every control cycle with float64 arrays it owns can call
+        :meth:`update_into` with :attr:`C`, :attr:`a`, :attr:`alpha`, :attr:`dt` instead (no
+        conversions, no new arrays; the same numbers).
+        """
+        K = self._C.shape[0]
         if n.shape != (K,) or P_bar.ndim != 2 or P_bar.shape[1] != K:
             raise InputError(
                 f"n must have shape ({K},) and P_bar shape (d, {K}), got {n.shape}, {P_bar.shape}"
             )
-        nl = n.tolist()
-        rows = P_bar.tolist()
-        q = [math.fsum(r * m for r, m in zip(row, nl, strict=True)) for row in rows]  # P n
-        a, alpha, dt = self._a, self._alpha, self._dt
-        n_hat = []
-        for j in range(K):
-            z = sum(row[j] * qi for row, qi in zip(rows, q, strict=True))  # (P^T P n)_j
-            x = min(max(-alpha * z, -_EXP_LIMIT), _EXP_LIMIT)
-            n_hat.append((1.0 - dt) * nl[j] + dt * self._C[j] * (a / (1.0 + math.exp(x))))
         if noise is not None:
-            n_hat = [max(v + e, 0.0) for v, e in zip(n_hat, noise.tolist(), strict=True)]
-        total = sum(n_hat)
+            noise = np.ascontiguousarray(noise, dtype=np.float64)
+        out = np.empty(K)
+        P_bar = np.ascontiguousarray(P_bar, dtype=np.float64)
+        n = np.ascontiguousarray(n, dtype=np.float64)
+        if not self.update_into(
+            n, P_bar, self._C, self._a, self._alpha, self._dt, noise, out, 1.0, None
+        ):
+            raise InputError(f"noise must have shape ({K},), got {noise.shape}")
+        return out
+
+    @staticmethod
+    @kernels.njit(nogil=True, error_model="numpy")  # no fastmath: every rounding as written
+    def update_into(n, P_bar, C, a, alpha, dt, noise, out, v0, v_out):  # noqa: ANN001, ANN205
+        """The update, compiled (numba), into ``out`` (K,), and the readout ``v0 P_bar out`` into
+        ``v_out`` (d,) unless it is None; False (nothing written) if a shape is wrong.
+
+        ``n`` (K,), ``P_bar`` (d, K), ``C`` (K,), ``noise`` (K,) or None, ``out`` (K,): float64;
+        ``out`` may be ``n`` (``n`` is read in full before ``out[j]`` is written). Operation order
+        and rounding are those of the formula written out in plain Python floats: ``q = P_bar n``
+        summed exactly (Shewchuk's partials, as CPython's ``math.fsum``), ``z = P_bar^T q`` summed
+        left to right, ``n_hat_j = (1 - dt) n_j + (dt C_j) S(z_j)`` with ``S(z) = a / (1 +
+        exp(-alpha z))`` (exponent clipped to +-700), plus noise and clipped at 0, then divided
+        by its left-to-right sum (uniform when that sum is <= 0); the readout sums left to right
+        (as numpy's ``@`` does at this size) and then scales by ``v0``.
+        """
+        d, K = P_bar.shape
+        if n.shape[0] != K or C.shape[0] != K or out.shape[0] != K:
+            return False
+        if (noise is not None and noise.shape[0] != K) or (
+            v_out is not None and v_out.shape[0] != d
+        ):
+            return False
+        partials = np.empty(K)
+        q = np.empty(d)
+        for i in range(d):  # q_i = fsum_j(P_ij n_j): Shewchuk's partials, as CPython's math.fsum
+            m = 0
+            special = 0.0  # sum of the non-finite terms: inf/NaN propagate (math.fsum raises
+            for j in range(K):  # on inf - inf and on an overflowing partial instead)
+                x = P_bar[i, j] * n[j]
+                if not math.isfinite(x):
+                    special += x
+                    continue
+                kept = 0
+                for p in range(m):
+                    y = partials[p]
+                    if abs(x) < abs(y):
+                        x, y = y, x
+                    hi = x + y
+                    lo = y - (hi - x)
+                    if lo != 0.0:
+                        partials[kept] = lo
+                        kept += 1
+                    x = hi
+                m = kept
+                if x != 0.0:
+                    partials[m] = x
+                    m += 1
+            hi = 0.0
+            if m > 0:
+                m -= 1
+                hi = partials[m]
+                lo = 0.0
+                while m > 0:
+                    x = hi
+                    m -= 1
+                    y = partials[m]
+                    hi = x + y
+                    lo = y - (hi - x)
+                    if lo != 0.0:
+                        break
+                if m > 0 and (
+                    (lo < 0.0 and partials[m - 1] < 0.0) or (lo > 0.0 and partials[m - 1] > 0.0)
+                ):
+                    y = lo * 2.0  # a half-way case rounded the wrong way: correct it
+                    x = hi + y
+                    if y == x - hi:
+                        hi = x
+            q[i] = hi if special == 0.0 else hi + special
+        total = 0.0
+        for j in range(K):
+            z = 0.0
+            for i in range(d):
+                z += P_bar[i, j] * q[i]
+            x = -alpha * z
+            if x < -_EXP_LIMIT:  # as min(max(x, -700), 700); NaN stays NaN
+                x = -_EXP_LIMIT
+            if x > _EXP_LIMIT:
+                x = _EXP_LIMIT
+            v = (1.0 - dt) * n[j] + dt * C[j] * (a / (1.0 + math.exp(x)))
+            if noise is not None:
+                v = v + noise[j]
+                if v < 0.0:  # as max(v, 0.0): -0.0 stays, NaN stays
+                    v = 0.0
+            out[j] = v
+            total += v
         if total <= 0.0:
-            return np.full(K, 1.0 / K)
-        return np.array(n_hat) / total
+            for j in range(K):
+                out[j] = 1.0 / K
+        else:
+            for j in range(K):
+                out[j] = out[j] / total
+        if v_out is not None:
+            for i in range(d):
+                v = 0.0
+                for j in range(K):
+                    v += P_bar[i, j] * out[j]
+                v_out[i] = v0 * v
+        return True

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
 
+from companion import kernels
 from companion.bench.env import Command, Observation
+from companion.errors import InputError
 
 
 class Planner(Protocol):
@@ -33,7 +36,32 @@ def unit_vectors_to_goals(position_m: np.ndarray, goals_m: np.ndarray) -> np.nda
 
     A goal at (numerically) the current position gives a vector of length < 1 (never NaN).
     """
-    d = goals_m - position_m  # (K, 2)
-    r = np.hypot(d[:, 0], d[:, 1])
-    np.maximum(r, 1e-12, out=r)
-    return (d / r[:, None]).T
+    goals = np.asarray(goals_m, dtype=np.float64)
+    position = np.asarray(position_m, dtype=np.float64)
+    out = np.empty((2, goals.shape[0] if goals.ndim == 2 else 0))
+    if goals.ndim != 2 or position.ndim != 1 or not unit_vectors_into(position, goals, out):
+        raise InputError(
+            f"need position_m (2,) and goals_m (K, 2), got {position.shape}, {goals.shape}"
+        )
+    return out
+
+
+@kernels.njit(nogil=True, error_model="numpy")
+def unit_vectors_into(position_m, goals_m, out):  # noqa: ANN001, ANN201 - numba kernel
+    """:func:`unit_vectors_to_goals` into ``out`` (2, K), compiled: ``position_m`` (2,),
+    ``goals_m`` (K, 2), ``out`` (2, K), float64. Returns False (nothing written) if a shape is
+    wrong. Per goal, as numpy's ``d / max(hypot(d), 1e-12)``: the same libm ``hypot``, the same
+    roundings, without numpy's per-call overhead."""
+    K = goals_m.shape[0]
+    if position_m.shape[0] != 2 or goals_m.shape[1] != 2 or out.shape[0] != 2 or out.shape[1] != K:
+        return False
+    x, y = position_m[0], position_m[1]
+    for j in range(K):
+        dx = goals_m[j, 0] - x
+        dy = goals_m[j, 1] - y
+        r = math.hypot(dx, dy)
+        if r < 1e-12:  # as np.maximum(r, 1e-12); NaN stays NaN
+            r = 1e-12
+        out[0, j] = dx / r
+        out[1, j] = dy / r
+    return True
