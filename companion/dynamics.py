@@ -826,13 +826,12 @@ class CoarseModel:
             )
         if noise is not None:
             noise = np.ascontiguousarray(noise, dtype=np.float64)
+            if noise.shape != (K,):
+                raise InputError(f"noise must have shape ({K},), got {noise.shape}")
         out = np.empty(K)
         P_bar = np.ascontiguousarray(P_bar, dtype=np.float64)
         n = np.ascontiguousarray(n, dtype=np.float64)
-        if not self.update_into(
-            n, P_bar, self._C, self._a, self._alpha, self._dt, noise, out, 1.0, None
-        ):
-            raise InputError(f"noise must have shape ({K},), got {noise.shape}")
+        self.update_into(n, P_bar, self._C, self._a, self._alpha, self._dt, noise, out, 1.0, None)
         return out
 
     @staticmethod
@@ -842,13 +841,14 @@ class CoarseModel:
         ``v_out`` (d,) unless it is None; False (nothing written) if a shape is wrong.
 
         ``n`` (K,), ``P_bar`` (d, K), ``C`` (K,), ``noise`` (K,) or None, ``out`` (K,): float64;
-        ``out`` may be ``n`` (``n`` is read in full before ``out[j]`` is written). Operation order
-        and rounding are those of the formula written out in plain Python floats: ``q = P_bar n``
-        summed exactly (Shewchuk's partials, as CPython's ``math.fsum``), ``z = P_bar^T q`` summed
-        left to right, ``n_hat_j = (1 - dt) n_j + (dt C_j) S(z_j)`` with ``S(z) = a / (1 +
-        exp(-alpha z))`` (exponent clipped to +-700), plus noise and clipped at 0, then divided
-        by its left-to-right sum (uniform when that sum is <= 0); the readout sums left to right
-        (as numpy's ``@`` does at this size) and then scales by ``v0``.
+        ``out`` may be ``n`` (``q`` uses all of ``n`` first; ``n_j`` is read before ``out_j`` is
+        written). Operation order and rounding are those of the formula written out in plain
+        Python floats: ``q = P_bar n`` summed exactly (Shewchuk's partials, as CPython's
+        ``math.fsum``), ``z = P_bar^T q`` summed left to right, ``n_hat_j = (1 - dt) n_j +
+        (dt C_j) S(z_j)`` with ``S(z) = a / (1 + exp(-alpha z))`` (exponent clipped to +-700),
+        plus noise and clipped at 0, then divided by its left-to-right sum (uniform when that
+        sum is <= 0); the readout sums left to right (as numpy's ``@`` did for the planner here,
+        bit for bit), then scales by ``v0``.
         """
         d, K = P_bar.shape
         if n.shape[0] != K or C.shape[0] != K or out.shape[0] != K:
