@@ -225,7 +225,7 @@ def step(
         out = np.empty(k)
     elif type(out) is not np.ndarray or out.shape != (k,) or out.dtype != np.float64 or out is n:
         raise InputError(f"out must be a new float64 array of shape ({k},), not n")
-    keep, gain = (1.0, a * dt / (1.0 - dt)) if dt < 1.0 else (0.0, a)
+    keep, gain = _euler_factors(a, dt)
     if not kernels.step_into(n, u, P, alpha, keep, gain, out):
         _raise_bad_values(n, u, P)
     return out
