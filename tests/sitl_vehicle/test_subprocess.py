@@ -29,12 +29,12 @@ async def control(port: int, request: dict) -> dict:
     return reply
 
 
-async def test_python_m_sitl_ready_line_mavsdk_and_clean_sigterm(tmp_path):
-    truth = tmp_path / "truth.jsonl"
+async def _spawn(*entry: str, truth: Path) -> tuple[asyncio.subprocess.Process, int]:
+    """``python <entry...>`` on free ports (a free UDP port for MAVLink, 0 for the others) with
+    the truth file; returns the process (stdout and stderr piped) and the MAVLink port."""
     mav_port = free_udp_port()
     cmd = [
-        sys.executable, "-m", "sitl",
-        "--autopilot", "px4",
+        sys.executable, *entry,
         "--mavlink-port", str(mav_port),
         "--bind-port", "0",
         "--camera-port", "0",
@@ -45,6 +45,12 @@ async def test_python_m_sitl_ready_line_mavsdk_and_clean_sigterm(tmp_path):
     proc = await asyncio.create_subprocess_exec(
         *cmd, cwd=REPO, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
     )
+    return proc, mav_port
+
+
+async def test_python_m_sitl_ready_line_mavsdk_and_clean_sigterm(tmp_path):
+    truth = tmp_path / "truth.jsonl"
+    proc, mav_port = await _spawn("-m", "sitl", "--autopilot", "px4", truth=truth)
     try:
         async with asyncio.timeout(30):
             line = await proc.stdout.readline()
@@ -97,19 +103,7 @@ async def test_companion_sitl_defaults_prints_addresses_and_stops_on_sigint(tmp_
     """`companion sitl` with no scenario named: sym2 on PX4, addresses on stderr, the ready line
     on stdout; it runs until interrupted (Ctrl-C) and then leaves a complete truth file."""
     truth = tmp_path / "truth.jsonl"
-    mav_port = free_udp_port()
-    cmd = [
-        sys.executable, "-m", "companion", "sitl",
-        "--mavlink-port", str(mav_port),
-        "--bind-port", "0",
-        "--camera-port", "0",
-        "--control-port", "0",
-        "--truth", str(truth),
-    ]  # fmt: skip
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = await asyncio.create_subprocess_exec(
-        *cmd, cwd=REPO, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
-    )
+    proc, mav_port = await _spawn("-m", "companion", "sitl", truth=truth)
     try:
         async with asyncio.timeout(30):
             info = json.loads(await proc.stdout.readline())
