@@ -24,15 +24,27 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def options(tmp_path: Path, autopilot: str, **kw: Any) -> SitlOptions:
-    """Options with every port free/explicit and no camera (vehicle-only tests)."""
+def loopback_options(truth_path: Path, *, camera: bool = True, **kw: Any) -> SitlOptions:
+    """Options with every port free (MAVLink) or chosen by the OS (0), never an instance's
+    default ports, so tests run side by side; the camera on port 0 unless ``camera=False``."""
+    ports = {"camera_port": 0} if camera else {}
     return SitlOptions(
-        autopilot=autopilot,  # type: ignore[arg-type]
         mavlink_port=free_udp_port(),
         bind_port=0,
         control_port=0,
+        camera=camera,
+        truth_path=truth_path,
+        **ports,
+        **kw,
+    )
+
+
+def options(tmp_path: Path, autopilot: str, **kw: Any) -> SitlOptions:
+    """Options with every port free/explicit and no camera (vehicle-only tests)."""
+    return loopback_options(
+        tmp_path / f"truth-{autopilot}.jsonl",
         camera=False,
-        truth_path=tmp_path / f"truth-{autopilot}.jsonl",
+        autopilot=autopilot,  # type: ignore[arg-type]
         **kw,
     )
 

@@ -12,7 +12,14 @@ from sitl.faults import validate_fault
 from sitl.runner import SitlError, SitlOptions, make_flavour, run_sitl
 from sitl.scenario import FaultSpec, TargetSpec, list_scenarios, load_scenario
 from sitl.truth import events, read_truth
-from tests.sitl_vehicle.helpers import RawGcs, free_udp_port, scenario, stream_setpoints, take_off
+from tests.sitl_vehicle.helpers import (
+    RawGcs,
+    free_udp_port,
+    loopback_options,
+    scenario,
+    stream_setpoints,
+    take_off,
+)
 
 pytestmark = pytest.mark.sitl
 
@@ -31,13 +38,7 @@ async def test_scheduled_faults_reach_vehicle_and_camera_on_time(tmp_path):
         FaultSpec(kind="mode_switch", at_s=0.5, params={"mode": "LAND"}),
     )
     sc = scenario().model_copy(update={"faults": faults})
-    opts = SitlOptions(
-        mavlink_port=free_udp_port(),
-        bind_port=0,
-        camera_port=0,
-        control_port=0,
-        truth_path=tmp_path / "truth.jsonl",
-    )
+    opts = loopback_options(tmp_path / "truth.jsonl")
     async with run_sitl(opts, scenario=sc) as sitl:
         await asyncio.sleep(0.8 - sitl.t_s())
         active = sitl.camera.active_faults()
@@ -124,14 +125,7 @@ async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_pat
         TargetSpec(id="far", radius_m=0.5, position_ned_m=(30.0, 0.0, -2.5), reach_radius_m=1.0),
     )
     sc = scenario().model_copy(update={"targets": targets})
-    opts = SitlOptions(
-        autopilot="px4",
-        mavlink_port=free_udp_port(),
-        bind_port=0,
-        control_port=0,
-        camera=False,
-        truth_path=tmp_path / "truth.jsonl",
-    )
+    opts = loopback_options(tmp_path / "truth.jsonl", camera=False, autopilot="px4")
     gcs = await RawGcs.listen(opts.mavlink_port)
     try:
         async with run_sitl(opts, scenario=sc) as sitl:
@@ -161,14 +155,7 @@ async def test_target_reached_only_in_the_air_and_setpoint_rate_in_truth(tmp_pat
 @pytest.mark.parametrize(("seed_option", "seed"), [(None, 11), (5, 5)])
 async def test_scenario_wind_noise_and_seed_reach_the_vehicle(tmp_path, seed_option, seed):
     sc = scenario(noise_m_s=0.25, wind_ned_m_s=(1.0, -2.0, 0.0)).model_copy(update={"seed": 11})
-    opts = SitlOptions(
-        mavlink_port=free_udp_port(),
-        bind_port=0,
-        control_port=0,
-        camera=False,
-        seed=seed_option,
-        truth_path=tmp_path / "truth.jsonl",
-    )
+    opts = loopback_options(tmp_path / "truth.jsonl", camera=False, seed=seed_option)
     async with run_sitl(opts, scenario=sc) as sitl:
         config = sitl.autopilot.config
         first_draw = sitl.autopilot._rng.random()

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sitl.runner import SitlOptions, run_sitl
+from sitl.runner import run_sitl
 from sitl.scenario import CameraSpec, VehicleSpec, load_scenario
 from sitl.truth import events, read_truth
-from tests.sitl_vehicle.helpers import free_udp_port
+from tests.sitl_vehicle.helpers import loopback_options
 
 from .mjpeg_client import MjpegReader
 
@@ -50,13 +50,7 @@ async def test_runner_stream_shows_targets_from_the_vehicle_pose_at_its_rate(tmp
             "faults": (),
         }
     )
-    opts = SitlOptions(
-        mavlink_port=free_udp_port(),
-        bind_port=0,
-        camera_port=0,
-        control_port=0,
-        truth_path=tmp_path / "truth.jsonl",
-    )
+    opts = loopback_options(tmp_path / "truth.jsonl")
     async with run_sitl(opts, scenario=sc) as sitl:
         pose = sitl.autopilot.pose()
         url = urlsplit(sitl.camera_url)
@@ -113,13 +107,7 @@ async def test_camera_fault_triggered_at_run_time_through_the_control_endpoint(t
     sc = base.model_copy(
         update={"camera": base.camera.model_copy(update={"rate_hz": 30.0}), "faults": ()}
     )
-    opts = SitlOptions(
-        mavlink_port=free_udp_port(),
-        bind_port=0,
-        camera_port=0,
-        control_port=0,
-        truth_path=tmp_path / "truth.jsonl",
-    )
+    opts = loopback_options(tmp_path / "truth.jsonl")
     async with run_sitl(opts, scenario=sc) as sitl:
         url = urlsplit(sitl.camera_url)
         reader = await MjpegReader.open(url.hostname, url.port)
