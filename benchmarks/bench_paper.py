@@ -20,12 +20,12 @@ def _repo_on_path() -> None:
 
 def run(args) -> dict:  # noqa: ANN001 - argparse.Namespace from benchmarks.__main__
     _repo_on_path()
-    from companion.bench.claims import check_claims, claim_lines
-    from companion.bench.env import EnvConfig
-    from companion.bench.layouts import LAYOUT_NAMES
-    from companion.bench.planners import PLANNER_NAMES
-    from companion.bench.runner import make_specs, run_trials
-    from companion.bench.tables import print_tables, summarize, to_json
+    from companion.research.arena.claims import check_claims, claim_lines
+    from companion.research.arena.env import EnvConfig
+    from companion.research.arena.layouts import LAYOUT_NAMES
+    from companion.research.arena.planners import PLANNER_NAMES
+    from companion.research.arena.runner import make_specs, run_trials
+    from companion.research.arena.tables import print_tables, summarize, to_json
 
     quick = bool(getattr(args, "quick", False))
     runs = getattr(args, "repeat", None) or (2 if quick else 20)

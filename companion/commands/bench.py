@@ -52,12 +52,12 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-        from companion.bench.claims import check_claims, claim_lines
-        from companion.bench.env import EnvConfig
-        from companion.bench.report import write_outputs
-        from companion.bench.runner import make_specs, run_trials
-        from companion.bench.tables import print_tables, summarize, to_json
         from companion.errors import ConfigError, OptionalDependencyError
+        from companion.research.arena.claims import check_claims, claim_lines
+        from companion.research.arena.env import EnvConfig
+        from companion.research.arena.report import write_outputs
+        from companion.research.arena.runner import make_specs, run_trials
+        from companion.research.arena.tables import print_tables, summarize, to_json
 
         err = Console(stderr=True)
         console = Console()
@@ -101,8 +101,8 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        from companion.bench.rl_bias import order_bias_study
         from companion.errors import ConfigError
+        from companion.research.arena.rl_bias import order_bias_study
 
         console = Console()
         try:
@@ -141,7 +141,7 @@ def register(app: typer.Typer) -> None:
         """Train the RL baseline with PPO (needs the `rl` extra) and export numpy weights."""
         from rich.console import Console
 
-        from companion.bench.planners.rl import default_weights_path
+        from companion.research.arena.planners.rl import default_weights_path
 
         err = Console(stderr=True)
         try:
@@ -153,7 +153,7 @@ def register(app: typer.Typer) -> None:
                 "pip install 'neuromorphic-companion[rl]' (torch, stable-baselines3, gymnasium)"
             )
             raise typer.Exit(2) from exc
-        from companion.bench.rl_train import TrainSettings, train
+        from companion.research.arena.rl_train import TrainSettings, train
 
         path = out or default_weights_path()
         settings = TrainSettings(

@@ -31,7 +31,8 @@ def register(app: typer.Typer) -> None:
         import json
         import math
 
-        from companion.bifurcation import (
+        from companion.errors import InputError
+        from companion.research.bifurcation import (
             critical_angle_deg,
             critical_mu,
             criticality_change_alpha,
@@ -41,7 +42,6 @@ def register(app: typer.Typer) -> None:
             symmetric_fold,
             write_fig7,
         )
-        from companion.errors import InputError
 
         try:
             mu = critical_mu(alpha)

@@ -36,8 +36,8 @@ def register(app: typer.Typer) -> None:
         import json
 
         from companion.errors import InputError
-        from companion.sim.scenarios import SCENARIOS, get_scenario
-        from companion.sim.vision2d import run_batch, run_trial, summarise
+        from companion.research.sim.scenarios import SCENARIOS, get_scenario
+        from companion.research.sim.vision2d import run_batch, run_trial, summarise
 
         if list_:
             for name in SCENARIOS:
@@ -74,7 +74,7 @@ def register(app: typer.Typer) -> None:
             _print_summary(summary)
         if figures is not None:
             from companion.fov import decision_separation_deg
-            from companion.sim.figures import plot_separation_histogram, plot_trial
+            from companion.research.sim.figures import plot_separation_histogram, plot_trial
 
             cc = sc.controller
             pred = (
@@ -134,7 +134,7 @@ def _register_predictor(sim: typer.Typer) -> None:
         import dataclasses
         import json
 
-        from companion.sim.predictor_check import closed_loop_grid, size_grid_3d
+        from companion.research.sim.predictor_check import closed_loop_grid, size_grid_3d
 
         rows_2d = closed_loop_grid(runs=runs, seed=seed)
         rows_3d = size_grid_3d()
@@ -177,7 +177,7 @@ def _register_predictor(sim: typer.Typer) -> None:
                 )
             Console(width=120).print(t)
         if figures is not None:
-            from companion.sim.figures import plot_predictor_check
+            from companion.research.sim.figures import plot_predictor_check
 
             p = plot_predictor_check(rows_2d, rows_3d, figures / "fig4_predictor.png")
             typer.echo(f"wrote {p}", err=True)

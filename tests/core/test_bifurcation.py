@@ -10,7 +10,10 @@ import pytest
 from scipy.optimize import minimize_scalar
 from typer.testing import CliRunner
 
-from companion.bifurcation import (
+from companion.cli import app
+from companion.dynamics import coarse_dominant_tangent_eigenvalue
+from companion.errors import InputError
+from companion.research.bifurcation import (
     continue_two_option,
     critical_angle_deg,
     critical_mu,
@@ -20,9 +23,6 @@ from companion.bifurcation import (
     two_option_rhs,
     write_fig7,
 )
-from companion.cli import app
-from companion.dynamics import coarse_dominant_tangent_eigenvalue
-from companion.errors import InputError
 
 
 def test_paper_values_at_alpha_6() -> None:

@@ -170,7 +170,7 @@ def test_two_separating_blobs_commit_once_by_bifurcation() -> None:
     follows (committed_now exactly once), towards one of the targets."""
     from companion.decision import Commitment, Indecision
     from companion.geometry import pinhole_rays
-    from companion.sim.sweep3d import render_round_targets
+    from companion.research.sim.sweep3d import render_round_targets
 
     cfg = ControllerConfig(noise_sigma=1e-5, noise_seed=4)
     ctrl = NeuralController.from_config(cfg)

@@ -19,7 +19,7 @@ from companion.fov import (
     virtual_rays,
 )
 from companion.geometry import pinhole_rays, ray_angles_deg
-from companion.sim.sweep3d import sweep_decision_separation
+from companion.research.sim.sweep3d import sweep_decision_separation
 
 
 def test_critical_mu_solves_the_bifurcation_condition() -> None:

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from companion.fov import decision_separation_deg
-from companion.sim.scenarios import SCENARIOS, get_scenario
-from companion.sim.vision2d import (
+from companion.research.sim.scenarios import SCENARIOS, get_scenario
+from companion.research.sim.vision2d import (
     disk_coverage,
     pinhole_column_edges_rad,
     run_batch,
@@ -164,7 +164,7 @@ def test_predictor_holds_at_both_ends_of_the_realistic_fov_range(
     """kappa chosen by the tuning recipe (kappa_for_separation) for a 60 and a 120 deg camera:
     the sym2 pair decides by bifurcation, in view, at the separation asked for."""
     from companion.fov import kappa_for_separation
-    from companion.sim.scenarios import ours_controller
+    from companion.research.sim.scenarios import ours_controller
 
     kappa = kappa_for_separation(target_sep_deg, alpha_eff)
     cc = ours_controller(hfov_deg=hfov_deg, kappa=kappa, alpha_eff=alpha_eff)
