@@ -1,4 +1,4 @@
-"""Render-cost benchmark: ``python -m sitl.render_bench [--frames N] [SCENARIO ...]``.
+"""SITL renderer cost: ``./dev bench render`` (standalone: ``python -m benchmarks.bench_render``).
 
 Renders N frames per scenario along a moving, turning, tilting pose (targets in and out of
 view) and prints the median and 99th percentile of the per-frame wall time and process CPU
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 
@@ -55,9 +56,32 @@ def measure(name: str, frames: int) -> dict[str, float]:
     }
 
 
+SCENARIOS = ("sym2", "six", "track3")
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Under ``python -m benchmarks``: 1000 frames per scenario (``--quick`` 50, ``--repeat N``)."""
+    from rich.table import Table
+
+    frames = getattr(args, "repeat", None) or (50 if getattr(args, "quick", False) else 1000)
+    table = Table(title=f"render: per-frame cost at the scenario's camera size ({frames} frames)")
+    for col in ("scenario", "render median ms", "render p99 ms", "cpu median ms", "cpu p99 ms",
+                "jpeg median ms", "jpeg p99 ms"):  # fmt: skip
+        table.add_column(col, justify="left" if col == "scenario" else "right")
+    results: dict[str, Any] = {"frames": frames}
+    for name in SCENARIOS:
+        m = measure(name, frames)
+        results[name] = m
+        table.add_row(name, *(f"{m[k]:.2f}" for k in (
+            "render_median_ms", "render_p99_ms", "cpu_median_ms", "cpu_p99_ms",
+            "jpeg_median_ms", "jpeg_p99_ms")))  # fmt: skip
+    args.console.print(table)
+    return results
+
+
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m sitl.render_bench", description=__doc__)
-    ap.add_argument("scenarios", nargs="*", default=["sym2", "six", "track3"])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_render", description=__doc__)
+    ap.add_argument("scenarios", nargs="*", default=list(SCENARIOS))
     ap.add_argument("--frames", type=int, default=1000)
     args = ap.parse_args(argv)
     print(

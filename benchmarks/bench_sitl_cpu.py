@@ -1,4 +1,4 @@
-"""CPU use of the SITL vehicle process, idle and flying (``python -m sitl.vehicle_bench``).
+"""CPU use of the SITL vehicle process, idle and flying (``./dev bench sitl_cpu``).
 
 Spawns ``python -m sitl`` (vehicle only by default, ``--camera`` to include the renderer and
 stream), waits for its ready line, then measures the process's CPU time (user + system, from
@@ -95,7 +95,8 @@ async def main_async(args: argparse.Namespace) -> dict[str, float]:
         *cmd, cwd=REPO, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.DEVNULL
     )
     try:
-        assert proc.stdout is not None
+        if proc.stdout is None:
+            raise RuntimeError("the SITL process has no stdout pipe")
         info = json.loads(await proc.stdout.readline())
         await asyncio.sleep(1.0)
         idle = await measure(proc.pid, args.seconds)
@@ -106,8 +107,26 @@ async def main_async(args: argparse.Namespace) -> dict[str, float]:
         await proc.wait()
 
 
+def run(args: argparse.Namespace) -> dict[str, object]:
+    """Under ``python -m benchmarks``: PX4 persona, no camera, 20 s per phase (``--quick`` 5 s,
+    ``--repeat N``: N s). Standalone ``python -m benchmarks.bench_sitl_cpu --help`` has options."""
+    import tempfile
+
+    seconds = float(getattr(args, "repeat", None) or (5 if getattr(args, "quick", False) else 20))
+    with tempfile.TemporaryDirectory() as tmp:
+        opts = argparse.Namespace(
+            autopilot="px4", seconds=seconds, camera=False, truth=str(Path(tmp) / "truth.jsonl")
+        )
+        result = asyncio.run(main_async(opts))
+    args.console.print(
+        f"sitl_cpu: SITL vehicle (px4, no camera) over {seconds:g} s: idle "
+        f"{result['idle_cpu_percent']:.1f} % CPU, flying {result['flying_cpu_percent']:.1f} % CPU"
+    )
+    return {"autopilot": "px4", "camera": False, "seconds": seconds, **result}
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.vehicle_bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_sitl_cpu", description=__doc__)
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--camera", action="store_true", help="include the renderer and MJPEG stream")
