@@ -36,7 +36,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import brentq
 
 from companion.errors import InputError
 
@@ -228,5 +227,7 @@ def fixed_gain_decision_separation_deg(
     j = int(pos[0])
     if j == 0:
         return 0.0
+    from scipy.optimize import brentq  # research-grade helper: keep scipy off the run path
+
     mu_star = brentq(lam, float(mus[j - 1]), float(mus[j]), xtol=1e-12)
     return math.degrees(math.acos(1.0 - mu_star)) / kap
