@@ -49,12 +49,12 @@ __all__ = [
 ]
 
 
-# --- bifurcation of the two-option model (companion.research.bifurcation) ---
+# --- bifurcation of the two-option model (companion.pitchfork) ---
 
 
 def _critical_mu(alpha: float) -> float:
     """``mu*`` of the symmetric two-option pitchfork for sigmoid slope ``alpha`` (> 2)."""
-    from companion.research.bifurcation import critical_mu
+    from companion.pitchfork import critical_mu
 
     return float(critical_mu(alpha))
 

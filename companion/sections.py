@@ -3,6 +3,9 @@
 The camera, evidence, controller and recorder sections are owned by their modules
 (``companion.camera``, ``companion.evidence``, ``companion.controller``, ``companion.recorder``);
 this module is the one place the service names them. ``build_*`` import lazily (OpenCV, MCAP).
+
+Each seam's Protocol is defined once, next to its implementations, and only named here:
+:class:`~companion.camera.base.CameraSource` and :class:`~companion.evidence.base.EvidenceStage`.
 """
 
 from __future__ import annotations
@@ -11,12 +14,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from companion.camera.base import CameraSource
 from companion.camera.config import CameraConfig, MjpegCameraConfig
 from companion.controller import ControllerConfig
+from companion.evidence.base import EvidenceStage
 from companion.evidence.config import HsvConfig
 from companion.evidence.registry import EvidenceConfig
 from companion.recorder.config import RecorderConfig
-from companion.types import ControllerOutput, Frame
+from companion.types import ControllerOutput
 
 __all__ = [
     "CameraConfig",
@@ -44,22 +49,6 @@ def default_evidence() -> Any:
     return HsvConfig()
 
 
-class CameraSource(Protocol):
-    async def open(self) -> None: ...
-
-    async def recv(self) -> Frame: ...
-
-    def latest(self) -> Frame | None: ...
-
-    async def close(self) -> None: ...
-
-
-class EvidenceStage(Protocol):
-    def process(self, frame: Frame) -> np.ndarray: ...
-
-    def reset(self) -> None: ...
-
-
 class Controller(Protocol):
     def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput: ...
 
@@ -69,13 +58,13 @@ class Controller(Protocol):
 def build_camera(cfg: Any) -> CameraSource:
     from companion.camera import open_camera
 
-    return open_camera(cfg)  # type: ignore[return-value]
+    return open_camera(cfg)
 
 
 def build_evidence(cfg: Any) -> EvidenceStage:
     from companion.evidence import create_stage
 
-    return create_stage(cfg)  # type: ignore[return-value]
+    return create_stage(cfg)
 
 
 def build_controller(cfg: Any) -> Controller:

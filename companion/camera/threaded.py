@@ -7,9 +7,6 @@ import asyncio
 import threading
 from collections.abc import Callable
 
-import cv2
-import numpy as np
-
 from companion.camera.base import (
     CameraStats,
     LatestSlot,
@@ -18,18 +15,10 @@ from companion.camera.base import (
     not_open_error,
 )
 from companion.errors import CameraError, CameraOpenError
+from companion.imaging import fit_size as fit_size  # re-exported for the sources
 from companion.types import Frame
 
 JOIN_TIMEOUT_S = 5.0
-
-
-def fit_size(image: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
-    """``image`` resized to ``size`` = (width, height) with INTER_AREA (or INTER_LINEAR when
-    enlarging); unchanged when ``size`` is None or already matches."""
-    if size is None or (image.shape[1], image.shape[0]) == size:
-        return image
-    shrink = image.shape[1] > size[0] or image.shape[0] > size[1]
-    return cv2.resize(image, size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
 class ThreadedSource(OpenCloseContext):

@@ -12,7 +12,9 @@ rejected frame. Stages are deterministic: after ``reset()`` the same frames give
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -50,6 +52,20 @@ class EvidenceStageConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     kind: str
+
+
+@dataclass(frozen=True, slots=True)
+class StagePlugin:
+    """A registered evidence stage: its kind, its config model and its constructor.
+
+    Lives with the seam (not in :mod:`companion.evidence.registry`) so that a stage module
+    declares its ``PLUGIN`` without importing the registry that discovers it.
+    """
+
+    name: str
+    config_type: type[EvidenceStageConfig]
+    factory: Callable[[Any], EvidenceStage]
+    summary: str = ""
 
 
 MIN_FRAME_SIDE_PX = 2

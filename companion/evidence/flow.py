@@ -18,9 +18,8 @@ import cv2
 import numpy as np
 
 from companion.errors import EvidenceError
-from companion.evidence.base import check_frame
+from companion.evidence.base import StagePlugin, check_frame
 from companion.evidence.config import FlowConfig
-from companion.evidence.registry import StagePlugin
 from companion.types import Frame
 
 TUKEY_C = 4.685  # Tukey biweight constant (95 % efficiency under Gaussian noise)

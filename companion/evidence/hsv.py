@@ -10,9 +10,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from companion.evidence.base import check_frame
+from companion.evidence.base import StagePlugin, check_frame
 from companion.evidence.config import HsvConfig
-from companion.evidence.registry import StagePlugin
 from companion.types import Frame
 
 

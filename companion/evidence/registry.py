@@ -5,7 +5,8 @@ A third-party package registers a stage in its ``pyproject.toml``::
     [project.entry-points."companion.evidence"]
     mystage = "my_pkg.stage:PLUGIN"
 
-where ``PLUGIN = StagePlugin(name="mystage", config_type=MyConfig, factory=MyStage)``;
+where ``PLUGIN = StagePlugin(name="mystage", config_type=MyConfig, factory=MyStage)``
+(:class:`~companion.evidence.base.StagePlugin`, also importable from here);
 ``MyConfig`` subclasses :class:`~companion.evidence.base.EvidenceStageConfig` with
 ``kind: Literal["mystage"] = "mystage"`` and defaults for every field, and
 ``factory(config) -> EvidenceStage``. The built-in stages (``hsv``, ``flow``) are registered the
@@ -16,29 +17,28 @@ installed. A plugin that fails to load is skipped (logged) and cannot shadow a b
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping
 from importlib.metadata import entry_points
 from typing import Annotated, Any
 
 from pydantic import BeforeValidator, ValidationError
 
 from companion.errors import ConfigError
-from companion.evidence.base import EvidenceStage, EvidenceStageConfig
+from companion.evidence.base import EvidenceStage, EvidenceStageConfig, StagePlugin
 
 ENTRY_POINT_GROUP = "companion.evidence"
 
 _log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True, slots=True)
-class StagePlugin:
-    """A registered evidence stage: its kind, its config model and its constructor."""
-
-    name: str
-    config_type: type[EvidenceStageConfig]
-    factory: Callable[[Any], EvidenceStage]
-    summary: str = ""
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "EvidenceConfig",
+    "StagePlugin",
+    "available_stages",
+    "create_stage",
+    "parse_evidence_config",
+]
 
 
 def _builtins() -> dict[str, StagePlugin]:

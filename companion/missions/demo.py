@@ -132,7 +132,7 @@ class LiveProgress:
         from rich.console import Group
         from rich.text import Text
 
-        from companion.commands.service import status_table
+        from companion.status_view import status_table
 
         header = Text(
             f"companion demo: {self.spec.scenario}, {time.time() - self.t0:5.1f} s "

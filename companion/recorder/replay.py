@@ -29,8 +29,8 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from companion.camera.threaded import fit_size
 from companion.errors import ConfigError, LogReadError
+from companion.imaging import fit_size
 from companion.recorder import channels
 from companion.recorder.reader import LogRecord, decode_image, read_log
 from companion.types import Frame

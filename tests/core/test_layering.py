@@ -53,12 +53,6 @@ json.dump(sorted(sys.modules), sys.stdout)
 # MPC baseline need them; flying does not).
 RESEARCH_ONLY = ("companion.research", "matplotlib", "scipy.optimize", "sitl")
 
-# Product modules allowed to import companion.research lazily (inside a function), with why.
-# companion/commands/: the research CLI commands (`bench`, `sim`, `bifurcation`) import it inside
-# the command functions. companion/fov.py: the analysis helpers decision_separation_deg /
-# kappa_for_separation need the pitchfork's mu* (research.bifurcation.critical_mu); the
-# controller only uses virtual_rays.
-LAZY_RESEARCH_IMPORTERS = {"companion/fov.py"}
 
 
 def _service_modules() -> list[str]:
@@ -101,14 +95,14 @@ def _imports(path: Path) -> list[tuple[int, str, bool]]:
 
 
 def test_product_code_does_not_import_research() -> None:
-    """Research may import the product, never the other way round (lazy CLI entry points and the
-    listed exceptions aside); no product module imports companion.research at module level."""
+    """Research may import the product, never the other way round: only the research CLI commands
+    (``companion bench``, ``sim``, ``bifurcation``) import it, inside the command functions."""
     bad = []
     for path in sorted((ROOT / "companion").rglob("*.py")):
         rel = path.relative_to(ROOT).as_posix()
         if rel.startswith("companion/research/"):
             continue
-        lazy_ok = rel.startswith("companion/commands/") or rel in LAZY_RESEARCH_IMPORTERS
+        lazy_ok = rel.startswith("companion/commands/")
         for line, name, top_level in _imports(path):
             if name.startswith("companion.research") and (top_level or not lazy_ok):
                 bad.append(f"{rel}:{line} imports {name}")
@@ -120,3 +114,121 @@ def test_research_layout() -> None:
     for name in ("arena", "sim", "bifurcation.py"):
         assert (ROOT / "companion" / "research" / name).exists(), name
         assert not (ROOT / "companion" / name).exists(), f"companion/{name} is research code"
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """File -> files it imports (at any depth, lazy imports included), within ``companion``."""
+    paths = sorted((ROOT / "companion").rglob("*.py"))
+    modules = {_module_name(p) for p in paths}
+    graph: dict[str, set[str]] = {}
+    for path in paths:
+        me = _module_name(path)
+        graph[me] = set()
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [f"{node.module}.{a.name}" for a in node.names] + [node.module]
+            else:
+                continue
+            for t in targets:
+                if t in modules and t != me:
+                    graph[me].add(t)
+                    break  # `from pkg import mod` names the module, else the package
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle per strongly connected component of more than one node (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def _packages(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """The graph with every subpackage of ``companion`` drawn as one node (as the layout is)."""
+
+    def top(m: str) -> str:
+        parts = m.split(".")
+        is_pkg = len(parts) > 2 or (ROOT / "companion" / parts[-1]).is_dir()
+        return ".".join(parts[:2]) if is_pkg else m
+
+    folded: dict[str, set[str]] = {}
+    for src, dsts in graph.items():
+        folded.setdefault(top(src), set()).update(top(d) for d in dsts if top(d) != top(src))
+    return folded
+
+
+def test_no_import_circles_between_files_nor_packages() -> None:
+    """No file imports itself round a loop (e.g. evidence/registry <-> hsv, flow), and no two
+    subpackages import each other (e.g. camera/ <-> recorder/), lazy imports included."""
+    graph = _import_graph()
+    assert _cycles(graph) == []
+    assert _cycles(_packages(graph)) == []
+
+
+def test_missions_and_the_service_do_not_import_the_cli() -> None:
+    """The CLI sits on top: nothing below it imports companion.commands or companion.cli."""
+    graph = _import_graph()
+    up = sorted(
+        f"{src} -> {dst}"
+        for src, dsts in graph.items()
+        if not src.startswith(("companion.commands", "companion.cli", "companion.__main__"))
+        for dst in dsts
+        if dst.startswith(("companion.commands", "companion.cli"))
+    )
+    assert up == []
+
+
+def test_one_protocol_per_seam() -> None:
+    """The service's sections name the seams' Protocols; they are defined once, by the seams."""
+    from companion import sections
+    from companion.camera.base import CameraSource
+    from companion.evidence.base import EvidenceStage
+
+    assert sections.CameraSource is CameraSource
+    assert sections.EvidenceStage is EvidenceStage
+    counts = {
+        name: sum(
+            1
+            for path in (ROOT / "companion").rglob("*.py")
+            for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.ClassDef) and node.name == name
+        )
+        for name in ("CameraSource", "EvidenceStage")
+    }
+    assert counts == {"CameraSource": 1, "EvidenceStage": 1}
