@@ -246,13 +246,22 @@ class BehaviourConfig(BaseModel):
 
 
 class ControlSocketConfig(BaseModel):
-    """The local control socket that the CLI's flight commands use."""
+    """The local control socket that the CLI's flight commands use.
+
+    At most ``max_clients`` connections (lowered at start to fit the process's open-file limit);
+    a connection that sends nothing for ``idle_timeout_s`` is closed; the client driving the
+    vehicle loses that role ``driver_lease_s`` after its last driving command (``land``,
+    ``return`` and ``stop`` are accepted from every client anyway).
+    """
 
     model_config = _FROZEN
 
     path: Path = Path("/run/companion/control.sock")
     mode: int = Field(0o660, ge=0, le=0o777)
     enabled: bool = True
+    max_clients: int = Field(1000, ge=1, le=100000)
+    idle_timeout_s: float = Field(30.0, gt=0.0, le=86400.0)
+    driver_lease_s: float = Field(10.0, gt=0.0, le=3600.0)
 
     @field_validator("mode", mode="before")
     @classmethod

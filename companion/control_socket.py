@@ -1,7 +1,8 @@
 """The local control socket: how the CLI's flight commands talk to the running service.
 
 A Unix stream socket (default ``/run/companion/control.sock``), mode 0660 so only the service's
-user and group can open it. Protocol: JSON lines. Each request is one line::
+user and group can open it; a directory the server creates for it is 0750. Protocol: JSON lines.
+Each request is one line::
 
     {"id": 1, "cmd": "arm"}
     {"id": 2, "cmd": "takeoff", "args": {"altitude_m": 5.0}}
@@ -12,10 +13,23 @@ and each reply is one line::
     {"id": 2, "ok": false, "error": {"type": "SafetyError", "message": "..."}}
 
 Commands: ``status`` (read-only; any number of clients), and the driving commands ``arm``,
-``takeoff``, ``start``, ``stop``, ``land``, ``return``. Only one client drives at a time: the
-first connection that sends a driving command becomes the driver until it disconnects; driving
-commands from any other connection get ``{"ok": false, "error": {"type": "ControlSocketError",
-...}}`` naming the driver's pid.
+``takeoff``, ``start``, ``stop``, ``land``, ``return``.
+
+Who may drive (:class:`DriverLease`): the connection whose driving command succeeded holds the
+lease; driving commands from other connections are refused (``ControlSocketError`` naming the
+driver's pid) while the lease is held. The lease ends when its connection closes or after
+``driver_lease_s`` without a driving command from it (never while one of its commands runs). A
+refused command (by the service or by the lease) does not make its sender the driver. ``land``,
+``return`` and ``stop`` are the operator's way out: they are accepted from every connection the
+socket admits, always, and do not move the lease.
+
+Bounds (:class:`SocketLimits`): at most ``max_clients`` connections (the next one gets one error
+line and is closed); a connection that sends no request for ``idle_timeout_s`` is closed; a
+request line is at most 64 KiB; a client that does not read its replies for ``write_timeout_s`` is
+dropped; refusals and drops are logged at most once per ``log_interval_s`` (with a count of the
+ones not logged). ``status`` replies are computed at most once per ``status_cache_s`` and shared by
+every client asking in that window, so any number of status clients costs the event loop (and so
+the setpoint stream) a bounded amount of work.
 """
 
 from __future__ import annotations
@@ -23,21 +37,56 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import os
+import resource
 import socket
 import stat
 import struct
+import time
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.errors import CompanionError, ControlSocketError
 
+if TYPE_CHECKING:
+    from companion.config import ControlSocketConfig
+
+log = logging.getLogger(__name__)
+
 DRIVING_COMMANDS = frozenset({"arm", "takeoff", "start", "stop", "land", "return"})
+#: Accepted from every admitted connection, whoever holds the driver lease.
+ALWAYS_ACCEPTED = frozenset({"land", "return", "stop"})
 READ_COMMANDS = frozenset({"status"})
 MAX_LINE_BYTES = 64 * 1024
+#: File descriptors kept free for everything else (link, camera, log, threads) when the
+#: process's open-file limit caps ``max_clients``.
+FD_RESERVE = 64
 
 Handler = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
+
+
+@dataclass(frozen=True, slots=True)
+class SocketLimits:
+    """The control socket's bounds (``control_socket.*`` in the config; see module docstring)."""
+
+    max_clients: int = 1000
+    idle_timeout_s: float = 30.0
+    driver_lease_s: float = 10.0
+    write_timeout_s: float = 5.0
+    status_cache_s: float = 0.05
+    log_interval_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.max_clients < 1:
+            raise ValueError(f"max_clients must be >= 1 (got {self.max_clients})")
+        for name in ("idle_timeout_s", "driver_lease_s", "write_timeout_s", "log_interval_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0 (got {getattr(self, name)})")
+        if not self.status_cache_s >= 0.0:
+            raise ValueError(f"status_cache_s must be >= 0 (got {self.status_cache_s})")
 
 
 def _peer_pid(writer: asyncio.StreamWriter) -> int | None:
@@ -52,26 +101,166 @@ def _peer_pid(writer: asyncio.StreamWriter) -> int | None:
     return pid
 
 
+class RateLimitedLog:
+    """At most one log record per ``interval_s`` for one kind of event; the next record says how
+    many were not logged in between."""
+
+    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self._interval_s = interval_s
+        self._clock = clock
+        self._last_s: float | None = None
+        self._suppressed = 0
+
+    def warning(self, message: str, *args: object) -> None:
+        now = self._clock()
+        if self._last_s is not None and now - self._last_s < self._interval_s:
+            self._suppressed += 1
+            return
+        self._last_s = now
+        if self._suppressed:
+            log.warning(message + " (and %d more like it not logged)", *args, self._suppressed)
+        else:
+            log.warning(message, *args)
+        self._suppressed = 0
+
+
+class DriverLease:
+    """Who may send driving commands: one connection at a time, released when it closes or after
+    ``lease_s`` without a driving command from it (see module docstring)."""
+
+    def __init__(self, lease_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self._lease_s = lease_s
+        self._clock = clock
+        self._holder: object | None = None
+        self._pid: int | None = None
+        self._last_s = 0.0
+        self._running = 0  # driving commands of the holder in progress
+
+    @property
+    def holder(self) -> object | None:
+        self._expire()
+        return self._holder
+
+    def _expire(self) -> None:
+        if (
+            self._holder is not None
+            and self._running == 0
+            and self._clock() - self._last_s > self._lease_s
+        ):
+            self._holder, self._pid = None, None
+
+    def refusal(self, me: object, cmd: str) -> str | None:
+        """Why ``me`` may not send ``cmd`` now, or None when it may."""
+        if cmd in ALWAYS_ACCEPTED:
+            return None
+        self._expire()
+        if self._holder is None or self._holder is me:
+            return None
+        who = f"pid {self._pid}" if self._pid else "another client"
+        return (
+            f"{cmd}: another client ({who}) is driving the vehicle; only one at a time (the "
+            f"lease ends when it disconnects or {self._lease_s:g} s after its last driving "
+            "command); land, return and stop are always accepted"
+        )
+
+    def begin(self, me: object, pid: int | None, cmd: str) -> tuple[bool, bool]:
+        """A driving command of ``me`` starts (after :meth:`refusal` said None).
+
+        A free lease is claimed for it at once (so nobody else drives meanwhile), except by
+        ``land``/``return``/``stop``. Returns (counted against ``me``'s lease, claimed now).
+        """
+        self._expire()
+        claimed = False
+        if self._holder is None and cmd not in ALWAYS_ACCEPTED:
+            self._holder, self._pid, claimed = me, pid, True
+        if self._holder is me:
+            self._running += 1
+            return True, claimed
+        return False, claimed
+
+    def end(self, me: object, pid: int | None, started: tuple[bool, bool], ok: bool) -> None:
+        """A driving command of ``me`` ended; ``ok``: the service accepted it. Only an accepted
+        command takes (a free lease) or renews (its own) the lease."""
+        counted, claimed = started
+        if counted:
+            self._running -= 1
+        if not ok:
+            if claimed and self._holder is me:
+                self._holder, self._pid = None, None
+            return
+        self._expire()
+        if self._holder is None:
+            self._holder, self._pid = me, pid
+        if self._holder is me:
+            self._last_s = self._clock()
+
+    def release(self, me: object) -> None:
+        """``me``'s connection closed."""
+        if self._holder is me:
+            self._holder, self._pid = None, None
+
+
 class ControlServer:
     """Serves the control socket; ``handler(cmd, args)`` does the work and returns a result."""
 
-    def __init__(self, path: Path, handler: Handler, mode: int = 0o660) -> None:
+    def __init__(
+        self,
+        path: Path,
+        handler: Handler,
+        mode: int = 0o660,
+        limits: SocketLimits | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self._path = Path(path)
         self._handler = handler
         self._mode = mode
+        self._limits = limits if limits is not None else SocketLimits()
+        self._clock = clock
         self._server: asyncio.base_events.Server | None = None
-        self._driver: object | None = None
-        self._driver_pid: int | None = None
+        self._lease = DriverLease(self._limits.driver_lease_s, clock)
         self._clients: set[asyncio.Task[None]] = set()
+        self._max_clients = self._limits.max_clients
+        self._closing = False
+        self._refused_log = RateLimitedLog(self._limits.log_interval_s, clock)
+        self._drop_log = RateLimitedLog(self._limits.log_interval_s, clock)
+        self._status: tuple[float, bytes] | None = None  # (computed at, reply body without id)
+        self._status_running: asyncio.Future[bytes] | None = None
+        #: Connections refused because ``max_clients`` were connected (since start).
+        self.refused_clients = 0
+        #: Connections closed for sending nothing within ``idle_timeout_s`` (since start).
+        self.idle_drops = 0
+
+    @classmethod
+    def from_config(cls, cfg: ControlSocketConfig, handler: Handler) -> ControlServer:
+        """The server the ``control_socket`` config section describes."""
+        limits = SocketLimits(
+            max_clients=cfg.max_clients,
+            idle_timeout_s=cfg.idle_timeout_s,
+            driver_lease_s=cfg.driver_lease_s,
+        )
+        return cls(cfg.path, handler, cfg.mode, limits)
 
     @property
     def path(self) -> Path:
         return self._path
 
+    @property
+    def max_clients(self) -> int:
+        """The connection limit in force (``max_clients``, lowered to fit the open-file limit)."""
+        return self._max_clients
+
+    @property
+    def clients(self) -> int:
+        """Connections currently served."""
+        return len(self._clients)
+
     async def start(self) -> None:
         path = self._path
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
+            if not path.parent.exists():
+                path.parent.mkdir(mode=0o750, parents=True)  # the service's user and group only
+        except FileExistsError:
+            pass
         except PermissionError:
             raise ControlSocketError(
                 f"{path}: cannot create {path.parent} (permission denied); under systemd "
@@ -86,6 +275,7 @@ class ControlServer:
                     f"{path}: another companion service is already listening there"
                 )
             path.unlink()
+        self._max_clients = _fit_open_file_limit(self._limits.max_clients)
         old_umask = os.umask(0o777 & ~self._mode)  # never world-accessible, even for a moment
         try:
             self._server = await asyncio.start_unix_server(
@@ -104,6 +294,7 @@ class ControlServer:
         server, self._server = self._server, None
         if server is None:
             return
+        self._closing = True
         server.close()
         for task in list(self._clients):
             task.cancel()
@@ -116,58 +307,112 @@ class ControlServer:
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
-        assert task is not None
+        if task is None:  # pragma: no cover - asyncio always runs this callback in a task
+            raise RuntimeError("control socket connection outside a task")
+        if len(self._clients) >= self._max_clients or self._closing:
+            await self._refuse(writer)
+            return
         self._clients.add(task)
         me = object()
         pid = _peer_pid(writer)
+        limits = self._limits
         try:
             while True:
                 try:
-                    line = await reader.readline()
+                    async with asyncio.timeout(limits.idle_timeout_s):
+                        line = await reader.readline()
+                except TimeoutError:
+                    self.idle_drops += 1
+                    self._drop_log.warning(
+                        "control socket: closed a connection (pid %s) idle for %g s "
+                        "(control_socket.idle_timeout_s)", pid, limits.idle_timeout_s)
+                    await _reply(writer, None, error=(
+                        "ControlSocketError",
+                        f"no request for {limits.idle_timeout_s:g} s "
+                        "(control_socket.idle_timeout_s); connection closed"))
+                    return
                 except (ValueError, asyncio.LimitOverrunError):
                     await _reply(writer, None, error=("ControlSocketError", "request too long"))
                     return
                 if not line:
                     return
-                reply = await self._answer(line, me, pid)
-                writer.write((json.dumps(reply) + "\n").encode())
-                await writer.drain()
+                data = await self._answer(line, me, pid)
+                writer.write(data)
+                try:
+                    async with asyncio.timeout(limits.write_timeout_s):
+                        await writer.drain()
+                except TimeoutError:
+                    self._drop_log.warning(
+                        "control socket: dropped a client (pid %s) that did not read its replies "
+                        "for %g s", pid, limits.write_timeout_s)
+                    return
         except (ConnectionError, BrokenPipeError):
             return
+        except asyncio.CancelledError:
+            if self._closing:
+                # Our own close(): end normally. A cancelled connection task makes Python 3.11's
+                # asyncio log an ERROR traceback (its done-callback calls task.exception()).
+                return
+            raise
         finally:
-            if self._driver is me:
-                self._driver = None
-                self._driver_pid = None
+            self._lease.release(me)
             self._clients.discard(task)
             writer.close()
-            with contextlib.suppress(Exception):
-                await writer.wait_closed()
+            if not self._closing:
+                with contextlib.suppress(Exception):
+                    await writer.wait_closed()
 
-    async def _answer(self, line: bytes, me: object, pid: int | None) -> dict[str, Any]:
+    async def _refuse(self, writer: asyncio.StreamWriter) -> None:
+        self.refused_clients += 1
+        self._refused_log.warning(
+            "control socket: refused a connection, %d clients connected "
+            "(control_socket.max_clients = %d)", len(self._clients), self._max_clients)
+        message = (
+            f"too many clients ({len(self._clients)} connected; control_socket.max_clients is "
+            f"{self._max_clients}); try again later"
+        )
+        try:
+            writer.write((json.dumps(_error(None, "ControlSocketError", message)) + "\n").encode())
+            with contextlib.suppress(Exception):
+                async with asyncio.timeout(1.0):
+                    await writer.drain()
+        finally:
+            writer.close()
+
+    async def _answer(self, line: bytes, me: object, pid: int | None) -> bytes:
         try:
             request = json.loads(line)
             if not isinstance(request, dict):
                 raise ValueError("not an object")
-        except ValueError:
-            return _error(None, "ControlSocketError", "request is not a JSON object line")
+        except (ValueError, RecursionError):
+            return _line(_error(None, "ControlSocketError", "request is not a JSON object line"))
         rid = request.get("id")
         cmd = request.get("cmd")
         args = request.get("args") or {}
         if not isinstance(cmd, str) or cmd not in DRIVING_COMMANDS | READ_COMMANDS:
             allowed = ", ".join(sorted(DRIVING_COMMANDS | READ_COMMANDS))
-            return _error(rid, "ControlSocketError", f"unknown command {cmd!r}; allowed: {allowed}")
+            shown = repr(cmd)
+            if len(shown) > 80:
+                shown = shown[:77] + "..."
+            return _line(_error(rid, "ControlSocketError",
+                                f"unknown command {shown}; allowed: {allowed}"))
         if not isinstance(args, dict):
-            return _error(rid, "ControlSocketError", f"{cmd}: 'args' must be a JSON object")
-        if cmd in DRIVING_COMMANDS:
-            if self._driver is None:
-                self._driver, self._driver_pid = me, pid
-            elif self._driver is not me:
-                who = f"pid {self._driver_pid}" if self._driver_pid else "another client"
-                return _error(
-                    rid,
-                    "ControlSocketError",
-                    f"{cmd}: another client ({who}) is driving the vehicle; only one at a time",
-                )
+            return _line(_error(rid, "ControlSocketError", f"{cmd}: 'args' must be a JSON object"))
+        if cmd == "status":
+            return await self._status_reply(rid)
+        refusal = self._lease.refusal(me, cmd)
+        if refusal is not None:
+            return _line(_error(rid, "ControlSocketError", refusal))
+        started = self._lease.begin(me, pid, cmd)
+        ok = False
+        try:
+            reply = await self._run(rid, cmd, args)
+            ok = bool(reply["ok"])
+        finally:
+            self._lease.end(me, pid, started, ok)
+        return _line(reply)
+
+    async def _run(self, rid: Any, cmd: str, args: dict[str, Any]) -> dict[str, Any]:
         try:
             result = await self._handler(cmd, args)
         except CompanionError as exc:
@@ -177,6 +422,47 @@ class ControlServer:
         except Exception as exc:  # a bug must not silently drop the client's connection
             return _error(rid, type(exc).__name__, f"{cmd}: internal error: {exc}")
         return {"id": rid, "ok": True, "result": result}
+
+    async def _status_reply(self, rid: Any) -> bytes:
+        """``status``, computed (and JSON-encoded) at most once per ``status_cache_s``."""
+        cached = self._status
+        if cached is not None and self._clock() - cached[0] <= self._limits.status_cache_s:
+            body = cached[1]
+        elif self._status_running is not None:
+            body = await asyncio.shield(self._status_running)
+        else:
+            future: asyncio.Future[bytes] = asyncio.get_running_loop().create_future()
+            self._status_running = future
+            try:
+                reply = await self._run(None, "status", {})
+                del reply["id"]
+                body = json.dumps(reply)[1:].encode()  # '"ok": ..., "result": ...}'
+                if reply["ok"]:
+                    self._status = (self._clock(), body)
+                future.set_result(body)
+            except BaseException:  # cancelled (close()): the waiters are being cancelled too
+                future.cancel()
+                raise
+            finally:
+                self._status_running = None
+        return b'{"id": ' + json.dumps(rid).encode() + b", " + body + b"\n"
+
+
+def _fit_open_file_limit(wanted: int) -> int:
+    """``wanted``, or fewer so that the clients plus :data:`FD_RESERVE` fit the soft open-file
+    limit (logged, naming ``LimitNOFILE``)."""
+    soft, _hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY or wanted + FD_RESERVE <= soft:
+        return wanted
+    fitted = max(1, soft - FD_RESERVE)
+    log.warning(
+        "control socket: max_clients %d lowered to %d to fit the open-file limit %d "
+        "(raise LimitNOFILE in the systemd unit or `ulimit -n`)", wanted, fitted, soft)
+    return fitted
+
+
+def _line(reply: dict[str, Any]) -> bytes:
+    return (json.dumps(reply) + "\n").encode()
 
 
 def _error(rid: Any, kind: str, message: str) -> dict[str, Any]:

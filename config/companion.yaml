@@ -145,3 +145,6 @@ control_socket:               # how `companion arm/takeoff/start/stop/land/statu
   enabled: true
   path: /run/companion/control.sock   # systemd's RuntimeDirectory=companion creates /run/companion
   mode: "0660"                # user and group only (world bits are refused)
+  max_clients: 1000           # more connections are refused (lowered to fit the open-file limit)
+  idle_timeout_s: 30.0        # a connection that sends no request for this long is closed
+  driver_lease_s: 10.0        # the driving client's lease ends this long after its last command
