@@ -195,9 +195,7 @@ class CompanionService:
             clock=self._clock,
         )
         if self._socket_enabled:  # first: cheap, and a second service on the same socket fails
-            self._server = ControlServer(
-                cfg.control_socket.path, self._handle_command, cfg.control_socket.mode
-            )
+            self._server = ControlServer.from_config(cfg.control_socket, self._handle_command)
             await self._server.start()
         await self._link.connect()
         if getattr(self._link, "zero_velocity_threadsafe", None) is None:
