@@ -251,7 +251,8 @@ class ControlSocketConfig(BaseModel):
     At most ``max_clients`` connections (lowered at start to fit the process's open-file limit);
     a connection that sends nothing for ``idle_timeout_s`` is closed; the client driving the
     vehicle loses that role ``driver_lease_s`` after its last driving command (``land``,
-    ``return`` and ``stop`` are accepted from every client anyway).
+    ``return`` and ``stop`` are accepted from every client anyway). Requests other than driving
+    commands, over all clients, are served at most ``max_requests_per_s`` (in arrival order).
     """
 
     model_config = _FROZEN
@@ -262,6 +263,7 @@ class ControlSocketConfig(BaseModel):
     max_clients: int = Field(1000, ge=1, le=100000)
     idle_timeout_s: float = Field(30.0, gt=0.0, le=86400.0)
     driver_lease_s: float = Field(10.0, gt=0.0, le=3600.0)
+    max_requests_per_s: float = Field(200.0, gt=0.0, le=100000.0)
 
     @field_validator("mode", mode="before")
     @classmethod

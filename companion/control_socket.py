@@ -27,9 +27,10 @@ Bounds (:class:`SocketLimits`): at most ``max_clients`` connections (the next on
 line and is closed); a connection that sends no request for ``idle_timeout_s`` is closed; a
 request line is at most 64 KiB; a client that does not read its replies for ``write_timeout_s`` is
 dropped; refusals and drops are logged at most once per ``log_interval_s`` (with a count of the
-ones not logged). ``status`` replies are computed at most once per ``status_cache_s`` and shared by
-every client asking in that window, so any number of status clients costs the event loop (and so
-the setpoint stream) a bounded amount of work.
+ones not logged). Requests other than driving commands share one budget of
+``max_requests_per_s`` (served in arrival order), and ``status`` replies are computed at most once
+per ``status_cache_s`` and shared by every client asking in that window, so any number of status
+clients costs the event loop (and so the setpoint stream) a bounded amount of work.
 """
 
 from __future__ import annotations
@@ -78,13 +79,18 @@ class SocketLimits:
     write_timeout_s: float = 5.0
     status_cache_s: float = 0.05
     log_interval_s: float = 10.0
+    max_requests_per_s: float = 200.0
+    request_burst: int = 20
 
     def __post_init__(self) -> None:
         if self.max_clients < 1:
             raise ValueError(f"max_clients must be >= 1 (got {self.max_clients})")
-        for name in ("idle_timeout_s", "driver_lease_s", "write_timeout_s", "log_interval_s"):
+        for name in ("idle_timeout_s", "driver_lease_s", "write_timeout_s", "log_interval_s",
+                     "max_requests_per_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0 (got {getattr(self, name)})")
+        if self.request_burst < 1:
+            raise ValueError(f"request_burst must be >= 1 (got {self.request_burst})")
         if not self.status_cache_s >= 0.0:
             raise ValueError(f"status_cache_s must be >= 0 (got {self.status_cache_s})")
 
@@ -225,6 +231,7 @@ class ControlServer:
         self._drop_log = RateLimitedLog(self._limits.log_interval_s, clock)
         self._status: tuple[float, bytes] | None = None  # (computed at, reply body without id)
         self._status_running: asyncio.Future[bytes] | None = None
+        self._next_slot_s = 0.0  # the request budget (time.monotonic)
         #: Connections refused because ``max_clients`` were connected (since start).
         self.refused_clients = 0
         #: Connections closed for sending nothing within ``idle_timeout_s`` (since start).
@@ -237,6 +244,7 @@ class ControlServer:
             max_clients=cfg.max_clients,
             idle_timeout_s=cfg.idle_timeout_s,
             driver_lease_s=cfg.driver_lease_s,
+            max_requests_per_s=cfg.max_requests_per_s,
         )
         return cls(cfg.path, handler, cfg.mode, limits)
 
@@ -385,6 +393,7 @@ class ControlServer:
             if not isinstance(request, dict):
                 raise ValueError("not an object")
         except (ValueError, RecursionError):
+            await self._pace()
             return _line(_error(None, "ControlSocketError", "request is not a JSON object line"))
         rid = request.get("id")
         cmd = request.get("cmd")
@@ -394,11 +403,13 @@ class ControlServer:
             shown = repr(cmd)
             if len(shown) > 80:
                 shown = shown[:77] + "..."
+            await self._pace()
             return _line(_error(rid, "ControlSocketError",
                                 f"unknown command {shown}; allowed: {allowed}"))
         if not isinstance(args, dict):
             return _line(_error(rid, "ControlSocketError", f"{cmd}: 'args' must be a JSON object"))
         if cmd == "status":
+            await self._pace()
             return await self._status_reply(rid)
         refusal = self._lease.refusal(me, cmd)
         if refusal is not None:
@@ -422,6 +433,19 @@ class ControlServer:
         except Exception as exc:  # a bug must not silently drop the client's connection
             return _error(rid, type(exc).__name__, f"{cmd}: internal error: {exc}")
         return {"id": rid, "ok": True, "result": result}
+
+    async def _pace(self) -> None:
+        """Wait for the shared request budget: at most ``max_requests_per_s`` non-driving
+        requests (after a burst of ``request_burst``) over all clients, served in arrival order,
+        so the socket's share of the event loop is bounded however many clients ask. Driving
+        commands never wait here."""
+        limits = self._limits
+        period_s = 1.0 / limits.max_requests_per_s
+        now = time.monotonic()
+        slot = max(now - limits.request_burst * period_s, self._next_slot_s)
+        self._next_slot_s = slot + period_s
+        if slot > now:
+            await asyncio.sleep(slot - now)
 
     async def _status_reply(self, rid: Any) -> bytes:
         """``status``, computed (and JSON-encoded) at most once per ``status_cache_s``."""

@@ -148,3 +148,4 @@ control_socket:               # how `companion arm/takeoff/start/stop/land/statu
   max_clients: 1000           # more connections are refused (lowered to fit the open-file limit)
   idle_timeout_s: 30.0        # a connection that sends no request for this long is closed
   driver_lease_s: 10.0        # the driving client's lease ends this long after its last command
+  max_requests_per_s: 200.0   # status (and bad) requests over all clients; driving ones never wait

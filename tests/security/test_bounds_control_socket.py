@@ -311,3 +311,24 @@ async def test_sigterm_while_a_status_client_is_connected_logs_no_error(
     with pytest.raises(ControlSocketError, match="closed the connection|connection .* lost"):
         await client.request("status")
     await client.close()
+
+
+async def test_status_clients_share_a_request_budget_and_land_never_waits_for_it(
+    tmp_path: Path,
+) -> None:
+    handler = Handler()
+    srv = await started(tmp_path, handler, max_requests_per_s=5.0, request_burst=1,
+                        status_cache_s=0.0)
+    try:
+        readers = [ControlClient(srv.path) for _ in range(10)]
+        queued = [asyncio.create_task(c.request("status")) for c in readers]
+        await asyncio.sleep(0.1)  # all ten are waiting for the budget (one every 0.2 s)
+        async with ControlClient(srv.path) as operator:
+            assert await operator.request("land") == {"cmd": "land"}
+        waiting = sum(not t.done() for t in queued)
+        assert waiting >= 5  # land went ahead of the queued status requests
+        assert await asyncio.gather(*queued) == [{"cmd": "status"}] * 10
+        for c in readers:
+            await c.close()
+    finally:
+        await srv.close()
