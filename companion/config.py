@@ -1,9 +1,11 @@
 """The service's configuration: one YAML file, validated once into frozen objects.
 
-``load_config(path)`` reads the file with ``yaml.safe_load`` and validates it into a
-:class:`ServiceConfig`. Any problem (missing file, YAML syntax, unknown key, wrong type, value out
-of range) raises :class:`~companion.errors.ConfigError` whose message names the file, the key
-(dotted path) and what is allowed. A config that does not validate never reaches the vehicle.
+``load_config(path)`` reads the file with the bounded YAML loader (:mod:`yamlbounds`: a regular
+file of at most 256 KiB, no alias bombs, no duplicate keys at any depth, bounded nesting and integer
+length) and validates it into a :class:`ServiceConfig`. Any problem (missing file, YAML syntax, a
+bound, unknown key, wrong type, value out of range) raises :class:`~companion.errors.ConfigError`
+whose message names the file, the key (dotted path) and what is allowed, and is at most
+:data:`MAX_ERROR_CHARS` long. A config that does not validate never reaches the vehicle.
 
 The ``camera``, ``evidence`` and ``controller`` sections belong to their modules
 (``companion.camera``, ``companion.evidence``, ``companion.controller``); the service composes them
@@ -19,7 +21,6 @@ import re
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from companion.errors import ConfigError
@@ -31,6 +32,7 @@ from companion.sections import (
     default_camera,
     default_evidence,
 )
+from yamlbounds import YamlLimits, YamlLoadError, load_yaml_file, shorten
 
 __all__ = [
     "BehaviourConfig",
@@ -46,10 +48,17 @@ __all__ = [
     "SuppressionConfig",
     "format_validation_error",
     "load_config",
+    "read_config_file",
     "parse_config",
 ]
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
+
+#: Bounds of a configuration file (see :mod:`yamlbounds`).
+CONFIG_LIMITS = YamlLimits()
+#: An error message is cut to this length; at most :data:`MAX_ERROR_LINES` problems are listed.
+MAX_ERROR_CHARS = 4000
+MAX_ERROR_LINES = 20
 
 _ADDRESS_RE = re.compile(
     r"^(udpin://[^:/\s]+:\d{1,5}|udpout://[^:/\s]+:\d{1,5}|tcpout://[^:/\s]+:\d{1,5}"
@@ -409,7 +418,8 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
 def format_validation_error(source: str, exc: ValidationError) -> str:
     """Turn pydantic's error into lines naming the file, the dotted key and what is allowed."""
     lines = [f"{source}: invalid configuration ({exc.error_count()} problem(s)):"]
-    for err in exc.errors():
+    errors = exc.errors()
+    for err in errors[:MAX_ERROR_LINES]:
         loc = tuple(err["loc"])
         if len(loc) > 1 and loc[0] == "camera" and loc[1] in _camera_models():
             loc = ("camera",) + loc[2:]  # drop pydantic's union tag from the key path
@@ -428,9 +438,11 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
             message = message[len("Value error, ") :]
         hint = _field_range(ServiceConfig, loc) or _describe_constraint(err)
         given = err.get("input")
-        shown = "" if isinstance(given, dict) else f" (got {given!r})"
-        lines.append(f"  {key}: {message}{shown}" + (f"; {hint}" if hint else ""))
-    return "\n".join(lines)
+        shown = "" if isinstance(given, dict) else f" (got {shorten(repr(given), 100)})"
+        lines.append(shorten(f"  {key}: {message}{shown}", 400) + (f"; {hint}" if hint else ""))
+    if len(errors) > MAX_ERROR_LINES:
+        lines.append(f"  ... and {len(errors) - MAX_ERROR_LINES} more problem(s) not shown")
+    return shorten("\n".join(lines), MAX_ERROR_CHARS)
 
 
 def parse_config(data: Any, source: str = "<config>") -> ServiceConfig:
@@ -466,24 +478,16 @@ def load_config(path: str | Path) -> ServiceConfig:
     Raises :class:`ConfigError` naming the file (and line for YAML syntax errors, the dotted key
     and the allowed values for validation errors).
     """
+    return parse_config(read_config_file(path), str(path))
+
+
+def read_config_file(path: str | Path) -> Any:
+    """The parsed YAML of a configuration file, within :data:`CONFIG_LIMITS`; ConfigError
+    naming the file (and the line) for every problem. Every loader of a config file uses this."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return load_yaml_file(path, CONFIG_LIMITS)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such configuration file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, expected a YAML file") from None
-    except PermissionError:
-        raise ConfigError(f"{path}: permission denied reading the configuration file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a UTF-8 text file") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        where = ""
-        mark = getattr(exc, "problem_mark", None)
-        if mark is not None:
-            where = f" at line {mark.line + 1}, column {mark.column + 1}"
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
-    return parse_config(data, str(path))
+    except YamlLoadError as exc:
+        raise ConfigError(str(exc)) from None

@@ -22,8 +22,9 @@ import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from yamlbounds import YamlLoadError, load_yaml_file, shorten
 
 __all__ = [
     "CAMERA_FAULT_KINDS",
@@ -419,9 +420,10 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if path.resolve() in chain:
         raise ScenarioError(f"{path}: base: cycle through {[str(p) for p in chain]}")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+        data = load_yaml_file(path)  # bounded: size, aliases, nesting, duplicate keys
+    except YamlLoadError as exc:
+        detail = str(exc).removeprefix(f"{path}: ")
+        raise ScenarioError(f"{path}: not valid YAML: {detail}") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
     if data is None:
@@ -454,7 +456,8 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
 
 def _describe_errors(exc: ValidationError, root: type[BaseModel]) -> str:
     parts = []
-    for err in exc.errors(include_url=False):
+    errors = exc.errors(include_url=False)
+    for err in errors[:20]:
         loc = err["loc"]
         key = _format_loc(loc) or "(top level)"
         etype = err["type"]
@@ -466,12 +469,15 @@ def _describe_errors(exc: ValidationError, root: type[BaseModel]) -> str:
             parts.append(f"{key}: required key is missing")
         elif etype == "literal_error":
             parts.append(
-                f"{key}: {err.get('input')!r} is not allowed; allowed: {err['ctx']['expected']}"
+                f"{key}: {_short(err.get('input'))} is not allowed; allowed: "
+                f"{err['ctx']['expected']}"
             )
         else:
             msg = err["msg"].removeprefix("Value error, ")
             parts.append(f"{key}: {msg} (got {_short(err.get('input'))})")
-    return "; ".join(parts)
+    if len(errors) > 20:
+        parts.append(f"and {len(errors) - 20} more problem(s) not shown")
+    return shorten("; ".join(parts), 4000)
 
 
 def _short(value: object) -> str:

@@ -14,9 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from companion.config import ServiceConfig, parse_config
+from companion.config import ServiceConfig, parse_config, read_config_file
 from companion.errors import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -49,12 +47,7 @@ def load_base(path: Path | None) -> tuple[dict[str, Any], str]:
         path = DEFAULT_CONFIG_PATH
         if not path.is_file():
             return {}, "<defaults>"
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: YAML syntax error: {exc}") from None
+    data = read_config_file(path)  # bounded, ConfigError for every problem
     if data is None:
         data = {}
     if not isinstance(data, dict):

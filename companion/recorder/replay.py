@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from pydantic import ValidationError
 
 from companion.camera.threaded import fit_size
@@ -108,13 +107,10 @@ def load_run_sections(log: str | Path, config_file: str | Path | None
     ``config_file`` (YAML, the service's config file) when given, else from the log's
     ``/meta/config`` message. Raises ConfigError naming the file and the missing section."""
     if config_file is not None:
+        from companion.config import read_config_file
+
         path = Path(config_file)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read: {exc}") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+        data = read_config_file(path)  # bounded, ConfigError for every problem
         source = str(path)
     else:
         data = None
