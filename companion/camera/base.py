@@ -20,7 +20,7 @@ import asyncio
 import contextlib
 import threading
 from dataclasses import dataclass
-from typing import Protocol, Self, runtime_checkable
+from typing import Generic, Protocol, Self, TypeVar, runtime_checkable
 
 from companion.errors import CameraError, CameraStalledError
 from companion.types import Frame
@@ -73,8 +73,20 @@ class CameraSource(Protocol):
         ...
 
 
-class LatestSlot:
+class _HasSeq(Protocol):
+    @property
+    def seq(self) -> int: ...
+
+
+_Item = TypeVar("_Item", bound=_HasSeq)
+
+
+class LatestSlot(Generic[_Item]):
     """A one-frame slot filled by a producer (thread or task), read by one asyncio consumer.
+
+    Holds one item with a ``seq``: a decoded :class:`Frame` (``LatestSlot[Frame]``, the
+    thread-backed sources) or an undecoded part (the MJPEG source, which decodes only what it
+    delivers).
 
     The producer calls :meth:`put` (thread-safe); the consumer awaits :meth:`get_newer`. A frame
     that is replaced before being taken is counted in ``skipped``. The producer can end the
@@ -85,7 +97,7 @@ class LatestSlot:
     def __init__(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
         self._loop = loop or asyncio.get_running_loop()
         self._lock = threading.Lock()
-        self._frame: Frame | None = None
+        self._frame: _Item | None = None
         self._taken_seq = -1
         self._error: BaseException | None = None
         self._event = asyncio.Event()
@@ -98,7 +110,7 @@ class LatestSlot:
         with contextlib.suppress(RuntimeError):  # a closed loop: nobody is waiting any more
             self._loop.call_soon_threadsafe(self._event.set)
 
-    def put(self, frame: Frame) -> None:
+    def put(self, frame: _Item) -> None:
         """Store ``frame`` as the newest one (thread-safe, never blocks)."""
         with self._lock:
             if self._frame is not None and self._frame.seq > self._taken_seq:
@@ -107,7 +119,7 @@ class LatestSlot:
             self.received += 1
         self._wake()
 
-    def put_wait(self, frame: Frame, stop: threading.Event) -> bool:
+    def put_wait(self, frame: _Item, stop: threading.Event) -> bool:
         """Store ``frame`` once the previous one was taken (for "as fast as possible" replay).
 
         Blocks the calling (producer) thread; returns False if ``stop`` was set while waiting.
@@ -128,11 +140,11 @@ class LatestSlot:
             self._error = error
         self._wake()
 
-    def peek(self) -> Frame | None:
+    def peek(self) -> _Item | None:
         with self._lock:
             return self._frame
 
-    def _take(self, after_seq: int) -> Frame | None:
+    def _take(self, after_seq: int) -> _Item | None:
         with self._lock:
             frame = self._frame
             if frame is not None and frame.seq > after_seq:
@@ -144,7 +156,7 @@ class LatestSlot:
                 raise self._error
             return None
 
-    async def get_newer(self, after_seq: int, timeout_s: float, what: str) -> Frame:
+    async def get_newer(self, after_seq: int, timeout_s: float, what: str) -> _Item:
         """The slot's frame once its seq exceeds ``after_seq``; ``CameraStalledError`` after
         ``timeout_s`` without one (``what`` names the camera in the message)."""
         try:

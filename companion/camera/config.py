@@ -112,6 +112,13 @@ class MjpegCameraConfig(_LiveCameraBase):
         pattern=r"^http://",
         description="http://host:port/path of a multipart/x-mixed-replace stream",
     )
+    max_frame_pixels: int = Field(
+        3840 * 2160,
+        ge=1,
+        le=100_000_000,
+        description="a part whose JPEG header declares more pixels (width x height) is dropped "
+        "before decoding",
+    )
 
 
 class FileCameraConfig(_CameraBase):

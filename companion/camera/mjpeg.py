@@ -4,16 +4,23 @@ This is the SITL camera's native reader, and works with most IP cameras and mjpg
 part may carry ``X-Frame-Seq`` (int) and ``X-Capture-Time`` (float, ``time.time()`` at capture);
 without them the source numbers frames itself and stamps them with their arrival time.
 
-A pump task reads parts continuously and keeps only the newest (undecoded) JPEG; ``recv()``
-decodes just the part it returns, so frames the consumer skips cost no decoding. A part that
-does not decode is dropped and counted (``stats().decode_failures``), never delivered. When the
-connection fails or ends, the pump reconnects with bounded exponential back-off.
+A pump task reads parts continuously into the newest-frame slot
+(:class:`~companion.camera.base.LatestSlot`, the one the thread-backed sources use), which keeps
+only the newest (undecoded) JPEG; ``recv()`` decodes just the part it returns, so frames the
+consumer skips cost no decoding. Before decoding, the JPEG's own header (its SOF marker) gives the
+image size: a part declaring more than ``max_frame_pixels`` is dropped without being decoded (a
+300-byte part can declare 30000 x 30000, which would take libjpeg many seconds and gigabytes).
+Decoding always runs in a worker thread, never on the event loop. A part that does not decode or
+is too large is dropped and counted (``stats().decode_failures``, with a rate-limited warning),
+never delivered. When the connection fails or ends, the pump reconnects with bounded exponential
+back-off.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import time
 from dataclasses import dataclass
 from urllib.parse import urlsplit
@@ -23,6 +30,7 @@ import numpy as np
 
 from companion.camera.base import (
     CameraStats,
+    LatestSlot,
     OpenCloseContext,
     closed_error,
     not_open_error,
@@ -30,12 +38,14 @@ from companion.camera.base import (
 )
 from companion.camera.config import MjpegCameraConfig
 from companion.camera.threaded import fit_size
-from companion.errors import CameraError, CameraOpenError
+from companion.errors import CameraError, CameraOpenError, CameraStalledError
 from companion.types import Frame
+
+log = logging.getLogger(__name__)
 
 MAX_HEADER_BYTES = 16 * 1024
 MAX_PART_BYTES = 32 * 1024 * 1024
-DECODE_IN_THREAD_BYTES = 256 * 1024  # decode larger JPEGs off the event loop
+DROP_LOG_INTERVAL_S = 10.0  # at most one warning about dropped parts per this interval
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +59,43 @@ class MjpegPart:
 
 class StreamFormatError(Exception):
     """The HTTP response or a part is not what an MJPEG stream looks like."""
+
+
+# Start-of-frame markers (ITU T.81 B.1.1.3): C0-CF except DHT (C4), JPG (C8) and DAC (CC).
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+_STANDALONE_MARKERS = frozenset({0x01, *range(0xD0, 0xD8)})  # TEM, RST0-7: no length field
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) in pixels that a JPEG's SOF header declares, read without decoding; None
+    when ``data`` is not a JPEG or ends before its SOF segment. Walks the marker segments from
+    SOI (each is FF, marker, 2-byte big-endian length), so it costs O(number of segments)."""
+    if len(data) < 4 or data[0] != 0xFF or data[1] != 0xD8:
+        return None
+    pos, n = 2, len(data)
+    while pos + 4 <= n:
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in _STANDALONE_MARKERS:
+            pos += 2
+            continue
+        if marker in (0xD9, 0xDA):  # EOI or SOS before any SOF
+            return None
+        length = (data[pos + 2] << 8) | data[pos + 3]
+        if length < 2:
+            return None
+        if marker in _SOF_MARKERS:
+            if pos + 9 > n:
+                return None
+            height = (data[pos + 5] << 8) | data[pos + 6]
+            width = (data[pos + 7] << 8) | data[pos + 8]
+            return width, height
+        pos += 2 + length
+    return None
 
 
 async def read_response_head(reader: asyncio.StreamReader) -> tuple[int, dict[str, str]]:
@@ -174,18 +221,15 @@ class MjpegHttpSource(OpenCloseContext):
         self._path = (url.path or "/") + (f"?{url.query}" if url.query else "")
         self._name = f"mjpeg {cfg.url}"
         self._pump_task: asyncio.Task[None] | None = None
-        self._changed = asyncio.Event()
-        self._part: MjpegPart | None = None
-        self._error: CameraError | None = None
-        self._last_seq = -1  # last delivered
+        self._slot: LatestSlot[MjpegPart] | None = None
+        self._last_seq = -1  # last taken from the slot
         self._last_part_seq = -1  # last received (for making header seqs monotonic)
         self._seq_offset = 0
         self._own_seq = -1
         self._latest: Frame | None = None
-        self._received = 0
-        self._delivered = 0
-        self._skipped = 0
         self._decode_failures = 0
+        self._oversized = 0
+        self._last_drop_log_s: float | None = None
         self._reconnects = 0
         self._closed = False
 
@@ -231,6 +275,7 @@ class MjpegHttpSource(OpenCloseContext):
             raise CameraOpenError(
                 f"camera {self._name}: cannot open the stream: {exc or type(exc).__name__}"
             ) from exc
+        self._slot = LatestSlot(asyncio.get_running_loop())
         self._pump_task = asyncio.create_task(self._pump(conn), name=f"camera:{self._name}")
 
     async def _pump(self, conn: tuple[asyncio.StreamReader, asyncio.StreamWriter, bytes]) -> None:
@@ -249,11 +294,10 @@ class MjpegHttpSource(OpenCloseContext):
             attempt = 0
             while True:
                 if reconnect.max_attempts is not None and attempt >= reconnect.max_attempts:
-                    self._error = CameraError(
+                    self._put_error(CameraError(
                         f"camera {self._name}: lost, and {attempt} reconnection attempts failed "
                         "(reconnect.max_attempts); giving up"
-                    )
-                    self._changed.set()
+                    ))
                     return
                 await asyncio.sleep(reconnect.delay_s(attempt))
                 attempt += 1
@@ -284,74 +328,91 @@ class MjpegHttpSource(OpenCloseContext):
                     seq = self._last_part_seq + 1
             self._last_part_seq = seq
             t_capture_s = _header_float(headers, "x-capture-time")
-            if self._part is not None and self._part.seq > self._last_seq:
-                self._skipped += 1
-            self._part = MjpegPart(seq, t_arrival_s if t_capture_s is None else t_capture_s, body)
-            self._received += 1
-            self._changed.set()
+            slot = self._slot
+            if slot is not None:
+                slot.put(MjpegPart(seq, t_arrival_s if t_capture_s is None else t_capture_s, body))
+
+    def _put_error(self, error: CameraError) -> None:
+        if self._slot is not None:
+            self._slot.fail(error)
 
     # -- frames --------------------------------------------------------------------------------
 
     def _decode_sync(self, part: MjpegPart) -> Frame | None:
+        """Decode one part (blocking: call it in a worker thread); None when it does not decode.
+        Parts whose header declares more than ``max_frame_pixels`` are refused first."""
+        size = jpeg_size(part.data)
+        if size is not None and size[0] * size[1] > self.config.max_frame_pixels:
+            self._oversized += 1
+            self._warn_dropped(
+                f"part {part.seq} declares {size[0]} x {size[1]} = {size[0] * size[1]} pixels; "
+                f"allowed: at most camera.max_frame_pixels = {self.config.max_frame_pixels}")
+            return None
         image = cv2.imdecode(np.frombuffer(part.data, dtype=np.uint8), cv2.IMREAD_COLOR)
         if image is None or image.ndim != 3 or image.shape[2] != 3:
+            self._warn_dropped(f"part {part.seq} ({len(part.data)} bytes) does not decode")
             return None
         return Frame(part.seq, part.t_capture_s, fit_size(image, self.config.expected_size))
+
+    def _warn_dropped(self, why: str) -> None:
+        now = time.monotonic()
+        if self._last_drop_log_s is None or now - self._last_drop_log_s >= DROP_LOG_INTERVAL_S:
+            self._last_drop_log_s = now
+            log.warning("camera %s: dropped a frame: %s (%d dropped so far)", self._name, why,
+                        self._decode_failures + 1)
 
     async def recv(self) -> Frame:
         """The newest frame newer than the last one returned; CameraStalledError after
         ``stall_timeout_s`` without one."""
-        if self._pump_task is None or self._closed:
+        slot = self._slot
+        if self._pump_task is None or slot is None or self._closed:
             raise not_open_error(self._name)
         timeout_s = self.config.stall_timeout_s
-        try:
-            async with asyncio.timeout(timeout_s):
-                while True:
-                    self._changed.clear()
-                    part = self._part
-                    if part is not None and part.seq > self._last_seq:
-                        self._last_seq = part.seq
-                        if len(part.data) > DECODE_IN_THREAD_BYTES:
-                            frame = await asyncio.to_thread(self._decode_sync, part)
-                        else:
-                            frame = self._decode_sync(part)
-                        if frame is None:
-                            self._decode_failures += 1
-                            continue
-                        self._delivered += 1
-                        self._latest = frame
-                        return frame
-                    if self._error is not None:
-                        raise self._error
-                    await self._changed.wait()
-        except TimeoutError:
-            raise stalled_error(self._name, timeout_s, "the stream") from None
+        deadline_s = time.monotonic() + timeout_s
+        while True:
+            remaining_s = max(0.0, deadline_s - time.monotonic())
+            try:
+                part = await slot.get_newer(self._last_seq, remaining_s, self._name)
+            except CameraStalledError:
+                raise stalled_error(self._name, timeout_s, "the stream") from None
+            self._last_seq = part.seq
+            frame = await asyncio.to_thread(self._decode_sync, part)  # never on the event loop
+            if frame is None:
+                self._decode_failures += 1
+                continue
+            self._latest = frame
+            return frame
 
     def latest(self) -> Frame | None:
-        """The newest decoded frame (decodes the newest part if it is newer). Non-blocking."""
-        part = self._part
-        if part is not None and (self._latest is None or part.seq > self._latest.seq):
-            frame = self._decode_sync(part)
-            if frame is not None:
-                self._latest = frame
+        """The newest decoded frame (the one ``recv()`` returned last). Non-blocking: it never
+        decodes on the caller's thread."""
         return self._latest
 
     def stats(self) -> CameraStats:
+        """Counters since ``open()``; ``decode_failures`` includes the parts refused for their
+        size (``oversized_frames`` alone)."""
+        slot = self._slot
+        if slot is None:
+            return CameraStats()
         return CameraStats(
-            frames_received=self._received,
-            frames_delivered=self._delivered,
-            frames_skipped=self._skipped,
+            frames_received=slot.received,
+            frames_delivered=slot.delivered - self._decode_failures,
+            frames_skipped=slot.skipped,
             decode_failures=self._decode_failures,
             reconnects=self._reconnects,
         )
+
+    @property
+    def oversized_frames(self) -> int:
+        """Parts dropped undecoded because their header declared over ``max_frame_pixels``."""
+        return self._oversized
 
     async def close(self) -> None:
         """Stop the pump and close the connection. Idempotent."""
         if self._closed:
             return
         self._closed = True
-        self._error = closed_error(self._name)  # wakes a recv() waiting in another task
-        self._changed.set()
+        self._put_error(closed_error(self._name))  # wakes a recv() waiting in another task
         task, self._pump_task = self._pump_task, None
         if task is not None:
             task.cancel()

@@ -42,7 +42,7 @@ class ThreadedSource(OpenCloseContext):
         self._name = name
         self._stall_timeout_s = stall_timeout_s
         self._open_timeout_s = open_timeout_s
-        self._slot: LatestSlot | None = None
+        self._slot: LatestSlot[Frame] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_seq = -1

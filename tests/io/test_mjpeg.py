@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -170,3 +172,130 @@ async def test_multipart_reader_recovers_parts_whatever_the_tcp_segmentation(
     while (part := await parts.next_part()) is not None:
         got.append((int(part[0]["x-frame-seq"]), part[1]))
     assert got == list(enumerate(bodies))
+
+
+# --- bounded frames (issue 13 item 5) ----------------------------------------------------------
+
+
+def _jpeg(width: int = 32, height: int = 16) -> bytes:
+    from companion.camera.fakes import encode_jpeg
+
+    return encode_jpeg(np.full((height, width, 3), 60, np.uint8))
+
+
+def _declaring(width: int, height: int) -> bytes:
+    """A valid small JPEG whose SOF header is patched to declare ``width`` x ``height``."""
+    data = bytearray(_jpeg())
+    sof = data.find(b"\xff\xc0")
+    data[sof + 5 : sof + 9] = height.to_bytes(2, "big") + width.to_bytes(2, "big")
+    return bytes(data)
+
+
+def test_jpeg_size_reads_the_sof_header_without_decoding():
+    from companion.camera.mjpeg import jpeg_size
+
+    assert jpeg_size(_jpeg(32, 16)) == (32, 16)
+    bomb = _declaring(30000, 30000)
+    assert len(bomb) < 1000 and jpeg_size(bomb) == (30000, 30000)
+    progressive = cv2.imencode(".jpg", np.zeros((24, 40, 3), np.uint8),
+                               [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+    assert jpeg_size(progressive) == (40, 24)  # SOF2
+    for junk in (b"", b"\xff\xd8", b"GIF89a....", _jpeg()[:20], b"\xff\xd8\xff\xda\x00\x02"):
+        assert jpeg_size(junk) is None
+
+
+@contextlib.asynccontextmanager
+async def _serve_parts(parts: list[bytes], fps_hz: float = 100.0):
+    """An MJPEG server sending ``parts`` in order, then the last one again and again."""
+
+    writers: list[asyncio.StreamWriter] = []
+
+    async def handle(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        writers.append(writer)
+        with contextlib.suppress(ConnectionError, asyncio.CancelledError):
+            await reader.readuntil(b"\r\n\r\n")
+            writer.write(b"HTTP/1.0 200 OK\r\n"
+                         b"Content-Type: multipart/x-mixed-replace; boundary=frame\r\n\r\n")
+            seq = 0
+            while True:
+                body = parts[min(seq, len(parts) - 1)]
+                writer.write(f"--frame\r\nContent-Type: image/jpeg\r\nX-Frame-Seq: {seq}\r\n"
+                             f"Content-Length: {len(body)}\r\n\r\n".encode() + body + b"\r\n")
+                await writer.drain()
+                seq += 1
+                await asyncio.sleep(1.0 / fps_hz)
+
+    server = await asyncio.start_server(handle, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    try:
+        yield f"http://127.0.0.1:{port}/stream.mjpg"
+    finally:
+        server.close()
+        for writer in writers:
+            writer.close()
+            with contextlib.suppress(ConnectionError):
+                await writer.wait_closed()
+        await server.wait_closed()
+
+
+async def test_a_part_declaring_30000_x_30000_is_dropped_without_decoding(monkeypatch, caplog):
+    from companion.camera import mjpeg
+
+    decoded: list[bytes] = []
+    real_imdecode = cv2.imdecode
+
+    def imdecode(buf, flags):
+        decoded.append(bytes(buf))
+        return real_imdecode(buf, flags)
+
+    monkeypatch.setattr(mjpeg.cv2, "imdecode", imdecode)
+    bomb = _declaring(30000, 30000)
+    async with (
+        _serve_parts([_jpeg(), bomb, _jpeg()], fps_hz=20) as url,
+        open_camera(_cfg(url, stall_timeout_s=5.0)) as source,
+    ):
+        first = await source.recv()
+        second = await source.recv()
+        stats = source.stats()
+    assert first.seq == 0 and second.seq == 2  # the bomb (seq 1) was never delivered
+    assert bomb not in decoded and len(decoded) == 2  # ... nor handed to the decoder
+    assert source.oversized_frames == 1 and stats.decode_failures == 1
+    assert "declares 30000 x 30000 = 900000000 pixels; allowed: at most " \
+           "camera.max_frame_pixels = 8294400" in caplog.text
+
+
+async def test_decoding_runs_off_the_event_loop(monkeypatch):
+    import threading
+
+    from companion.camera import mjpeg
+
+    threads: list[int] = []
+    real_imdecode = cv2.imdecode
+
+    def imdecode(buf, flags):
+        threads.append(threading.get_ident())
+        return real_imdecode(buf, flags)
+
+    monkeypatch.setattr(mjpeg.cv2, "imdecode", imdecode)
+    async with (
+        _serve_parts([_jpeg()]) as url,  # small parts too (were decoded on the loop before)
+        open_camera(_cfg(url)) as source,
+    ):
+        for _ in range(3):
+            await source.recv()
+        assert source.latest() is not None
+    assert len(threads) == 3 and threading.get_ident() not in threads
+
+
+async def test_the_pixel_limit_is_configurable_and_drops_are_logged_at_a_bounded_rate(caplog):
+    async with (
+        _serve_parts([_jpeg(32, 16)], fps_hz=200) as url,
+        open_camera(_cfg(url, stall_timeout_s=0.5, max_frame_pixels=32 * 16 - 1)) as source,
+    ):
+        with pytest.raises(CameraStalledError):
+            await source.recv()  # every part is over the limit: nothing is ever delivered
+        assert source.oversized_frames >= 5
+    drops = [r for r in caplog.records if "dropped a frame" in r.getMessage()]
+    assert len(drops) == 1
+    with pytest.raises(ValueError, match="max_frame_pixels"):
+        parse_camera_config({"kind": "mjpeg", "max_frame_pixels": 0})
