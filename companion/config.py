@@ -326,17 +326,9 @@ class ServiceConfig(BaseModel):
 
 
 def _camera_models() -> dict[str, type[BaseModel]]:
-    from companion.camera import config as camera_config
+    from companion.camera.registry import camera_config_models
 
-    models = (
-        camera_config.DeviceCameraConfig,
-        camera_config.GStreamerCameraConfig,
-        camera_config.UrlCameraConfig,
-        camera_config.MjpegCameraConfig,
-        camera_config.FileCameraConfig,
-        camera_config.ReplayCameraConfig,
-    )
-    return {m.model_fields["kind"].default: m for m in models}
+    return dict(camera_config_models())
 
 
 def _describe_constraint(err: dict[str, Any]) -> str:

@@ -38,6 +38,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=Path, help="ground-truth JSON-lines file")
     p.add_argument("--seed", type=int, help="default: the scenario's")
     p.add_argument("--no-camera", action="store_true", help="vehicle only, no renderer/stream")
+    p.add_argument("--rtp-port", type=int,
+                   help="also send the camera as H.264 RTP to UDP 127.0.0.1:N (RTCP N+1)")
     p.add_argument(
         "--arming-delay", type=float, default=0.0, help="refuse arming for S s after start"
     )
@@ -59,6 +61,7 @@ def options_from_args(args: argparse.Namespace) -> SitlOptions:
         seed=args.seed,
         camera=not args.no_camera,
         arming_delay_s=args.arming_delay,
+        rtp_port=args.rtp_port,
     )
 
 

@@ -65,6 +65,7 @@ class SitlOptions:
     seed: int | None = None  # None: the scenario's
     camera: bool = True
     arming_delay_s: float = 0.0  # arming refused for this long after start
+    rtp_port: int | None = None  # also send the camera as H.264 RTP to UDP 127.0.0.1:N (RTCP N+1)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.arming_delay_s) and self.arming_delay_s >= 0):
@@ -78,6 +79,8 @@ class SitlOptions:
             )
         if self.autopilot not in (None, "px4", "ardupilot"):
             raise SitlError(f"autopilot must be 'px4' or 'ardupilot', got {self.autopilot!r}")
+        if self.rtp_port is not None and not 1 <= self.rtp_port <= 65534:
+            raise SitlError(f"rtp_port must be 1-65534 (RTCP on rtp_port + 1), got {self.rtp_port}")
         for name in ("mavlink_port", "bind_port", "camera_port", "control_port"):
             port = getattr(self, name)
             if port is not None and not 0 <= port <= 65535:
@@ -223,6 +226,7 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
     endpoint: MavlinkEndpoint | None = None
     control = None
     server = None
+    rtp_sender: Any = None
     try:
         v = scenario.vehicle
         config = AutopilotConfig(
@@ -256,7 +260,9 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
         camera_loop = None
         camera_url = None
         if options.camera:
-            camera_loop, server = _make_camera(scenario, world, autopilot, clock, options, seed)
+            camera_loop, server, rtp_sender = _make_camera(
+                scenario, world, autopilot, clock, options, seed
+            )
             try:
                 await server.start()
             except OSError as exc:
@@ -340,6 +346,8 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
         if server is not None:
             with contextlib.suppress(Exception):
                 await server.stop()
+        if rtp_sender is not None:
+            rtp_sender.close()
         if endpoint is not None:
             endpoint.close()
         truth.close()
@@ -352,7 +360,7 @@ def _make_camera(
     clock: Any,
     options: SitlOptions,
     seed: int,
-) -> tuple[Any, Any]:
+) -> tuple[Any, Any, Any]:
     from sitl.camera import CameraLoop
     from sitl.render import Renderer
     from sitl.stream import MjpegServer
@@ -360,15 +368,22 @@ def _make_camera(
     server = MjpegServer(
         LOOPBACK, options.port("camera_port"), jpeg_quality=scenario.camera.jpeg_quality
     )
+    publisher: Any = server
+    rtp_sender = None
+    if options.rtp_port is not None:
+        from sitl.rtp import H264RtpSender, TeePublisher
+
+        rtp_sender = H264RtpSender(LOOPBACK, options.rtp_port, fps_hz=scenario.camera.rate_hz)
+        publisher = TeePublisher(server, rtp_sender)
     loop = CameraLoop(
         scenario.camera,
         Renderer(scenario.camera, world),
-        server,
+        publisher,
         autopilot.pose,
         clock,
         rng=np.random.default_rng([seed, 1]),
     )
-    return loop, server
+    return loop, server, rtp_sender
 
 
 async def _vehicle_loop(autopilot: SimulatedAutopilot, clock: Any) -> None:
