@@ -3,10 +3,19 @@
 ``cv2.VideoCapture.read`` blocks, so a capture thread reads continuously and keeps only the
 newest frame. A live source that fails (read error, end of a network stream) is released and
 reopened with bounded exponential back-off; a file ends with ``EndOfStream`` (or loops).
+
+Capture times (``capture_time_source``): a V4L2 device gives the driver's buffer timestamp.
+OpenCV's V4L2 backend returns it as ``CAP_PROP_POS_MSEC`` (``1000 * tv_sec + tv_usec / 1000`` of
+the dequeued ``v4l2_buffer``'s timestamp, 0 before the first frame), which drivers take from
+``CLOCK_MONOTONIC`` (``V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC``); it is mapped to the wall clock at
+once. A stamp that cannot be a real frame's (in the future, over ``MAX_DRIVER_AGE_S`` old: a driver
+on another clock) falls back to the read time, with one warning. Everything else (GStreamer,
+URL, file) uses the time of the read: latency buffered upstream is not visible.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import time
@@ -23,12 +32,16 @@ from companion.camera.config import (
     UrlCameraConfig,
 )
 from companion.camera.threaded import ThreadedSource, fit_size
+from companion.camera.timing import CaptureTimeSource, monotonic_to_wall_s, plausible_age_s
 from companion.errors import CameraError, CameraOpenError
 from companion.types import Frame
 
 OpenCVConfig = DeviceCameraConfig | GStreamerCameraConfig | UrlCameraConfig | FileCameraConfig
 
 DEFAULT_FILE_FPS_HZ = 30.0
+MAX_DRIVER_AGE_S = 10.0
+
+_log = logging.getLogger(__name__)
 
 
 @cache
@@ -84,6 +97,11 @@ class OpenCVSource(ThreadedSource):
         self.config = cfg
         self._cap: cv2.VideoCapture | None = None
         self._seq = -1
+        self._driver_times = isinstance(cfg, DeviceCameraConfig) and cfg.capture_time == "driver"
+        self._warned_clock = False
+        self.capture_time_source = (
+            CaptureTimeSource.DRIVER if self._driver_times else CaptureTimeSource.ARRIVAL
+        )
 
     # -- opening -------------------------------------------------------------------------------
 
@@ -150,9 +168,38 @@ class OpenCVSource(ThreadedSource):
 
     # -- capture thread ------------------------------------------------------------------------
 
-    def _next_frame(self, image: object) -> Frame:
+    def _next_frame(self, image: object, t_capture_s: float | None = None) -> Frame:
         self._seq += 1
-        return Frame(self._seq, time.time(), fit_size(image, self.config.expected_size))
+        t_s = time.time() if t_capture_s is None else t_capture_s
+        return Frame(self._seq, t_s, fit_size(image, self.config.expected_size))
+
+    def _driver_time_s(self, cap: cv2.VideoCapture, t_read_s: float) -> float:
+        """The frame just read's capture time: the V4L2 buffer timestamp on the wall clock, or
+        ``t_read_s`` when the driver gives none we can trust (see the module docstring)."""
+        if not self._driver_times:
+            return t_read_s
+        stamp_s = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+        backend = cap.getBackendName()
+        if backend == "V4L2" and stamp_s > 0:
+            t_s = monotonic_to_wall_s(stamp_s)
+            if plausible_age_s(t_read_s - t_s, MAX_DRIVER_AGE_S):
+                self._set_method(CaptureTimeSource.DRIVER)
+                return t_s
+            if plausible_age_s(t_read_s - stamp_s, MAX_DRIVER_AGE_S):  # a CLOCK_REALTIME driver
+                self._set_method(CaptureTimeSource.DRIVER)
+                return stamp_s
+        if not self._warned_clock:
+            self._warned_clock = True
+            _log.warning(
+                "camera %s: no usable driver timestamp (backend %s, stamp %.3f s); using the "
+                "read time, which hides latency in the driver", self.name, backend, stamp_s)
+        self._set_method(CaptureTimeSource.ARRIVAL)
+        return t_read_s
+
+    def _set_method(self, method: CaptureTimeSource) -> None:
+        if method is not self.capture_time_source:
+            _log.info("camera %s: capture times now from %s", self.name, method.description)
+            self.capture_time_source = method
 
     def _produce(self, emit: Callable[[Frame], None], emit_wait: Callable[[Frame], bool]) -> None:
         if isinstance(self.config, FileCameraConfig):
@@ -192,8 +239,9 @@ class OpenCVSource(ThreadedSource):
         while not self._stop.is_set():
             cap = self._cap
             ok, image = (False, None) if cap is None else cap.read()
-            if ok and image is not None:
-                emit(self._next_frame(image))
+            if ok and image is not None and cap is not None:
+                t_read_s = time.time()
+                emit(self._next_frame(image, self._driver_time_s(cap, t_read_s)))
                 continue
             self._release_blocking()
             attempt = 0
