@@ -11,6 +11,7 @@ import pytest
 
 from companion.camera.fakes import MjpegServerOptions, serve_mjpeg
 from companion.recorder import FlightRecorder, RecorderConfig, channels
+from tests.io.camera_fakes import fake_picamera2, fake_v4l2  # noqa: F401 (fixtures)
 from tests.io.scenes import H_PX, W_PX, scene_frame
 
 N_VIDEO_FRAMES = 12

@@ -1,82 +1,27 @@
 """Capture times of the V4L2 (OpenCV) and picamera2 sources against a known injected delay.
 
-No camera hardware here: the V4L2 driver is a stand-in ``cv2.VideoCapture`` whose
-``CAP_PROP_POS_MSEC`` is a ``CLOCK_MONOTONIC`` buffer timestamp (what OpenCV's V4L2 backend
-returns), and picamera2 is a stand-in module in ``sys.modules`` whose requests carry
-``SensorTimestamp`` metadata (nanoseconds, ``CLOCK_BOOTTIME``).
+No camera hardware here: stand-ins from :mod:`tests.io.camera_fakes` (a V4L2
+``cv2.VideoCapture`` with ``CLOCK_MONOTONIC`` buffer timestamps, a ``picamera2`` module in
+``sys.modules`` with ``SensorTimestamp`` metadata).
 """
 
 from __future__ import annotations
 
 import sys
-import threading
 import time
-import types
 from typing import Any
 
-import cv2
-import numpy as np
 import pytest
 
 from companion.camera import CaptureTimeSource, open_camera
-from companion.camera.timing import BOOTTIME_CLOCK
 from companion.config import FreshnessConfig
 from companion.errors import CameraOpenError
 from companion.safety import Escalation, FreshnessMonitor
-
-DELAY_S = 0.5
-PERIOD_S = 1 / 100
+from tests.io.camera_fakes import DELAY_S
 
 
 def judged(t_capture_s: float) -> Escalation:
     return FreshnessMonitor(FreshnessConfig(deadline_s=0.3)).update(time.time(), t_capture_s, 0.0)
-
-
-class FakeV4L2Capture:
-    """A stand-in for ``cv2.VideoCapture(index, cv2.CAP_V4L2)``: frames every 10 ms, each with a
-    driver buffer timestamp ``delay_s`` before the read, on ``clock`` ("monotonic", "realtime"
-    or "bogus")."""
-
-    delay_s = DELAY_S
-    clock = "monotonic"
-    backend = "V4L2"
-
-    def __init__(self, index: Any, api: int | None = None, *args: Any) -> None:
-        self._stamp_ms = 0.0
-        self.props: dict[int, float] = {}
-
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
-        return True
-
-    def set(self, prop: int, value: float) -> bool:
-        self.props[prop] = value
-        return True
-
-    def getBackendName(self) -> str:  # noqa: N802
-        return self.backend
-
-    def read(self) -> tuple[bool, np.ndarray]:
-        time.sleep(PERIOD_S)
-        if self.clock == "monotonic":
-            self._stamp_ms = (time.monotonic() - self.delay_s) * 1000
-        elif self.clock == "realtime":
-            self._stamp_ms = (time.time() - self.delay_s) * 1000
-        else:
-            self._stamp_ms = 12345.0  # a driver clock we cannot map
-        return True, np.zeros((48, 64, 3), np.uint8)
-
-    def get(self, prop: int) -> float:
-        return self._stamp_ms if prop == cv2.CAP_PROP_POS_MSEC else 0.0
-
-    def release(self) -> None:
-        pass
-
-
-@pytest.fixture
-def fake_v4l2(monkeypatch: pytest.MonkeyPatch) -> type[FakeV4L2Capture]:
-    cls = type("Capture", (FakeV4L2Capture,), {})
-    monkeypatch.setattr(cv2, "VideoCapture", cls)
-    return cls
 
 
 async def device_frame(**cfg: Any) -> tuple[float, float, CaptureTimeSource]:
@@ -117,76 +62,6 @@ async def test_v4l2_capture_time_arrival_is_the_read_time(fake_v4l2):
 
 
 # -- picamera2 ---------------------------------------------------------------------------------
-
-
-class FakeRequest:
-    def __init__(self, image: np.ndarray, metadata: dict[str, Any]) -> None:
-        self._image, self._metadata = image, metadata
-        self.released = False
-
-    def make_array(self, name: str) -> np.ndarray:
-        assert name == "main"
-        return self._image
-
-    def get_metadata(self) -> dict[str, Any]:
-        return self._metadata
-
-    def release(self) -> None:
-        self.released = True
-
-
-class FakePicamera2:
-    """The part of ``picamera2.Picamera2`` the source uses; frames every 10 ms whose exposure
-    started ``delay_s`` before the request completed."""
-
-    instances: list[FakePicamera2] = []
-    delay_s = DELAY_S
-    with_timestamp = True
-
-    def __init__(self, camera_num: int = 0) -> None:
-        self.camera_num = camera_num
-        self.configured: dict[str, Any] | None = None
-        self.started = self.closed = False
-        self.requests: list[FakeRequest] = []
-        self._lock = threading.Lock()
-        type(self).instances.append(self)
-
-    def create_video_configuration(self, **kw: Any) -> dict[str, Any]:
-        return kw
-
-    def configure(self, config: dict[str, Any]) -> None:
-        self.configured = config
-
-    def start(self) -> None:
-        self.started = True
-
-    def stop(self) -> None:
-        self.started = False
-
-    def close(self) -> None:
-        self.closed = True
-
-    def capture_request(self) -> FakeRequest:
-        time.sleep(PERIOD_S)
-        assert self.configured is not None
-        width, height = self.configured["main"]["size"]
-        metadata: dict[str, Any] = {"FrameDuration": 10000}
-        if self.with_timestamp:
-            stamp_s = time.clock_gettime(BOOTTIME_CLOCK) - self.delay_s
-            metadata["SensorTimestamp"] = int(stamp_s * 1e9)
-        request = FakeRequest(np.full((height, width, 3), 7, np.uint8), metadata)
-        with self._lock:
-            self.requests.append(request)
-        return request
-
-
-@pytest.fixture
-def fake_picamera2(monkeypatch: pytest.MonkeyPatch) -> type[FakePicamera2]:
-    cls = type("Picamera2", (FakePicamera2,), {"instances": []})
-    module = types.ModuleType("picamera2")
-    module.Picamera2 = cls  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "picamera2", module)
-    return cls
 
 
 async def test_picamera2_sensor_timestamp_is_the_capture_time(fake_picamera2):
