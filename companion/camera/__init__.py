@@ -20,6 +20,7 @@ import logging
 from collections.abc import Mapping
 from typing import Any
 
+from companion.camera import registry
 from companion.camera.base import CameraSource, CameraStats, LatestSlot
 from companion.camera.config import (
     CAMERA_KINDS,
@@ -72,6 +73,7 @@ __all__ = [
     "capture_time_source",
     "open_camera",
     "parse_camera_config",
+    "registry",
 ]
 
 _log = logging.getLogger(__name__)

@@ -256,7 +256,16 @@ def _dispatch(data: Any, handler: ValidatorFunctionWrapHandler) -> Any:
                 "unknown camera kind {kind}; available: {available}",
                 {"kind": repr(kind), "available": ", ".join(repr(k) for k in cameras)},
             )
-        return cameras[kind].config_type.model_validate(dict(data))
+        model = cameras[kind].config_type
+        unknown = sorted(str(k) for k in data if k not in model.model_fields)
+        if unknown and model.model_config.get("extra") == "forbid":
+            raise PydanticCustomError(
+                "camera_unknown_key",
+                "unknown key(s) {unknown} for camera kind {kind}; allowed keys here: {allowed}",
+                {"unknown": ", ".join(unknown), "kind": repr(kind),
+                 "allowed": ", ".join(sorted(model.model_fields))},
+            )
+        return model.model_validate(dict(data))
     return handler(data)
 
 
