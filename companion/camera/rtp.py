@@ -89,7 +89,7 @@ class RtpH264Source(ThreadedSource):
         self._ssrc: int | None = None
         self._report: SenderReport | None = None
         self._pending: OrderedDict[int, AccessUnit] = OrderedDict()
-        self._pts_base: int | None = None
+        self._pts_base: tuple[int, int] | None = None
         self._warned_future = False
         self.capture_time_source = CaptureTimeSource.ARRIVAL
         self.port = cfg.port
@@ -197,9 +197,10 @@ class RtpH264Source(ThreadedSource):
 
     def _decode(self, unit: AccessUnit) -> list[Frame]:
         av = self._av
-        if self._pts_base is None:
-            self._pts_base = unit.timestamp
-        pts = rtp_diff(unit.timestamp, self._pts_base)
+        if self._pts_base is None:  # (timestamp, unwrapped pts) of the previous access unit
+            self._pts_base = (unit.timestamp, 0)
+        pts = self._pts_base[1] + rtp_diff(unit.timestamp, self._pts_base[0])  # 64-bit
+        self._pts_base = (unit.timestamp, pts)
         self._pending[pts] = unit
         while len(self._pending) > 16:  # a decoder that never returns some frames
             self._pending.popitem(last=False)

@@ -184,3 +184,66 @@ async def test_sitl_camera_over_rtp_carries_the_renderers_capture_times(tmp_path
     assert sum(e < 1e-4 for e in errors_s) >= len(errors_s) // 2, errors_s
     assert max(errors_s) < 0.07, errors_s  # never off by more than one 15 Hz frame
     assert stats.decode_failures == 0
+
+
+def test_parse_rtp_skips_csrc_extension_and_padding():
+    import struct
+
+    header = struct.pack("!BBHII", 0x80 | 0x20 | 0x10 | 2, 0x80 | 96, 7, 1234, 0xABCD)
+    csrc = b"\x00\x00\x00\x01\x00\x00\x00\x02"
+    extension = struct.pack("!HH", 0xBEDE, 1) + b"\x01\x02\x03\x04"
+    payload = b"\x65\x88\x80"
+    packet = parse_rtp(header + csrc + extension + payload + b"\x00\x00\x03")
+    assert packet is not None
+    assert (packet.payload_type, packet.marker, packet.seq, packet.timestamp, packet.ssrc) == (
+        96, True, 7, 1234, 0xABCD)
+    assert packet.payload == payload
+    assert parse_rtp(b"\x40" + bytes(20)) is None  # version 1
+    assert parse_rtp(b"\x80\x60") is None  # too short
+
+
+def test_compound_rtcp_yields_the_sender_report():
+    import struct
+
+    from companion.camera.rtp_packets import parse_sender_reports
+    from companion.camera.timing import unix_to_ntp
+
+    msw, lsw = unix_to_ntp(1_800_000_000.25)
+    sr = struct.pack("!BBHIIIIII", 0x80, 200, 6, 0x1234, msw, lsw, 999, 10, 1000)
+    sdes = struct.pack("!BBH", 0x81, 202, 2) + struct.pack("!I", 0x1234) + b"\x01\x00\x00\x00"
+    (report,) = parse_sender_reports(sr + sdes)
+    assert report.ssrc == 0x1234 and report.rtp_timestamp == 999
+    assert report.t_unix_s == pytest.approx(1_800_000_000.25, abs=1e-6)
+    assert parse_sender_reports(sdes) == []
+
+
+def test_stap_a_carries_several_nal_units():
+    import struct
+
+    from companion.camera.rtp_packets import RtpPacket
+
+    sps, pps, idr = b"\x67\x42\x00", b"\x68\xce", b"\x65\x88\x84\x00"
+    stap = b"\x18" + b"".join(struct.pack("!H", len(n)) + n for n in (sps, pps))
+    d = H264Depacketizer()
+    assert d.push(RtpPacket(96, False, 1, 90, 5, stap), 1.0) == []
+    (unit,) = d.push(RtpPacket(96, True, 2, 90, 5, idr), 2.0)
+    assert unit.data == b"".join(b"\x00\x00\x00\x01" + n for n in (sps, pps, idr))
+    assert unit.keyframe and unit.t_arrival_s == 1.0  # the first packet's arrival
+
+
+async def test_capture_times_stay_right_across_rtp_timestamp_wraparound():
+    async with open_camera({"kind": "rtp", "port": 0, "stall_timeout_s": 5.0}) as source:
+        sender = H264RtpSender("127.0.0.1", source.port)
+        # RTP timestamps wrap through 2^32 0.1 s into the stream (12 frames at 60 Hz: 0.2 s)
+        sender._ts_offset = (-round((time.time() + 0.1) * 90000)) % 2**32
+        feeding = asyncio.create_task(stream(sender, 60))
+        try:
+            frames = [await source.recv() for _ in range(12)]
+            t_now = time.time()
+        finally:
+            await feeding
+            sender.close()
+        assert source.capture_time_source is CaptureTimeSource.RTCP
+    times = [f.t_capture_s for f in frames]
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert times[-1] - times[0] < 1.0 and abs(t_now - times[-1]) < 1.0  # not 2^32 ticks off
