@@ -43,6 +43,7 @@ __all__ = [
     "LoopConfig",
     "SafetyConfig",
     "ServiceConfig",
+    "SigningConfig",
     "SuppressionConfig",
     "format_validation_error",
     "load_config",
@@ -78,6 +79,76 @@ class FailsafeAuditConfig(BaseModel):
     ardupilot_require_fence: bool = False
 
 
+# --------------------------------------------------------------------------------------------
+# The autopilot link's defences (companion.vehicle.relay, companion.vehicle.signing)
+# --------------------------------------------------------------------------------------------
+
+
+class SigningConfig(BaseModel):
+    """MAVLink 2 message signing on the autopilot link (off while ``key_file`` is null).
+
+    ``key_file``: the 32-byte secret (64 hex digits; ``companion signing keygen``), owned by the
+    service's user and readable by nobody else (mode 0600/0400; anything else is refused). Put
+    the same key on the autopilot with ``companion signing provision``. ``timestamp_file``: where
+    the signing timestamp is persisted (never reused across restarts; default: the key file's
+    path + ``.timestamp``; must be writable). ``allow_unsigned``: message names accepted unsigned
+    from the autopilot's link (a telemetry radio injects RADIO_STATUS and cannot sign).
+    ``link_id``: the link id in our signatures.
+    """
+
+    model_config = _FROZEN
+
+    key_file: Path | None = None
+    timestamp_file: Path | None = None
+    allow_unsigned: tuple[str, ...] = ("RADIO_STATUS", "RADIO")
+    link_id: int = Field(0, ge=0, le=255)
+
+    @field_validator("allow_unsigned")
+    @classmethod
+    def _known_messages(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+        known = {c.msgname for c in mavlink.mavlink_map.values()}
+        unknown = [name for name in value if name not in known]
+        if unknown:
+            raise ValueError(
+                f"unknown MAVLink message name(s) {', '.join(unknown)}; allowed: names of the "
+                "ardupilotmega dialect, e.g. RADIO_STATUS, RADIO"
+            )
+        return value
+
+    def timestamp_path(self) -> Path | None:
+        if self.key_file is None:
+            return None
+        if self.timestamp_file is not None:
+            return self.timestamp_file
+        return self.key_file.with_name(self.key_file.name + ".timestamp")
+
+
+def _check_link_security(link: LinkConfig) -> None:
+    """Cross-checks of ``link.relay``, ``link.allowed_source`` and ``link.signing``."""
+    relayed = link.address.split("://", 1)[0] in ("udpin", "udpout", "tcpout")
+    if link.allowed_source is not None:
+        host, sep, port = link.allowed_source.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(
+                f"allowed_source {link.allowed_source!r} is not HOST:PORT (the autopilot's "
+                "source address, e.g. 127.0.0.1:14580); allowed: null (lock onto the first "
+                "autopilot heard) or HOST:PORT"
+            )
+        if not (link.relay and link.address.startswith("udpin://")):
+            raise ValueError(
+                "allowed_source needs link.relay: true and a udpin:// address (for udpout:// "
+                "and tcpout:// the relay believes only the address it connects to)"
+            )
+    if link.signing.key_file is not None and not (link.relay and relayed):
+        raise ValueError(
+            f"signing needs the relay on a udpin://, udpout:// or tcpout:// link (link.relay: "
+            f"true); {link.address!r} with relay {link.relay} cannot be signed (MAVSDK has no "
+            "signing)"
+        )
+
+
 class LinkConfig(BaseModel):
     """The MAVSDK link to the autopilot."""
 
@@ -96,6 +167,16 @@ class LinkConfig(BaseModel):
     telemetry_slow_rate_hz: float = Field(2.0, ge=0.2, le=20.0)
     require_home: bool = True
     audit: FailsafeAuditConfig = FailsafeAuditConfig()
+    # The link's defences (see SigningConfig and companion.vehicle.relay): MAVSDK connects to a
+    # filtering relay that locks onto the autopilot's source (udpin/udpout/tcpout links).
+    relay: bool = True
+    allowed_source: str | None = None
+    signing: SigningConfig = SigningConfig()
+
+    @model_validator(mode="after")
+    def _security(self) -> LinkConfig:
+        _check_link_security(self)
+        return self
 
     @field_validator("address")
     @classmethod

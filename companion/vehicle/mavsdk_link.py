@@ -43,6 +43,7 @@ from companion.errors import (
 )
 from companion.types import VelocityCommand
 from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
+from companion.vehicle.relay import LinkRelay, RelayStatus, build_relay
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +129,7 @@ class MavsdkLink:
         self._texts: list[str] = []
         self._changed = asyncio.Event()
         self._closed = False
+        self._relay: LinkRelay | None = None
 
     # --- plumbing ------------------------------------------------------------------------------
 
@@ -180,9 +182,15 @@ class MavsdkLink:
         if self._mavsdk is not None:
             return
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        # The filtering (signing) relay opens cfg.address; MAVSDK hears only the autopilot.
+        address = cfg.address
+        self._relay = build_relay(cfg, clock=self._clock)
+        if self._relay is not None:
+            await asyncio.to_thread(self._relay.start, cfg.connect_timeout_s)
+            address = self._relay.mavsdk_address
         self._mavsdk = Mavsdk(config)
         try:
-            await self._mavsdk.add_any_connection(cfg.address)
+            await self._mavsdk.add_any_connection(address)
         except MavsdkError as exc:
             await self.close()
             raise VehicleError("connect", f"cannot open {cfg.address}: {exc}") from None
@@ -467,4 +475,10 @@ class MavsdkLink:
         mavsdk, self._mavsdk = self._mavsdk, None
         if mavsdk is not None:
             mavsdk.destroy()
+        if self._relay is not None:
+            self._relay.close()
         self._update(connected=False)
+
+    def link_security(self) -> RelayStatus | None:
+        """The relay's view (locked source, signing, security events); None without a relay."""
+        return None if self._relay is None else self._relay.status()

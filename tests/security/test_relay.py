@@ -1,0 +1,257 @@
+"""The filtering relay on loopback, with raw UDP sockets standing in for the autopilot, a
+spoofer and MAVSDK (the real-MAVSDK path is in test_spoofing_sitl.py)."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.config import parse_config
+from companion.vehicle.relay import LinkRelay, build_relay
+from companion.vehicle.signing import (
+    Signer,
+    TimestampStore,
+    generate_key_file,
+    mavlink_timestamp_now,
+)
+
+KEY = bytes(range(1, 33))
+WRONG = bytes(range(5, 37))
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Peer:
+    """A UDP socket speaking MAVLink as ``system``/``component`` (optionally signing)."""
+
+    def __init__(self, system: int, component: int = 1, key: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.3)
+        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.link_id = 1
+            self.mav.signing.timestamp = mavlink_timestamp_now()
+            self.mav.signing.sign_outgoing = True
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return ("127.0.0.1", int(self.sock.getsockname()[1]))
+
+    def heartbeat(self, autopilot: int = mavlink.MAV_AUTOPILOT_PX4) -> bytes:
+        return self.mav.heartbeat_encode(2, autopilot, 81, 0x00060000, 4).pack(self.mav)
+
+    def send(self, data: bytes, port: int) -> None:
+        self.sock.sendto(data, ("127.0.0.1", port))
+
+    def received(self, timeout_s: float = 0.3) -> list[object]:
+        self.sock.settimeout(timeout_s)
+        out: list[object] = []
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except TimeoutError:
+                return out
+            out += [m for m in self.parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+            self.sock.settimeout(0.05)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def peers() -> Iterator[dict[str, Peer]]:
+    made = {
+        "autopilot": Peer(1),
+        "spoofer": Peer(1),
+        "other": Peer(7),
+        "mavsdk": Peer(245, 190),
+    }
+    yield made
+    for p in made.values():
+        p.close()
+
+
+def _start(relay: LinkRelay, mavsdk: Peer) -> int:
+    relay.start()
+    port = int(relay.mavsdk_address.rsplit(":", 1)[1])
+    mavsdk.send(mavsdk.heartbeat(mavlink.MAV_AUTOPILOT_INVALID), port)  # MAVSDK says hello
+    return port
+
+
+def _types(msgs: list[object]) -> list[str]:
+    return [m.get_type() for m in msgs]  # type: ignore[attr-defined]
+
+
+def test_locks_onto_the_first_autopilot_and_drops_everyone_else(peers: dict[str, Peer]) -> None:
+    vehicle_port = _free_port()
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}")
+    ap, spoofer, other, mavsdk = (peers[k] for k in ("autopilot", "spoofer", "other", "mavsdk"))
+    try:
+        mav_port = _start(relay, mavsdk)
+        assert relay.mavsdk_address.startswith("udpout://127.0.0.1:")
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        assert relay.status().locked_source == f"127.0.0.1:{ap.address[1]}"
+        assert relay.status().security_events == 0
+
+        # A second source claiming system 1: dropped, and a security event.
+        spoofer.send(spoofer.heartbeat(), vehicle_port)
+        gpi = spoofer.mav.global_position_int_encode(0, 0, 0, 0, 0, 0, 0, 0, 0).pack(spoofer.mav)
+        spoofer.send(gpi, vehicle_port)
+        # Another system from another source: dropped, no event.
+        other.send(other.heartbeat(), vehicle_port)
+        assert mavsdk.received() == []
+        status = relay.status()
+        assert status.security_events == 2
+        assert status.last_event is not None and status.last_event.kind == "spoofed_autopilot"
+        assert status.last_event.source == f"127.0.0.1:{spoofer.address[1]}"
+        assert "GLOBAL_POSITION_INT" in status.last_event.detail
+
+        # MAVSDK's traffic goes to the autopilot only.
+        mavsdk.send(
+            mavsdk.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mavsdk.mav),
+            mav_port,
+        )
+        assert _types(ap.received()) == ["COMMAND_LONG"]
+        assert spoofer.received(0.1) == [] and other.received(0.1) == []
+    finally:
+        relay.close()
+        relay.close()  # idempotent
+
+
+def test_no_lock_on_a_non_autopilot_heartbeat(peers: dict[str, Peer]) -> None:
+    vehicle_port = _free_port()
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}")
+    gcs, mavsdk, ap = peers["other"], peers["mavsdk"], peers["autopilot"]
+    try:
+        _start(relay, mavsdk)
+        gcs.send(gcs.heartbeat(mavlink.MAV_AUTOPILOT_INVALID), vehicle_port)  # a GCS, not an AP
+        assert mavsdk.received() == [] and relay.status().locked_source is None
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+    finally:
+        relay.close()
+
+
+def test_configured_source_only(peers: dict[str, Peer]) -> None:
+    vehicle_port = _free_port()
+    ap, spoofer, mavsdk = peers["autopilot"], peers["spoofer"], peers["mavsdk"]
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}", allowed_source=ap.address)
+    try:
+        _start(relay, mavsdk)
+        spoofer.send(spoofer.heartbeat(), vehicle_port)  # first, but not the configured source
+        assert mavsdk.received() == []
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        assert relay.status().locked_source == f"127.0.0.1:{ap.address[1]}"
+    finally:
+        relay.close()
+
+
+def _signing_relay(tmp_path: Path, port: int) -> LinkRelay:
+    signer = Signer(KEY, TimestampStore(tmp_path / "ts"))
+    return LinkRelay(
+        f"udpin://127.0.0.1:{port}",
+        signer=signer,
+        allow_unsigned=frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS}),
+    )
+
+
+def test_signing_relay_verifies_in_and_signs_out(tmp_path: Path) -> None:
+    vehicle_port = _free_port()
+    ap, wrong, mavsdk = Peer(1, key=KEY), Peer(1, key=WRONG), Peer(245, 190)
+    ap_plain = Peer(1)
+    ap_plain.sock.close()
+    ap_plain.sock = ap.sock  # the same source, sending unsigned
+    relay = _signing_relay(tmp_path, vehicle_port)
+    try:
+        mav_port = _start(relay, mavsdk)
+        ap.send(ap_plain.heartbeat(), vehicle_port)  # unsigned: no lock, nothing forwarded
+        ap.send(wrong.mav.heartbeat_encode(2, 12, 81, 0, 4).pack(wrong.mav), vehicle_port)
+        assert mavsdk.received() == []
+        assert relay.status().locked_source is None
+        ap.send(ap.heartbeat(), vehicle_port)  # correctly signed
+        got = mavsdk.received()
+        assert _types(got) == ["HEARTBEAT"] and not got[0].get_signed()  # type: ignore[attr-defined]
+        radio = ap_plain.mav.radio_status_encode(200, 190, 100, 10, 20, 0, 0).pack(ap_plain.mav)
+        ap.send(radio, vehicle_port)  # unsigned but on the allow-list
+        ap.send(ap_plain.mav.global_position_int_encode(0, 0, 0, 0, 0, 0, 0, 0, 0).pack(
+            ap_plain.mav), vehicle_port)  # unsigned, not allowed
+        assert _types(mavsdk.received()) == ["RADIO_STATUS"]
+        counters = relay.status().counters
+        assert counters["rejected_unsigned"] == 2 and counters["rejected_bad_signature"] == 1
+
+        # What MAVSDK sends arrives signed, and the autopilot's key verifies it.
+        mavsdk.send(
+            mavsdk.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mavsdk.mav),
+            mav_port,
+        )
+        verifier = mavlink.MAVLink(None)
+        verifier.signing.secret_key = KEY
+        verifier.signing.timestamp = mavlink_timestamp_now()
+        verifier.signing.allow_unsigned_callback = lambda *_: False
+        data, _ = ap.sock.recvfrom(65535)
+        (msg,) = verifier.parse_buffer(data)
+        assert msg.get_type() == "COMMAND_LONG" and msg.get_signed()
+    finally:
+        relay.close()
+        for p in (ap, wrong, mavsdk):
+            p.close()
+
+
+def test_a_lagging_autopilot_clock_is_brought_forward(tmp_path: Path) -> None:
+    vehicle_port = _free_port()
+    ap, mavsdk = Peer(1, key=KEY), Peer(245, 190)
+    ap.mav.signing.timestamp = mavlink_timestamp_now() - 300 * 100_000  # five minutes behind
+    relay = _signing_relay(tmp_path, vehicle_port)
+    try:
+        _start(relay, mavsdk)
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert mavsdk.received() == []  # too old for a new stream
+        ap.parser.signing.secret_key = KEY
+        ap.parser.signing.timestamp = ap.mav.signing.timestamp
+        nudges = ap.received()
+        assert _types(nudges) == ["HEARTBEAT"] and nudges[0].get_signed()  # type: ignore[attr-defined]
+        # The autopilot adopts the newer timestamp (as the MAVLink C library does) and is heard.
+        ap.mav.signing.timestamp = max(ap.mav.signing.timestamp, ap.parser.signing.timestamp)
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+    finally:
+        relay.close()
+        ap.close()
+        mavsdk.close()
+
+
+def test_build_relay_from_config(tmp_path: Path) -> None:
+    port = _free_port()
+    assert build_relay(parse_config({"link": {"relay": False}}).link) is None
+    serial = parse_config({"link": {"address": "serial:///dev/ttyAMA0:921600"}}).link
+    assert build_relay(serial) is None  # point to point: MAVSDK opens it
+    key = tmp_path / "link.key"
+    generate_key_file(key)
+    cfg = parse_config(
+        {"link": {"address": f"udpin://127.0.0.1:{port}", "signing": {"key_file": str(key)}}}
+    ).link
+    relay = build_relay(cfg)
+    assert relay is not None
+    try:
+        relay.start()
+        assert relay.status().signing is True
+        assert (tmp_path / "link.key.timestamp").exists()
+    finally:
+        relay.close()
+    key.chmod(0o644)
+    with pytest.raises(Exception, match="group or others"):
+        build_relay(cfg)
