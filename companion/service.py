@@ -128,6 +128,10 @@ class CompanionService:
         self._started = asyncio.Event()
         self._owns_recorder = False
         self._camera_error: str | None = None
+        # Link security (companion.vehicle.relay): events seen, the last one, when hold was asked.
+        self._security_seen = 0
+        self._security_event: dict[str, Any] | None = None
+        self._security_hold_s = -math.inf
         self.exit_signal: int | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -392,6 +396,7 @@ class CompanionService:
         while True:
             tel = self._link.telemetry()
             now = self._clock()
+            self._check_link_security(now)
             self._log_event_tel(now)
             s = self.loop.status
             self._notifier.status(
@@ -399,6 +404,30 @@ class CompanionService:
                 f"loop={s.mode.value} behaviour={s.behaviour.value}"
             )
             await asyncio.sleep(0.2)
+
+    def _check_link_security(self, now: float) -> None:
+        """Another source claimed the autopilot's system id (the relay dropped it): stop
+        commanding, hold the vehicle if it flies offboard, refuse ``start`` from now on."""
+        assert self._link is not None and self.loop is not None
+        security = getattr(self._link, "link_security", None)
+        status = security() if security is not None else None
+        if status is None or status.security_events <= self._security_seen:
+            return
+        self._security_seen = status.security_events
+        event = status.last_event.as_dict() if status.last_event is not None else {}
+        if self._security_event is None:
+            log.error("security event on the autopilot link: %s; holding", event)
+        self._security_event = {**event, "count": status.security_events}
+        self._log_event("security_event", **self._security_event)
+        if self.loop.mode is not LoopMode.IDLE:
+            self.loop.disengage(now, "security_event")
+            self._link.zero_velocity_threadsafe()  # what MAVSDK re-sends until the hold: zero
+            self.loop.watchdog.sent(VelocityCommand.zero(), None)
+        if self._link.telemetry().flight_mode is FlightMode.OFFBOARD and (
+            now - self._security_hold_s > 2.0
+        ):
+            self._security_hold_s = now
+            self._request_action(Action.HOLD)
 
     def _log_event_tel(self, now: float) -> None:
         assert self._link is not None
@@ -486,6 +515,12 @@ class CompanionService:
             now = self._clock()
             if not tel.armed or not tel.in_air:
                 raise SafetyError("start: the vehicle must be armed and airborne (take off first)")
+            if self._security_event is not None:
+                raise SafetyError(
+                    "start: refused after a security event on the autopilot link "
+                    f"({self._security_event.get('detail', '?')}); land or return, and find "
+                    "the sender before flying again (restart the service to clear)"
+                )
             if loop.mode is LoopMode.ACTIVE and loop.guard.may_command:
                 return {"mode": "active", "note": "already started"}
             frame = self._frame
@@ -612,6 +647,10 @@ class CompanionService:
                 "yaw_deg": _finite(tel.yaw_deg),
                 "battery_remaining": _finite(tel.battery_remaining),
             }
+        security = getattr(self._link, "link_security", None)
+        relay = security() if security is not None else None
+        if relay is not None:
+            out["link_security"] = {**relay.as_dict(), "event": self._security_event}
         if s is not None and self.loop is not None:
             cmd = dataclasses.asdict(s.command)
             out["loop"] = {
