@@ -122,6 +122,13 @@ def status_table(status: dict[str, Any]) -> Any:
         ("corrupt frames", str(loop.get("corrupt_frames", 0))),
         ("last event", str(loop.get("last_event") or "-")),
     ]
+    security = status.get("link_security")
+    if security:  # the relay in front of MAVSDK (companion.vehicle.relay)
+        event = security.get("event")
+        rows.append(("link lock", f"{security.get('locked_source') or 'none yet'} (signing "
+                     f"{'on' if security.get('signing') else 'off'})"))
+        rows.append(("security", f"[red]{event.get('kind')} from {event.get('source')}[/]"
+                     if event else "no events"))
     for key, value in rows:
         table.add_row(key, value)
     return table
