@@ -33,15 +33,26 @@ inf, negative, wrong shape) raises :class:`companion.errors.InputError`.
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from companion.decision import Commitment, DecisionConfig, DecisionDetector, DecisionEvent
+from companion.decision import (
+    Commitment,
+    DecisionConfig,
+    DecisionDetector,
+    DecisionEvent,
+    Option,
+    Reversal,
+)
 from companion.errors import InputError
 from companion.types import ControllerOutput, DecisionPhase, VelocityCommand
+
+if TYPE_CHECKING:
+    from companion.geometry import SolidAngleResampler
 
 __all__ = ["ControllerConfig", "NeuralController"]
 
@@ -75,6 +86,15 @@ class ControllerConfig(BaseModel):
     )
     mount_pitch_deg: float = Field(
         0.0, ge=-90.0, le=90.0, description="Camera tilt above body forward (deg, + up), -90..90."
+    )
+    evidence_cells: Literal["equal_angle", "pixels"] = Field(
+        "equal_angle",
+        description="How evidence pixels become neurons. equal_angle: one neuron per cell of a "
+        "grid uniform in azimuth and elevation over the view, its evidence the "
+        "solid-angle-weighted mean of the pixels inside (a target drives the population the "
+        "same wherever it sits in the image); pixels: area averaging of image pixels (on a "
+        "pinhole, edge pixels are narrower in angle, so a target near the edge covers more "
+        "neurons and gains weight).",
     )
 
     # --- neural dynamics ---
@@ -221,13 +241,34 @@ class ControllerConfig(BaseModel):
 
 
 def _rays(cfg: ControllerConfig) -> tuple[np.ndarray, np.ndarray]:
-    """True body rays (3, k) and the optical axis (3,) for the configured camera."""
-    from companion.geometry import camera_mount_rotation, equiangular_rays, pinhole_rays
+    """True body rays (3, k) of the neurons and the optical axis (3,) for the configured camera
+    (``evidence_cells="equal_angle"``: the centres of the equal-angle cells)."""
+    from companion.geometry import (
+        camera_mount_rotation,
+        camera_vfov_deg,
+        equiangular_rays,
+        pinhole_rays,
+    )
 
     R = camera_mount_rotation(pitch_deg=cfg.mount_pitch_deg)
-    fn = pinhole_rays if cfg.camera_model == "pinhole" else equiangular_rays
-    P = fn(cfg.cols, cfg.rows, cfg.hfov_deg, cfg.vfov_deg, R_body_cam=R)
+    if cfg.evidence_cells == "equal_angle":
+        v = camera_vfov_deg(
+            cfg.camera_model, cfg.evidence_width, cfg.evidence_height, cfg.hfov_deg, cfg.vfov_deg
+        )
+        P = equiangular_rays(cfg.cols, cfg.rows, cfg.hfov_deg, v, R_body_cam=R)
+    else:
+        fn = pinhole_rays if cfg.camera_model == "pinhole" else equiangular_rays
+        P = fn(cfg.cols, cfg.rows, cfg.hfov_deg, cfg.vfov_deg, R_body_cam=R)
     return P, R @ np.array([0.0, 0.0, 1.0])
+
+
+@functools.lru_cache(maxsize=16)
+def _resampler(
+    model: str, h: int, w: int, rows: int, cols: int, hfov: float, vfov: float | None
+) -> SolidAngleResampler:
+    from companion.geometry import SolidAngleResampler
+
+    return SolidAngleResampler(model, (h, w), rows, cols, hfov, vfov)
 
 
 class NeuralController:
@@ -249,6 +290,19 @@ class NeuralController:
         self._u_pop = np.zeros((cfg.rows, cfg.cols))
         self._u_eff = np.empty(self.k)
         self._centre = (cfg.rows // 2) * cfg.cols + cfg.cols // 2
+        self._cells = (
+            _resampler(
+                cfg.camera_model,
+                cfg.evidence_height,
+                cfg.evidence_width,
+                cfg.rows,
+                cfg.cols,
+                cfg.hfov_deg,
+                cfg.vfov_deg,
+            )
+            if cfg.evidence_cells == "equal_angle"
+            else None
+        )
         self._detector = DecisionDetector(cfg.decision)
         self.reset()
 
@@ -267,6 +321,7 @@ class NeuralController:
         self.last_gain = float("nan")
         self.last_threshold = float("nan")
         self.last_options = 0
+        self.last_option_list: tuple[Option, ...] = ()
 
     @property
     def state(self) -> np.ndarray:
@@ -296,11 +351,17 @@ class NeuralController:
         return e
 
     def _downsample(self, e: np.ndarray) -> np.ndarray:
-        """Area average to (rows, cols): OpenCV INTER_AREA, which equals
-        :class:`companion.geometry.AreaDownsampler` (tested to 1e-7) and needs no BLAS."""
+        """Evidence per neuron, (rows, cols). ``evidence_cells="equal_angle"``: the
+        solid-angle-weighted mean over each equal-angle cell
+        (:class:`companion.geometry.SolidAngleResampler`); ``"pixels"``: area average, OpenCV
+        INTER_AREA, which equals :class:`companion.geometry.AreaDownsampler` (tested to 1e-7)
+        and needs no BLAS."""
         import cv2
 
         cfg = self.config
+        if self._cells is not None:
+            self._u_pop[...] = self._cells(e)
+            return self._u_pop
         if e.dtype != np.float64 and e.dtype != np.float32:
             e = e.astype(np.float32)
         if e.shape == (cfg.rows, cfg.cols):
@@ -356,8 +417,10 @@ class NeuralController:
             )
 
         w = self._weights(n, u, u_pop)
-        options = self._count_options(w) if float(w.sum()) > 0.0 else 0
+        found = self._options(w) if float(w.sum()) > 0.0 else ()
+        options = len(found)
         self.last_options = options
+        self.last_option_list = found
         pw = self.P_body @ w
         w_sum = float(w.sum())
         norm = float(np.linalg.norm(pw))
@@ -369,7 +432,9 @@ class NeuralController:
         else:
             direction, speed = None, 0.0
 
-        events = self._detector.update(self._t_s, eig, max(options, 1), direction, cfg.c)
+        events = self._detector.update(
+            self._t_s, eig, max(options, 1), direction, cfg.c, found if found else None
+        )
         self.last_events = tuple(events)
         phase = self._detector.phase
         if phase == DecisionPhase.UNDECIDED:
@@ -377,7 +442,10 @@ class NeuralController:
         command = self._command(direction, speed, dt)
         target_share = float(np.count_nonzero(u_pop > cfg.evidence_floor)) / self.k
         committed_now = any(isinstance(ev, Commitment) for ev in events)
-        return ControllerOutput(command, phase, eig, direction, target_share, committed_now)
+        reversed_now = any(isinstance(ev, Reversal) for ev in events)
+        return ControllerOutput(
+            command, phase, eig, direction, target_share, committed_now, reversed_now
+        )
 
     def _weights(self, n: np.ndarray, u: np.ndarray, u_pop: np.ndarray) -> np.ndarray:
         cfg = self.config
@@ -405,17 +473,33 @@ class NeuralController:
         np.maximum(w, 0.0, out=w)
         return w
 
-    def _count_options(self, w: np.ndarray) -> int:
+    def _options(self, w: np.ndarray) -> tuple[Option, ...]:
+        """The options: 8-connected clusters of above-threshold activity holding at least
+        ``min_option_share`` of it, ordered left to right, each with its bearing (of the
+        cluster's activity-weighted mean true ray) and its share of the activity."""
         cfg = self.config
         import cv2
 
         active = (w > 0.0).reshape(cfg.rows, cfg.cols).view(np.uint8)
         n_labels, labels = cv2.connectedComponents(active, connectivity=8)
-        count = n_labels - 1  # label 0 is the background
-        if count <= 1:
-            return count
-        mass = np.bincount(labels.ravel(), weights=w, minlength=n_labels)[1:]
-        return int(np.count_nonzero(mass >= cfg.min_option_share * float(mass.sum())))
+        flat = labels.ravel()
+        mass = np.bincount(flat, weights=w, minlength=n_labels)[1:]  # label 0: background
+        total = float(mass.sum())
+        keep = (
+            [int(j) for j in np.nonzero(mass >= cfg.min_option_share * total)[0]]
+            if n_labels > 2
+            else [0]
+        )
+        P = self.P_body
+        out: list[Option] = []
+        for j in keep:
+            cluster = np.where(flat == j + 1, w, 0.0)
+            x, y, z = P @ cluster
+            az = math.degrees(math.atan2(y, x))
+            el = math.degrees(math.atan2(-z, math.hypot(x, y)))
+            out.append(Option(az, el, float(mass[j]) / total))
+        out.sort(key=lambda o: o.azimuth_deg)
+        return tuple(out)
 
     def _command(
         self, direction: tuple[float, float, float] | None, speed: float, dt: float

@@ -40,7 +40,15 @@ from pydantic import BaseModel, ConfigDict, Field
 from companion.errors import InputError
 from companion.types import DecisionPhase
 
-__all__ = ["Commitment", "DecisionConfig", "DecisionDetector", "DecisionEvent", "Indecision"]
+__all__ = [
+    "Commitment",
+    "DecisionConfig",
+    "DecisionDetector",
+    "DecisionEvent",
+    "Indecision",
+    "Option",
+    "Reversal",
+]
 
 
 class DecisionConfig(BaseModel):
@@ -85,6 +93,34 @@ class DecisionConfig(BaseModel):
         description="After an indecision, commitment when Re(lambda)/rate_ref falls below -off "
         "(hysteresis against chatter at the crossing). Range 0..1.",
     )
+    commit_share: float = Field(
+        0.8,
+        ge=0.0,
+        le=1.0,
+        description="With options passed to update(): commit (and reverse) only when the "
+        "leading option holds at least this share of the above-background activity, i.e. the "
+        "state has actually chosen. 0..1.",
+    )
+    commit_margin: float = Field(
+        0.6,
+        ge=0.0,
+        le=1.0,
+        description="... and leads the next option by at least this share. 0..1.",
+    )
+    reversal_s: float = Field(
+        0.2,
+        ge=0.0,
+        le=60.0,
+        description="After a commitment, another option that leads by commit_share and "
+        "commit_margin for this long (s) is a change of mind: a Reversal event. 0..60.",
+    )
+    match_deg: float = Field(
+        20.0,
+        gt=0.0,
+        le=180.0,
+        description="After a commitment the chosen option is followed from frame to frame as "
+        "the option whose bearing is nearest its last one, within this angle (deg). (0, 180].",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,12 +132,31 @@ class Indecision:
 
 
 @dataclass(frozen=True, slots=True)
-class Commitment:
-    """A decision was taken. ``direction_body``: unit FRD vector of the chosen direction.
+class Option:
+    """One option of the population: a cluster of above-background activity.
 
-    ``kind``: ``"bifurcation"`` (after an indecision) or ``"vision"`` (options vanished from
-    view). ``t_onset_s``: time of the indecision that started it (None for vision decisions).
-    ``azimuth_deg`` positive right, ``elevation_deg`` positive up.
+    ``azimuth_deg`` (positive right) and ``elevation_deg`` (positive up): body-frame bearing of
+    the cluster's activity-weighted mean direction. ``share``: its part of all above-background
+    activity, in [0, 1].
+    """
+
+    azimuth_deg: float
+    elevation_deg: float
+    share: float
+
+
+@dataclass(frozen=True, slots=True)
+class Commitment:
+    """A decision was taken. ``direction_body``: unit FRD vector of the commanded direction.
+
+    ``kind``: ``"bifurcation"`` (after an indecision) or ``"vision"`` (the options dropped to
+    one without an indecision: the phase becomes COMMITTED without an eigenvalue crossing).
+    ``t_onset_s``: time of the indecision that started it (None for vision decisions).
+    ``azimuth_deg`` positive right, ``elevation_deg`` positive up (of ``direction_body``).
+    The chosen option: ``option_index`` (its index among the ``n_options`` options, ordered
+    left to right by azimuth; -1 when the caller passed no options), ``option_azimuth_deg`` /
+    ``option_elevation_deg`` (its bearing, nan when unknown) and ``option_share`` (its share of
+    the above-background activity).
     """
 
     t_s: float
@@ -110,9 +165,35 @@ class Commitment:
     azimuth_deg: float
     elevation_deg: float
     t_onset_s: float | None
+    option_index: int = -1
+    option_azimuth_deg: float = math.nan
+    option_elevation_deg: float = math.nan
+    option_share: float = math.nan
+    n_options: int = 0
 
 
-DecisionEvent = Indecision | Commitment
+@dataclass(frozen=True, slots=True)
+class Reversal:
+    """A change of mind after a commitment: another option now holds the activity.
+
+    ``from_azimuth_deg``: last bearing of the option chosen before; ``option_*`` and
+    ``n_options`` describe the new choice as in :class:`Commitment`; ``direction_body`` /
+    ``azimuth_deg`` are the commanded direction. The phase stays COMMITTED (to the new option).
+    """
+
+    t_s: float
+    from_azimuth_deg: float
+    direction_body: tuple[float, float, float] | None
+    azimuth_deg: float
+    elevation_deg: float
+    option_index: int
+    option_azimuth_deg: float
+    option_elevation_deg: float
+    option_share: float
+    n_options: int
+
+
+DecisionEvent = Indecision | Commitment | Reversal
 
 
 def _angles(d: tuple[float, float, float] | None) -> tuple[float, float]:
@@ -138,6 +219,15 @@ class DecisionDetector:
         self._multi_count = 0  # consecutive updates with >= 2 options
         self._t_single: float | None = None  # since when exactly 1 option has been active
         self._t_last_evidence: float | None = None
+        self._chosen: Option | None = None  # the committed option, followed frame to frame
+        self._t_rival: float | None = None  # since when another option has led decisively
+        self._options: tuple[Option, ...] | None = None
+
+    @property
+    def chosen(self) -> Option | None:
+        """The option committed to (its latest bearing), or None (no commitment, or the caller
+        passes no options)."""
+        return self._chosen
 
     @property
     def phase(self) -> DecisionPhase:
@@ -155,13 +245,20 @@ class DecisionDetector:
         n_options: int,
         direction_body: tuple[float, float, float] | None,
         rate_ref: float = 1.0,
+        options: tuple[Option, ...] | None = None,
     ) -> list[DecisionEvent]:
         """Advance with one sample; return the events it produced (usually none).
 
         ``t_s``: sample time (s, non-decreasing). ``eigenvalue``: dominant tangent eigenvalue
-        (1/model time). ``n_options``: active options (clusters of above-background activity;
-        0 = no evidence). ``direction_body``: the commanded unit direction or None.
-        ``rate_ref`` > 0 scales the eigenvalue (the controller passes ``a * k``).
+        (per model time unit; the thresholds compare ``Re(eigenvalue) / rate_ref``).
+        ``n_options``: active options (clusters of above-background activity; 0 = no
+        evidence). ``direction_body``: the commanded unit direction or None. ``rate_ref`` > 0
+        scales the eigenvalue (the controller passes ``a * k = c``). ``options``: the options
+        themselves, ordered left to right (the controller passes them); with them a
+        commitment also needs the leading option to hold ``commit_share`` of the activity and
+        lead the next by ``commit_margin``, the commitment names that option, and a later
+        decisive lead of another option is a :class:`Reversal`. Returns the events of this
+        sample: at most one :class:`Indecision`, :class:`Commitment` or :class:`Reversal`.
         """
         t = float(t_s)
         if not math.isfinite(t) or (self._t_prev is not None and t < self._t_prev):
@@ -170,6 +267,7 @@ class DecisionDetector:
             raise InputError(f"rate_ref must be positive, got {rate_ref!r}")
         if n_options < 0:
             raise InputError(f"n_options must be >= 0, got {n_options!r}")
+        self._options = options
         x = complex(eigenvalue).real / rate_ref
         if not math.isfinite(x):
             x = self._x_prev if math.isfinite(self._x_prev) else -1.0
@@ -187,6 +285,14 @@ class DecisionDetector:
 
         if n_options > 0:
             self._t_last_evidence = t
+        if self._chosen is not None and options:
+            committed = self._phase == DecisionPhase.COMMITTED and self._onset is None
+            rev = self._follow(t, options, direction_body, committed)
+            if rev is not None:
+                if x < -off:
+                    self._armed = True
+                self._t_prev, self._x_prev = t, x
+                return [rev]
         if n_options == 0:
             self._phase = DecisionPhase.NO_EVIDENCE
             stale = (
@@ -210,11 +316,16 @@ class DecisionDetector:
             self._armed = False
             self._phase = DecisionPhase.UNDECIDED
             events.append(Indecision(t_s=t_on, eigenvalue=complex(eigenvalue)))
-        elif self._onset is not None and (x < -off or single_settled):
+        elif self._onset is not None and (x < -off or single_settled) and self._chose():
             events.append(self._commit(t, "bifurcation", direction_body))
         elif self._onset is not None:
             self._phase = DecisionPhase.UNDECIDED  # evidence back after a dropout, still deciding
-        elif self._onset is None and n_options == 1 and self._phase != DecisionPhase.COMMITTED:
+        elif (
+            self._onset is None
+            and n_options == 1
+            and self._phase != DecisionPhase.COMMITTED
+            and self._chose()
+        ):
             events.append(self._commit(t, "vision", direction_body))
         elif self._onset is None and n_options >= 2 and self._phase == DecisionPhase.NO_EVIDENCE:
             self._phase = DecisionPhase.UNDECIDED
@@ -226,11 +337,91 @@ class DecisionDetector:
         self._t_prev, self._x_prev = t, x
         return events
 
+    def _leader(self) -> tuple[int, Option] | None:
+        """The leading option if it leads decisively (share and margin), else None."""
+        opts = self._options
+        if not opts:
+            return None
+        i = max(range(len(opts)), key=lambda j: opts[j].share)
+        second = max((o.share for j, o in enumerate(opts) if j != i), default=0.0)
+        lead = opts[i]
+        cfg = self.config
+        if lead.share >= cfg.commit_share and lead.share - second >= cfg.commit_margin:
+            return i, lead
+        return None
+
+    def _chose(self) -> bool:
+        """Has the state chosen? (Always True without options: the eigenvalue rule alone.)"""
+        return self._options is None or self._leader() is not None
+
+    def _follow(
+        self,
+        t: float,
+        options: tuple[Option, ...],
+        d: tuple[float, float, float] | None,
+        committed: bool,
+    ) -> Reversal | None:
+        """Follow the chosen option; while committed, a decisive lead of another one for
+        ``reversal_s`` is a reversal."""
+        assert self._chosen is not None
+        prev = self._chosen
+        near = min(options, key=lambda o: abs(o.azimuth_deg - prev.azimuth_deg))
+        if abs(near.azimuth_deg - prev.azimuth_deg) <= self.config.match_deg:
+            self._chosen = near
+        leader = self._leader()
+        if not committed:
+            self._t_rival = None
+            return None
+        if leader is None or leader[1] is self._chosen:
+            self._t_rival = None
+            return None
+        if self._t_rival is None:
+            self._t_rival = t
+        if t - self._t_rival < self.config.reversal_s:
+            return None
+        i, lead = leader
+        az, el = _angles(d)
+        self._chosen, self._t_rival = lead, None
+        return Reversal(
+            t,
+            prev.azimuth_deg,
+            d,
+            az,
+            el,
+            i,
+            lead.azimuth_deg,
+            lead.elevation_deg,
+            lead.share,
+            len(options),
+        )
+
     def _commit(
         self, t: float, kind: Literal["bifurcation", "vision"], d: tuple[float, float, float] | None
     ) -> Commitment:
         az, el = _angles(d)
-        ev = Commitment(t, kind, d, az, el, self._onset if kind == "bifurcation" else None)
+        onset = self._onset if kind == "bifurcation" else None
+        leader = self._leader()
+        if leader is None:
+            ev = Commitment(t, kind, d, az, el, onset)
+            self._chosen = None
+        else:
+            i, lead = leader
+            n_opt = len(self._options or ())
+            ev = Commitment(
+                t,
+                kind,
+                d,
+                az,
+                el,
+                onset,
+                i,
+                lead.azimuth_deg,
+                lead.elevation_deg,
+                lead.share,
+                n_opt,
+            )
+            self._chosen = lead
+        self._t_rival = None
         self._onset = None
         self._phase = DecisionPhase.COMMITTED
         self._multi_count = 0

@@ -26,7 +26,9 @@ from companion.errors import InputError
 __all__ = [
     "R_BODY_CAM_FORWARD",
     "AreaDownsampler",
+    "SolidAngleResampler",
     "camera_mount_rotation",
+    "camera_vfov_deg",
     "downsample_area",
     "equiangular_rays",
     "pinhole_rays",
@@ -254,3 +256,108 @@ def downsample_area(evidence_hw: np.ndarray, rows: int, cols: int) -> np.ndarray
     if e.ndim != 2:
         raise InputError(f"evidence map must be 2-D (H, W), got shape {e.shape}")
     return AreaDownsampler(e.shape, rows, cols)(e)
+
+
+# --------------------------------------------------------------------------------------------
+# evidence per equal-angle cell (a target's drive must not depend on where it sits in the image)
+
+
+def camera_vfov_deg(
+    model: str, width_px: int, height_px: int, hfov_deg: float, vfov_deg: float | None
+) -> float:
+    """The camera's vertical field of view (deg) through the image centre: ``vfov_deg`` if
+    given, else square pixels (pinhole ``2 atan(tan(hfov/2) H/W)``, equiangular ``hfov H/W``)."""
+    if vfov_deg is not None:
+        return _check_fov("vfov_deg", vfov_deg, 180.0)
+    h = _check_fov("hfov_deg", hfov_deg, 180.0)
+    if model == "pinhole":
+        return math.degrees(2.0 * math.atan(math.tan(math.radians(h) / 2.0) * height_px / width_px))
+    if model == "equiangular":
+        return h * height_px / width_px
+    raise InputError(f"camera model must be 'pinhole' or 'equiangular', got {model!r}")
+
+
+class SolidAngleResampler:
+    """Evidence of an ``(H, W)`` camera image integrated over ``rows x cols`` equal-angle cells.
+
+    The cells tile the view uniformly in azimuth and elevation (the grid of
+    :func:`equiangular_rays` over ``hfov_deg`` x the camera's vertical FOV), whatever the lens;
+    each cell's value is the solid-angle-weighted mean of the image pixels inside it:
+    ``u_j = sum_p w_pj e_p / sum_p w_pj`` with ``w_pj`` the solid angle of the part of pixel
+    ``p`` that falls in cell ``j`` (pinhole: ``dx dy / (1 + x^2 + y^2)^(3/2)`` at unit focal
+    length; equiangular: ``cos(el) d(az) d(el)``). So a target covers the same number of cells
+    (and gives the same summed evidence) at the image centre and near its edge, where pinhole
+    pixels are narrower in angle. Pixels are split into ``supersample`` parts per axis (16
+    along a 1-pixel-high image's row) to place cell borders inside pixels; the weights are a
+    sparse ``(k, H W)`` matrix built once. Cells that no pixel reaches (the corners of the
+    angular grid outside a pinhole image) get evidence 0. :attr:`rays_cam`: the cells' centre
+    rays in camera coordinates (x right, y down, z forward).
+    """
+
+    def __init__(
+        self,
+        model: str,
+        in_hw: tuple[int, int],
+        rows: int,
+        cols: int,
+        hfov_deg: float,
+        vfov_deg: float | None = None,
+        supersample: int = 4,
+    ) -> None:
+        from scipy import sparse
+
+        c, r = _check_grid(cols, rows)
+        w_in, h_in = _check_grid(in_hw[1], in_hw[0])
+        h = _check_fov("hfov_deg", hfov_deg, 180.0)
+        v = camera_vfov_deg(model, w_in, h_in, h, vfov_deg)
+        if int(supersample) < 1:
+            raise InputError(f"supersample must be >= 1, got {supersample!r}")
+        self.in_hw, self.out_rc = (h_in, w_in), (r, c)
+        self.hfov_deg, self.vfov_deg = h, v
+        sx = max(int(supersample), 16 if h_in == 1 else 1)
+        sy = 1 if h_in == 1 else int(supersample)
+        # sub-pixel centres as fractions across the image, and their solid angles
+        fx = (np.arange(w_in * sx) + 0.5) / (w_in * sx)
+        fy = (np.arange(h_in * sy) + 0.5) / (h_in * sy)
+        if model == "pinhole":
+            half_w = math.tan(math.radians(h) / 2.0)
+            half_h = math.tan(math.radians(v) / 2.0)
+            x = (fx * 2.0 - 1.0) * half_w
+            y = (fy * 2.0 - 1.0) * half_h
+            X, Y = np.meshgrid(x, y)
+            q = 1.0 + X * X + Y * Y
+            omega = (2.0 * half_w / x.size) * (2.0 * half_h / y.size) / q**1.5
+            az = np.arctan2(X, 1.0)
+            el = np.arctan2(Y, np.sqrt(1.0 + X * X))
+        elif model == "equiangular":
+            A, E = np.meshgrid(np.radians((fx - 0.5) * h), np.radians((fy - 0.5) * v))
+            omega = np.cos(E) * (math.radians(h) / fx.size) * (math.radians(v) / fy.size)
+            az, el = A, E
+        else:
+            raise InputError(f"camera model must be 'pinhole' or 'equiangular', got {model!r}")
+        cx = np.clip(np.floor((az / math.radians(h) + 0.5) * c), 0, c - 1).astype(np.int64)
+        cy = np.clip(np.floor((el / math.radians(v) + 0.5) * r), 0, r - 1).astype(np.int64)
+        cell = (cy * c + cx).ravel()
+        py = np.repeat(np.arange(h_in), sy)[:, None]
+        px = np.repeat(np.arange(w_in), sx)[None, :]
+        pix = (py * w_in + px).ravel()
+        M = sparse.coo_matrix((omega.ravel(), (cell, pix)), shape=(r * c, h_in * w_in)).tocsr()
+        M.sum_duplicates()
+        cell_omega = np.asarray(M.sum(axis=1)).ravel()
+        #: (k,) solid angle (sr) of the image inside each cell (0: no pixel reaches it)
+        self.cell_solid_angle_sr = cell_omega
+        inv = np.where(cell_omega > 0.0, 1.0 / np.where(cell_omega > 0.0, cell_omega, 1.0), 0.0)
+        self._M = sparse.diags(inv) @ M
+        self._M = self._M.tocsr()
+        tx, ty = _cell_centres(c, r)
+        aa = np.radians((tx - 0.5) * h)
+        ee = np.radians((ty - 0.5) * v)
+        self.rays_cam = np.stack([np.cos(ee) * np.sin(aa), np.sin(ee), np.cos(ee) * np.cos(aa)])
+
+    def __call__(self, evidence_hw: np.ndarray) -> np.ndarray:
+        """``evidence_hw`` (H, W) -> (rows, cols) float64 solid-angle-weighted cell means."""
+        e = np.asarray(evidence_hw)
+        if e.shape != self.in_hw:
+            raise InputError(f"evidence map must have shape {self.in_hw}, got {e.shape}")
+        out = self._M @ e.reshape(-1).astype(np.float64, copy=False)
+        return np.asarray(out).reshape(self.out_rc)

@@ -61,7 +61,9 @@ class ControllerOutput:
     space (1/s in the model's time units). ``direction_body``: unit FRD vector of the commanded
     direction, or None when there is none. ``target_share``: fraction of the view whose evidence is
     above background (the service uses it for target-reached / local avoidance).
-    ``committed_now``: True only in the update where a commitment event happened.
+    ``committed_now``: True only in the update where a commitment event happened;
+    ``reversed_now``: True only in the update where a reversal (a change of mind after a
+    commitment, :class:`companion.decision.Reversal`) happened.
     """
 
     command: VelocityCommand
@@ -70,3 +72,4 @@ class ControllerOutput:
     direction_body: tuple[float, float, float] | None
     target_share: float
     committed_now: bool = False
+    reversed_now: bool = False

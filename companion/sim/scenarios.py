@@ -10,11 +10,21 @@ threshold, to show that without the mechanism the robot still reaches targets, b
 
 from __future__ import annotations
 
+import math
+
 from companion.controller import ControllerConfig
 from companion.errors import InputError
 from companion.sim.vision2d import Disk, Scenario
 
-__all__ = ["SCENARIOS", "get_scenario", "ours_controller", "paper_literal_controller"]
+__all__ = [
+    "HARD_CASES",
+    "SCENARIOS",
+    "get_scenario",
+    "hard_case",
+    "ours_controller",
+    "paper_literal_controller",
+    "shipped_controller",
+]
 
 
 def ours_controller(**overrides: object) -> ControllerConfig:
@@ -34,6 +44,21 @@ def ours_controller(**overrides: object) -> ControllerConfig:
         substeps=3,
         noise_sigma=1e-4,
         speed_m_s=1.0,
+        vertical=False,
+    )
+    base.update(overrides)
+    return ControllerConfig(**base)  # type: ignore[arg-type]
+
+
+def shipped_controller(hfov_deg: float, camera_px: int, **overrides: object) -> ControllerConfig:
+    """The shipped controller defaults (``ControllerConfig()``) on a 1 x 64 population behind a
+    1 x ``camera_px`` pinhole row (64: one pixel per neuron; 256: area-averaged 4 -> 1)."""
+    base: dict[str, object] = dict(
+        evidence_height=1,
+        evidence_width=camera_px,
+        rows=1,
+        cols=64,
+        hfov_deg=hfov_deg,
         vertical=False,
     )
     base.update(overrides)
@@ -61,6 +86,55 @@ _MULTI = (
 )
 
 
+#: The hard cases of a world we did not build (issue 11): binary evidence, pinhole FOV 90-120,
+#: targets about 6 pixels wide where the decision is due, equal ("sym") and unequal ("near":
+#: the left disk 2 m nearer) distances, one pixel per neuron or 256 -> 64 area averaging
+#: ("-avg"), position noise 5 cm / sqrt(s), the shipped controller.
+HARD_FOVS: tuple[int, ...] = (90, 110, 120)
+HARD_CASES: tuple[str, ...] = tuple(
+    f"hard-{kind}{fov}{avg}"
+    for kind in ("sym", "near")
+    for fov in HARD_FOVS
+    for avg in ("", "-avg")
+)
+
+
+def _hard_radius_m(hfov_deg: float) -> float:
+    """Disk radius that spans 6 pinhole pixels (of 64) at 31 deg off axis, 3.9 m away: where
+    the two (6, +-2) m disks are at the predicted 62 deg separation about the heading."""
+    centre_pixel_rad = 2.0 * math.tan(math.radians(hfov_deg) / 2.0) / 64
+    pixel_rad = centre_pixel_rad * math.cos(math.radians(31.0)) ** 2
+    return 3.9 * math.sin(3.0 * pixel_rad)
+
+
+def hard_case(name: str) -> Scenario:
+    """The hard-case scenario ``name`` (one of :data:`HARD_CASES`)."""
+    if name not in HARD_CASES:
+        raise InputError(f"unknown hard case {name!r}; known: {', '.join(HARD_CASES)}")
+    rest = name.removeprefix("hard-")
+    avg = rest.endswith("-avg")
+    rest = rest.removesuffix("-avg")
+    kind = "sym" if rest.startswith("sym") else "near"
+    fov = float(rest.removeprefix(kind))
+    r = _hard_radius_m(fov)
+    if kind == "sym":
+        targets = (Disk(6.0, -2.0, r), Disk(6.0, 2.0, r))
+        what = f"two equal disks (r {r:.2f} m) at (6, +-2) m"
+    else:
+        targets = (Disk(5.0, -2.0, r), Disk(7.0, 2.0, r))
+        what = f"equal disks (r {r:.2f} m), the left one nearer: (5, -2) and (7, 2) m"
+    camera_px = 256 if avg else 64
+    return Scenario(
+        name,
+        targets,
+        shipped_controller(fov, camera_px),
+        position_noise_m_sqrt_s=0.05,
+        binary_evidence=True,
+        description=f"hard case: {what}, binary evidence, {fov:g} deg pinhole, "
+        f"{camera_px} px -> 64 neurons, position noise 5 cm/sqrt(s), shipped controller",
+    )
+
+
 def _build() -> dict[str, Scenario]:
     return {
         "sym2": Scenario(
@@ -79,7 +153,9 @@ def _build() -> dict[str, Scenario]:
         "multi": Scenario(
             "multi",
             _MULTI,
-            ours_controller(),
+            # area-averaged pixels as before issue 11: with equal-angle cells the third disk in
+            # view unfolds the first pair's pitchfork (no eigenvalue crossing, docs/fov-mechanism)
+            ours_controller(evidence_cells="pixels"),
             sequential=True,
             max_time_s=60.0,
             search_yaw_rate_deg_s=30.0,
@@ -118,12 +194,15 @@ SCENARIOS: tuple[str, ...] = (
     "paper-literal",
     "literal-bg",
     "literal-multi",
+    *HARD_CASES,
 )
 
 
 def get_scenario(name: str) -> Scenario:
     """The scenario called ``name`` (one of :data:`SCENARIOS`)."""
+    if name in HARD_CASES:
+        return hard_case(name)
     table = _build()
     if name not in table:
-        raise InputError(f"unknown scenario {name!r}; known: {', '.join(table)}")
+        raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     return table[name]

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.controller import ControllerConfig, NeuralController
-from companion.decision import Commitment, Indecision
+from companion.decision import Commitment, Indecision, Reversal
 from companion.errors import InputError
 from companion.types import ControllerOutput, DecisionPhase, VelocityCommand
 
@@ -64,7 +64,9 @@ class Scenario:
     world-side search behaviour (not the controller's): with nothing in view the vehicle turns
     in place at this rate. ``evidence_dropout_prob``: probability that a frame's evidence is
     all zero (a dropped or corrupted frame); ``evidence_false_prob``: per-pixel probability of a
-    spurious full-evidence pixel (clutter). ``controller``: the controller configuration (its
+    spurious full-evidence pixel (clutter). ``binary_evidence``: a pixel's evidence is 1 when
+    the targets cover at least half of it, else 0 (a thresholded colour mask), instead of the
+    covered fraction. ``controller``: the controller configuration (its
     evidence map is ``1 x cols`` here).
     """
 
@@ -87,6 +89,7 @@ class Scenario:
     search_yaw_rate_deg_s: float = 0.0
     evidence_dropout_prob: float = 0.0
     evidence_false_prob: float = 0.0
+    binary_evidence: bool = False
     description: str = ""
 
 
@@ -118,7 +121,11 @@ class TrialResult:
     ``both_in_view_at_commit``: both centres inside the FOV at that commitment.
     ``commit_target``: index (0 or 1) of the target whose bearing is nearest the direction that
     commitment reported (-1: none); a run that commits to one target and then flies to the
-    other has ``commit_target != reached``.
+    other has ``commit_target != reached``; it is taken from the option the commitment names
+    (its bearing), or the commanded direction when it names none. ``commitments``: all
+    commitment events while targets 0 and 1 are both present; ``reversals``: the
+    :class:`~companion.decision.Reversal` events (changes of mind after a commitment) in the
+    whole run.
     """
 
     seed: int
@@ -134,6 +141,9 @@ class TrialResult:
     separation_at_commit_deg: float = math.nan
     both_in_view_at_commit: bool = False
     commit_target: int = -1
+    commitments: int = 0
+    reversals: int = 0
+    t_first_reversal_s: float = math.nan
     events: list[tuple[float, str, float, float]] = field(default_factory=list)  # t, kind, n, e
     duration_s: float = 0.0
     trace: Trace | None = None
@@ -301,6 +311,8 @@ def run_trial(
         disks = all_disks[alive]
         cov = disk_coverage(pos, yaw, disks, edges)
         u = np.minimum(cov.sum(axis=0), 1.0)
+        if scenario.binary_evidence:
+            u = (u >= 0.5).astype(np.float64)
         if scenario.evidence_false_prob > 0.0:
             u = np.maximum(u, rng.random(u.shape) < scenario.evidence_false_prob)
         if scenario.evidence_dropout_prob > 0.0 and rng.random() < scenario.evidence_dropout_prob:
@@ -318,16 +330,25 @@ def run_trial(
                     res.t_decision_s = ev.t_s
                     res.separation_at_decision_deg = sep_prev + frac * (sep - sep_prev)
                     res.both_in_view_at_decision = both
+            elif isinstance(ev, Reversal):
+                res.events.append((ev.t_s, "reversal", float(pos[0]), float(pos[1])))
+                res.reversals += 1
+                if math.isnan(res.t_first_reversal_s):
+                    res.t_first_reversal_s = ev.t_s
             elif isinstance(ev, Commitment):
                 res.events.append((ev.t_s, ev.kind, float(pos[0]), float(pos[1])))
+                if two and alive[:2].all():
+                    res.commitments += 1
                 if not res.commit_kind and two and alive[:2].all() and seen_undecided:
                     res.t_commit_s = ev.t_s
                     res.commit_kind = ev.kind
                     res.separation_at_commit_deg = sep
                     res.both_in_view_at_commit = both
-                    if math.isfinite(ev.azimuth_deg):
+                    named = ev.option_azimuth_deg
+                    az = named if math.isfinite(named) else ev.azimuth_deg
+                    if math.isfinite(az):
                         rel, _ = _bearings(pos, yaw, all_disks[:2])
-                        res.commit_target = int(np.argmin(np.abs(np.degrees(rel) - ev.azimuth_deg)))
+                        res.commit_target = int(np.argmin(np.abs(np.degrees(rel) - az)))
         sep_prev = sep
 
         cmd = out.command
@@ -435,13 +456,27 @@ def summarise(scenario: Scenario, results: list[TrialResult]) -> dict[str, objec
         "commit_toward_reached": sum(
             1 for r in results if r.commit_target >= 0 and r.commit_target == r.reached
         ),
+        "first_commit_toward_reached": sum(
+            1 for r in results if r.commit_target >= 0 and r.commit_target == r.reached
+        ),
+        "reversals": sum(r.reversals for r in results),
+        "trials_with_reversal": sum(1 for r in results if r.reversals > 0),
+        "trials_with_several_commitments": sum(1 for r in results if r.commitments > 1),
         "decision_separation_deg": _stat(seps_ok),
+        "commit_separation_deg": _stat(np.array([r.separation_at_commit_deg for r in results])),
+        "commit_after_loss_deg": _stat(
+            np.array([r.separation_at_commit_deg - r.separation_at_decision_deg for r in results])
+        ),
         "predicted_separation_deg": predicted,
         "decision_time_s": _stat(np.array([r.t_decision_s for r in results])),
         "commit_time_s": _stat(np.array([r.t_commit_s for r in results])),
     }
     if len(set(radii)) > 1 and len(scenario.targets) == 2:
         out["larger_chosen_rate"] = counts[largest] / n
+    start = np.array(scenario.start_ne_m, dtype=np.float64)
+    dists = [math.hypot(d.north_m - start[0], d.east_m - start[1]) for d in scenario.targets]
+    if len(scenario.targets) == 2 and abs(dists[0] - dists[1]) > 1e-6:
+        out["nearer_chosen_rate"] = counts[int(np.argmin(dists))] / n
     if scenario.sequential:
         out["mean_targets_reached"] = float(np.mean([len(r.reached_sequence) for r in results]))
     return out

@@ -143,7 +143,13 @@ def test_uint8_and_bool_evidence_accepted() -> None:
 def test_downsampling_matches_core_area_downsampler() -> None:
     rng = np.random.default_rng(3)
     for hw, rc in [((144, 256), (36, 64)), ((100, 150), (36, 64)), ((145, 257), (9, 16))]:
-        cfg = ControllerConfig(evidence_height=hw[0], evidence_width=hw[1], rows=rc[0], cols=rc[1])
+        cfg = ControllerConfig(
+            evidence_height=hw[0],
+            evidence_width=hw[1],
+            rows=rc[0],
+            cols=rc[1],
+            evidence_cells="pixels",
+        )
         e = rng.random(hw)
         ours = NeuralController.from_config(cfg)._downsample(e)
         np.testing.assert_allclose(ours, AreaDownsampler(hw, *rc)(e), atol=1e-6)
