@@ -144,13 +144,18 @@ class ControllerConfig(BaseModel):
     dt: float = Field(0.25, gt=0.0, le=1.0, description="Euler step (model time units), (0, 1].")
     substeps: int = Field(3, ge=1, le=100, description="Neural sub-steps per frame, 1..100.")
     noise_sigma: float = Field(
-        0.0,
+        1e-5,
         ge=0.0,
         le=1.0,
         description="Std of Gaussian noise added to the state after every sub-step (state "
-        "units; the state sums to 1). 0 = none. 0..1.",
+        "units; the state sums to 1). The default 1e-5 breaks an exactly symmetric tie (the "
+        "model alone would pick the same side every time) while staying far below the "
+        "background activity 1/k (1/2304 = 4.3e-4 on the default grid), so it does not "
+        "decide before the bifurcation. 0 = none. 0..1.",
     )
-    noise_seed: int | None = Field(None, description="Seed of the noise generator (None: OS).")
+    noise_seed: int | None = Field(
+        None, description="Seed of the noise generator (None: OS); reset(seed) reseeds."
+    )
     dropout_hold_s: float = Field(
         1.0,
         ge=0.0,
@@ -218,6 +223,16 @@ class ControllerConfig(BaseModel):
     )
 
     decision: DecisionConfig = Field(default_factory=DecisionConfig)
+
+    def with_overrides(self, **changes: object) -> ControllerConfig:
+        """A validated copy with ``changes`` applied (``model_copy(update=...)`` would skip
+        validation); raises pydantic's ValidationError naming the bad field and its range."""
+        data = self.model_dump()
+        for key, value in changes.items():
+            if key == "decision" and isinstance(value, dict):
+                value = {**data["decision"], **value}
+            data[key] = value
+        return type(self).model_validate(data)
 
     @model_validator(mode="after")
     def _check(self) -> ControllerConfig:
@@ -310,8 +325,14 @@ class NeuralController:
     def from_config(cls, config: ControllerConfig) -> NeuralController:
         return cls(config)
 
-    def reset(self) -> None:
-        """Uniform neural state, no decision, yaw PD history cleared, clock at 0."""
+    def reset(self, seed: int | None = None) -> None:
+        """Uniform neural state, no decision, yaw PD history cleared, clock at 0. ``seed``:
+        reseed the state noise (so runs from the same seed repeat); None keeps the generator."""
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+                raise InputError(f"seed must be an integer or None, got {seed!r}")
+            if self.config.noise_sigma > 0.0:
+                self._pop.reseed(np.random.default_rng(int(seed)))
         self._pop.reset()
         self._detector.reset()
         self._t_s = 0.0

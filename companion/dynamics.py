@@ -348,6 +348,12 @@ class NeuralPopulation:
             np.maximum(self._n, 0.0, out=self._n)
             self._n /= self._n.sum()
 
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Use ``rng`` for the state noise from now on (e.g. a freshly seeded generator)."""
+        if not isinstance(rng, np.random.Generator):
+            raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self._rng = rng
+
     def advance(self, u: np.ndarray, substeps: int | None = None) -> np.ndarray:
         """Integrate ``substeps`` (default: the constructor's) Euler+normalise steps under ``u``.
 

@@ -525,10 +525,10 @@ class ControlLoop:
         self._good_capture_s = frame.t_capture_s
         position = [tel.north_m, tel.east_m, -tel.relative_altitude_m]
         where = [float(v) for v in position] if all(map(math.isfinite, position)) else None
-        if output.committed_now:
+        if output.committed_now or output.reversed_now:
             self._event(
                 now,
-                "committed",
+                "reversal" if output.reversed_now else "committed",
                 seq=frame.seq,
                 eigenvalue_re=float(np.real(output.eigenvalue)),
                 direction_body=list(output.direction_body) if output.direction_body else None,

@@ -121,6 +121,8 @@ def _print_summary(summary: dict, *, err: bool) -> None:
         f"({summary['wall_time_s']} s with {summary['jobs']} jobs)",
         f"  decision split (first target reached): {split}",
         f"  decided before arrival: {summary['decided_before_arrival']}",
+        f"  reversals after the commitment: {summary.get('reversals', 0)} "
+        f"(in {summary.get('runs_with_reversal', 0)} runs)",
         f"  decision time after start: {fmt(summary['decision_time_s'], ' s')}",
         f"  angle between the options at the decision: "
         f"{fmt(summary['decision_separation_deg'], ' deg')}",

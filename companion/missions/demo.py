@@ -57,6 +57,7 @@ def summary_lines(s: MissionSummary) -> list[str]:
         )
     else:
         lines.append("  decision: none recorded")
+    lines.append(f"  reversals after the commitment: {s.reversals}")
     lines.append(f"  flight time: {_fmt(s.flight_time_s, 1, ' s')}")
     lat = s.loop_latency_ms
     lines.append(

@@ -154,6 +154,8 @@ def aggregate(scenario: str, results: Sequence[dict[str, Any]]) -> dict[str, Any
         "succeeded": sum(1 for r in results if r.get("success")),
         "decision_split": dict(sorted(split.items())),
         "decided_before_arrival": sum(1 for r in results if r.get("decision_before_arrival")),
+        "reversals": sum(int(r.get("reversals") or 0) for r in results),
+        "runs_with_reversal": sum(1 for r in results if r.get("reversals")),
         "decision_time_s": _stats(times),
         "decision_separation_deg": _stats(separations),
         "decision_distance_m": _stats(distances),

@@ -58,6 +58,7 @@ class MissionSummary(BaseModel):
     decision_eigenvalue_peak: float | None
     decision_before_arrival: bool | None
     decision_geometry: DecisionGeometry | None
+    reversals: int = 0  # changes of mind after the commitment (``reversal`` decision events)
     flight_time_s: float | None
     mission_time_s: float | None
     loop_latency_ms: dict[str, float | None]
@@ -80,8 +81,11 @@ def _finite_or_none(value: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def decisions_from_log(log_path: Path | None) -> list[tuple[float, float | None]]:
-    """``(wall time, eigenvalue)`` of every ``committed`` decision event in a flight log."""
+def decisions_from_log(
+    log_path: Path | None, event: str = "committed"
+) -> list[tuple[float, float | None]]:
+    """``(wall time, eigenvalue)`` of every ``event`` decision event (default ``committed``;
+    ``reversal``: a change of mind after a commitment) in a flight log."""
     if log_path is None or not Path(log_path).exists():
         return []
     from companion.recorder import read_log
@@ -90,7 +94,7 @@ def decisions_from_log(log_path: Path | None) -> list[tuple[float, float | None]
     try:
         for record in read_log(log_path, channels=[DECISION_CHANNEL]):
             msg = record.message
-            if msg.get("event") != "committed":
+            if msg.get("event") != event:
                 continue
             eig = next(
                 (msg[k] for k in ("eigenvalue_re", "eigenvalue_real", "eigenvalue") if k in msg),
@@ -161,6 +165,11 @@ def summarise(
     if start is not None:
         decisions = [d for d in decisions if d[0] >= start - 1.0]
     decision_wall, eigenvalue = decisions[0] if decisions else (None, None)
+    reversal_times = [t for t, _ in decisions_from_log(log_path, "reversal")] or [
+        t for t, name in loop_events if name == "reversal"
+    ]
+    if start is not None:
+        reversal_times = [t for t in reversal_times if t >= start - 1.0]
     if decision_wall is not None and eigenvalue is None:
         after = [s for t, s in samples if t >= decision_wall]
         if after:
@@ -208,6 +217,7 @@ def summarise(
         decision_eigenvalue_peak=peak,
         decision_before_arrival=before_arrival,
         decision_geometry=geometry,
+        reversals=len(reversal_times),
         flight_time_s=None if (ft := truth.flight_time_s()) is None else round(ft, 2),
         mission_time_s=None if mission_time is None else round(mission_time, 2),
         loop_latency_ms={

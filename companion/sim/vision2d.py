@@ -279,7 +279,7 @@ def run_trial(
     if cc.evidence_height != 1 or cc.rows != 1:
         raise InputError("the 2-D world needs a controller with evidence_height = rows = 1")
     if cc.noise_sigma > 0.0:
-        cc = cc.model_copy(update={"noise_seed": int(rng.integers(2**63))})
+        cc = cc.with_overrides(noise_seed=int(rng.integers(2**63)))
     ctrl: NeuralController | InputDrivenController
     ctrl = InputDrivenController(cc) if input_driven else NeuralController.from_config(cc)
     edges = pinhole_column_edges_rad(cc.evidence_width, cc.hfov_deg)
