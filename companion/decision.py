@@ -273,7 +273,9 @@ class DecisionDetector:
             x = self._x_prev if math.isfinite(self._x_prev) else -1.0
         events: list[DecisionEvent] = []
         on, off = self.config.on, self.config.off
-        self._multi_count = self._multi_count + 1 if n_options >= 2 else 0
+        # options decisively led by one (the chosen one after a commitment) do not reopen
+        undecided = n_options >= 2 and (options is None or self._leader() is None)
+        self._multi_count = self._multi_count + 1 if undecided else 0
         reopen = self._multi_count >= self.config.reopen_updates
         if n_options != 1:
             self._t_single = None
@@ -397,10 +399,34 @@ class DecisionDetector:
 
     def _commit(
         self, t: float, kind: Literal["bifurcation", "vision"], d: tuple[float, float, float] | None
-    ) -> Commitment:
+    ) -> Commitment | Reversal:
+        """Commit; a new commitment to another option than the one chosen before (after the
+        phase reopened) is reported as the change of mind it is: a :class:`Reversal`."""
         az, el = _angles(d)
         onset = self._onset if kind == "bifurcation" else None
         leader = self._leader()
+        prev = self._chosen
+        if (
+            leader is not None
+            and prev is not None
+            and abs(leader[1].azimuth_deg - prev.azimuth_deg) > self.config.match_deg
+        ):
+            i, lead = leader
+            self._chosen, self._t_rival, self._onset = lead, None, None
+            self._phase = DecisionPhase.COMMITTED
+            self._multi_count = 0
+            return Reversal(
+                t,
+                prev.azimuth_deg,
+                d,
+                az,
+                el,
+                i,
+                lead.azimuth_deg,
+                lead.elevation_deg,
+                lead.share,
+                len(self._options or ()),
+            )
         if leader is None:
             ev = Commitment(t, kind, d, az, el, onset)
             self._chosen = None
