@@ -42,6 +42,9 @@ def parser() -> argparse.ArgumentParser:
         "--arming-delay", type=float, default=0.0, help="refuse arming for S s after start"
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument(
+        "--die-with-parent", action="store_true", help="stop when the launching process dies"
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -70,6 +73,10 @@ def print_ready(info: dict[str, object]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.die_with_parent:
+        from sitl.process import die_with_parent
+
+        die_with_parent()
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",

@@ -253,6 +253,8 @@ class Flight:
         else:
             raise MissionError(f"the SITL could not bind its ports three times: {last}")
         ready = self.sitl.ready
+        if ready.camera_url is None:
+            raise MissionError("the SITL runs without a camera; a mission needs one")
         config = build_service_config(
             mavlink_url=ready.mavlink_url,
             camera_url=ready.camera_url,

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.missions.sitl_process import REPO_ROOT, child_env
+from companion.missions.sitl_process import child_env
 
 RunDone = Callable[[int, dict[str, Any]], None]
 
@@ -37,7 +37,7 @@ def demo_command(
 ) -> list[str]:
     argv = [
         sys.executable, "-m", "companion", "demo", "--headless", "--json",
-        "--scenario", scenario, "--seed", str(seed), "--out", str(out_dir),
+        "--scenario", scenario, "--seed", str(seed), "--out", str(out_dir.absolute()),
     ]  # fmt: skip
     if autopilot:
         argv += ["--autopilot", autopilot]
@@ -60,7 +60,6 @@ async def run_one(
     with (out_dir / "demo.stderr.log").open("wb") as err:
         proc = await asyncio.create_subprocess_exec(
             *demo_command(scenario, seed, out_dir, autopilot=autopilot, timeout_s=timeout_s),
-            cwd=str(REPO_ROOT),
             env=child_env(),
             stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE,

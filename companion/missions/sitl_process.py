@@ -1,17 +1,25 @@
-"""The SITL as a subprocess: ``python -m sitl ...`` on explicit free ports.
+"""The SITL as a subprocess: ``python -m sitl ...`` on free loopback ports (the one launcher).
 
 ::
 
-    async with SitlProcess(SitlRequest(scenario="sym2", truth_path=p), ports) as sitl:
+    async with SitlProcess(SitlRequest(scenario="sym2", truth_path=p)) as sitl:
         sitl.ready.mavlink_url      # udpin://127.0.0.1:P for MAVSDK
         await sitl.inject("link_loss", duration_s=2.0)
 
-The product never imports ``sitl``; it launches it like any external program, with ``cwd`` and
-``PYTHONPATH`` at the repository root (derived from this file). On Linux the child gets
-``PR_SET_PDEATHSIG`` so it dies with us even when we are SIGKILLed; :meth:`SitlProcess.close`
-(idempotent) terminates it, then kills it after a grace period. It runs in its own session, so a
-Ctrl-C in the terminal reaches only us: we shut the service down first (zero velocity, hold),
-then the vehicle.
+The interface is three steps: :meth:`SitlProcess.start` (spawn, wait for the JSON ready line,
+return it parsed), the running process (``ready``, ``inject``, ``status``), and
+:meth:`SitlProcess.stop` (idempotent; SIGTERM, then SIGKILL after a grace period).
+
+The product never imports ``sitl``; it launches it like any external program: the interpreter
+running us with ``-m sitl``, in the caller's working directory, with our environment unchanged
+(no ``cwd`` or ``PYTHONPATH`` of its own; ``sitl`` is installed next to ``companion``). Every path
+handed to it is made absolute first, so the truth file the caller reads is the one the SITL
+writes wherever the user stands. Without ``ports``, the MAVLink port (where the SITL sends and
+MAVSDK listens) is a free one we pick and the other three are 0 (the SITL binds any free port
+and its ready line says which). ``--die-with-parent`` makes the SITL ask the kernel
+(``PR_SET_PDEATHSIG``, Linux) to stop it when we die, even by SIGKILL. It runs in its own
+session, so a Ctrl-C in the terminal reaches only us: we shut the service down first (zero
+velocity, hold), then the vehicle.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import contextlib
 import json
 import os
 import signal
+import socket
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,23 +38,12 @@ from typing import Any, Literal
 from companion.errors import MissionError
 from companion.missions.ports import LOOPBACK, SitlPorts
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
-# Runs ``sitl`` as __main__ after asking the kernel to SIGTERM it when its parent dies.
-_LAUNCHER = (
-    "import sys, runpy\n"
-    "if sys.platform.startswith('linux'):\n"
-    "    import ctypes, signal\n"
-    "    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))\n"
-    "sys.argv = ['sitl'] + sys.argv[1:]\n"
-    "runpy.run_module('sitl', run_name='__main__', alter_sys=True)\n"
-)
-
 
 @dataclass(frozen=True, slots=True)
 class SitlRequest:
     """What to run: scenario name or path, autopilot flavour (None: the scenario's), seed
-    (None: the scenario's), where the truth file and the SITL's own output go."""
+    (None: the scenario's), where the truth file and the SITL's own output go (relative paths:
+    to the caller's working directory), extra ``python -m sitl`` arguments."""
 
     scenario: str = "sym2"
     truth_path: Path = Path("out/sitl/truth.jsonl")
@@ -57,10 +55,10 @@ class SitlRequest:
 
 @dataclass(frozen=True, slots=True)
 class SitlReady:
-    """The SITL's ready line, parsed."""
+    """The SITL's ready line, parsed (``camera_url`` is None when it runs with ``--no-camera``)."""
 
     mavlink_url: str
-    camera_url: str
+    camera_url: str | None
     control_port: int
     truth_path: Path
     scenario: str
@@ -68,25 +66,37 @@ class SitlReady:
     raw: dict[str, Any] = field(default_factory=dict)
 
 
-def sitl_command(request: SitlRequest, ports: SitlPorts) -> list[str]:
-    """The argv that starts the SITL (a Python launcher around ``python -m sitl``)."""
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def _scenario_arg(scenario: str) -> str:
+    """A scenario path made absolute (names of shipped scenarios pass unchanged)."""
+    looks_like_path = "/" in scenario or scenario.endswith((".yaml", ".yml"))
+    return str(Path(scenario).absolute()) if looks_like_path else scenario
+
+
+def sitl_command(request: SitlRequest, ports: SitlPorts | None = None) -> list[str]:
+    """The argv that starts the SITL: ``python -m sitl`` with absolute paths; without ``ports``
+    a free MAVLink port and 0 (any) for the others."""
+    if ports is None:
+        port_args = [str(free_udp_port()), "0", "0", "0"]
+    else:
+        port_args = [str(p) for p in (
+            ports.mavlink_port, ports.bind_port, ports.camera_port, ports.control_port
+        )]  # fmt: skip
     argv = [
-        sys.executable,
-        "-c",
-        _LAUNCHER,
-        "--scenario",
-        request.scenario,
-        "--mavlink-port",
-        str(ports.mavlink_port),
-        "--bind-port",
-        str(ports.bind_port),
-        "--camera-port",
-        str(ports.camera_port),
-        "--control-port",
-        str(ports.control_port),
-        "--truth",
-        str(request.truth_path),
-    ]
+        sys.executable, "-m", "sitl", "--die-with-parent",
+        "--scenario", _scenario_arg(request.scenario),
+        "--mavlink-port", port_args[0],
+        "--bind-port", port_args[1],
+        "--camera-port", port_args[2],
+        "--control-port", port_args[3],
+        "--truth", str(request.truth_path.absolute()),
+    ]  # fmt: skip
     if request.autopilot is not None:
         argv += ["--autopilot", request.autopilot]
     if request.seed is not None:
@@ -95,15 +105,15 @@ def sitl_command(request: SitlRequest, ports: SitlPorts) -> list[str]:
 
 
 def child_env() -> dict[str, str]:
-    """Our environment with the repository root first on PYTHONPATH."""
+    """Our environment, unbuffered output (nothing else: ``sitl`` is installed with us)."""
     env = dict(os.environ)
-    path = env.get("PYTHONPATH", "")
-    env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + path if path else "")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 
 
-def parse_ready_line(line: str, ports: SitlPorts, request: SitlRequest) -> SitlReady | None:
+def parse_ready_line(
+    line: str, ports: SitlPorts | None, request: SitlRequest
+) -> SitlReady | None:
     """The ready record if ``line`` is the SITL's JSON ready line, else None."""
     text = line.strip()
     if not text.startswith("{"):
@@ -114,11 +124,16 @@ def parse_ready_line(line: str, ports: SitlPorts, request: SitlRequest) -> SitlR
         return None
     if not isinstance(data, dict) or not data.get("ready"):
         return None
+    mavlink_url = data.get("mavlink_url") or (ports.mavlink_url if ports else None)
+    control_port = data.get("control_port") or (ports.control_port if ports else None)
+    if not mavlink_url or not control_port:
+        return None
+    camera_url = data.get("camera_url", ports.camera_url if ports else None)
     return SitlReady(
-        mavlink_url=str(data.get("mavlink_url") or ports.mavlink_url),
-        camera_url=str(data.get("camera_url") or ports.camera_url),
-        control_port=int(data.get("control_port") or ports.control_port),
-        truth_path=Path(data.get("truth_path") or request.truth_path),
+        mavlink_url=str(mavlink_url),
+        camera_url=None if camera_url is None else str(camera_url),
+        control_port=int(control_port),
+        truth_path=Path(data.get("truth_path") or request.truth_path.absolute()),
         scenario=str(data.get("scenario") or request.scenario),
         autopilot=str(data.get("autopilot") or request.autopilot or ""),
         raw=data,
@@ -126,15 +141,21 @@ def parse_ready_line(line: str, ports: SitlPorts, request: SitlRequest) -> SitlR
 
 
 class SitlProcess:
-    """One SITL subprocess (an async context manager; :meth:`close` is idempotent)."""
+    """One SITL subprocess (an async context manager; :meth:`stop` is idempotent)."""
 
     def __init__(
-        self, request: SitlRequest, ports: SitlPorts, *, ready_timeout_s: float = 60.0
+        self,
+        request: SitlRequest,
+        ports: SitlPorts | None = None,
+        *,
+        ready_timeout_s: float = 60.0,
     ) -> None:
         self.request = request
         self.ports = ports
         self.ready_timeout_s = ready_timeout_s
-        self.log_path = request.log_path or request.truth_path.with_suffix(".sitl.log")
+        self.log_path = (
+            request.log_path or request.truth_path.with_suffix(".sitl.log")
+        ).absolute()
         self._proc: asyncio.subprocess.Process | None = None
         self._drain: asyncio.Task[None] | None = None
         self._log: Any = None
@@ -159,18 +180,17 @@ class SitlProcess:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        await self.close()
+        await self.stop()
 
     async def start(self) -> SitlReady:
         """Start the subprocess and wait for its ready line (MissionError on failure/timeout)."""
         if self._proc is not None:
             return self.ready
-        self.request.truth_path.parent.mkdir(parents=True, exist_ok=True)
+        self.request.truth_path.absolute().parent.mkdir(parents=True, exist_ok=True)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = self.log_path.open("w", encoding="utf-8", buffering=1)
         self._proc = await asyncio.create_subprocess_exec(
             *sitl_command(self.request, self.ports),
-            cwd=str(REPO_ROOT),
             env=child_env(),
             stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE,
@@ -181,20 +201,21 @@ class SitlProcess:
             async with asyncio.timeout(self.ready_timeout_s):
                 self._ready = await self._wait_ready()
         except TimeoutError:
-            await self.close()
+            await self.stop()
             raise MissionError(
                 f"the SITL ({self.request.scenario}) printed no ready line within "
                 f"{self.ready_timeout_s:g} s; its output: {self.log_path}"
                 f"{self._tail()}"
             ) from None
         except BaseException:
-            await self.close()
+            await self.stop()
             raise
         self._drain = asyncio.create_task(self._drain_stdout(), name="sitl-stdout")
         return self._ready
 
     async def _wait_ready(self) -> SitlReady:
-        assert self._proc is not None and self._proc.stdout is not None
+        if self._proc is None or self._proc.stdout is None:
+            raise MissionError("the SITL is not running (call start() first)")
         while True:
             raw = await self._proc.stdout.readline()
             if not raw:
@@ -210,7 +231,8 @@ class SitlProcess:
                 return ready
 
     async def _drain_stdout(self) -> None:
-        assert self._proc is not None and self._proc.stdout is not None
+        if self._proc is None or self._proc.stdout is None:
+            return
         with contextlib.suppress(Exception):
             while raw := await self._proc.stdout.readline():
                 self._log.write(raw.decode("utf-8", "replace"))
@@ -260,7 +282,7 @@ class SitlProcess:
         """The SITL's own view (mode, armed, position, active faults)."""
         return await self.request_control({"cmd": "status"})
 
-    async def close(self, grace_s: float = 3.0) -> None:
+    async def stop(self, grace_s: float = 3.0) -> None:
         """Terminate (SIGTERM), then kill after ``grace_s``; idempotent."""
         proc = self._proc
         if proc is not None and proc.returncode is None:
@@ -281,6 +303,8 @@ class SitlProcess:
         if self._log is not None:
             self._log.close()
             self._log = None
+
+    close = stop  # the name the mission and the e2e tests use
 
     def kill_now(self) -> None:
         """Synchronous last resort (for ``finally`` blocks outside the event loop)."""

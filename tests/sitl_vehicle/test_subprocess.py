@@ -85,17 +85,21 @@ async def test_python_m_sitl_ready_line_mavsdk_and_clean_sigterm(tmp_path):
 
 
 async def test_sitl_process_helper_ardupilot_and_errors(tmp_path):
-    from sitl.process import SitlProcessError, sitl_process
+    """The one launcher (companion.missions.sitl_process) without explicit ports: a free MAVLink
+    port, the others chosen by the SITL and read from its ready line."""
+    from companion.errors import MissionError
+    from companion.missions.sitl_process import SitlProcess, SitlRequest
 
     truth = tmp_path / "t.jsonl"
-    async with sitl_process("--autopilot", "ardupilot", "--no-camera", "--truth", str(truth)) as p:
-        assert p.camera_url is None and p.info["autopilot"] == "ardupilot"
-        async with connect(p.mavlink_url, ardupilot=True) as c:
+    request = SitlRequest(truth_path=truth, autopilot="ardupilot", extra_args=("--no-camera",))
+    async with SitlProcess(request) as p:
+        assert p.ready.camera_url is None and p.ready.raw["autopilot"] == "ardupilot"
+        async with connect(p.ready.mavlink_url, ardupilot=True) as c:
             assert await c.param.get_param_float("GUID_TIMEOUT") == pytest.approx(3.0)
-    assert p.process.returncode == 0
+    assert p.returncode == 0
     assert read_truth(truth)[-1]["event"] == "stop"
-    with pytest.raises(SitlProcessError, match="exited with 2"):
-        async with sitl_process("--scenario", "no-such-scenario", "--truth", str(truth)):
+    with pytest.raises(MissionError, match="exited with code 2"):
+        async with SitlProcess(SitlRequest(scenario="no-such-scenario", truth_path=truth)):
             pass
 
 
