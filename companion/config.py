@@ -95,6 +95,7 @@ class LinkConfig(BaseModel):
     telemetry_rate_hz: float = Field(20.0, ge=1.0, le=100.0)
     telemetry_slow_rate_hz: float = Field(2.0, ge=0.2, le=20.0)
     require_home: bool = True
+    dry_run: bool = False
     audit: FailsafeAuditConfig = FailsafeAuditConfig()
 
     @field_validator("address")
@@ -449,11 +450,19 @@ def _check_finite(model: BaseModel, source: str, prefix: str = "") -> None:
             _check_finite(value, source, key + ".")
 
 
-def load_config(path: str | Path) -> ServiceConfig:
+LINK_ENV = "COMPANION_LINK"
+
+
+def load_config(
+    path: str | Path, *, link: str | None = None, dry_run: bool | None = None
+) -> ServiceConfig:
     """Read and validate the YAML file at ``path``.
 
-    Raises :class:`ConfigError` naming the file (and line for YAML syntax errors, the dotted key
-    and the allowed values for validation errors).
+    ``link.address`` is overridden by ``link`` (``companion run --link URL``), else by the
+    environment variable ``COMPANION_LINK`` (as MAVROS's ``fcu_url``), read here and nowhere else;
+    ``dry_run`` (``--dry-run``) overrides ``link.dry_run``. Raises :class:`ConfigError` naming
+    the file (and line for YAML syntax errors, the dotted key and the allowed values for
+    validation errors; an override is named as such).
     """
     path = Path(path)
     try:
@@ -475,4 +484,33 @@ def load_config(path: str | Path) -> ServiceConfig:
             where = f" at line {mark.line + 1}, column {mark.column + 1}"
         problem = getattr(exc, "problem", None) or str(exc)
         raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
-    return parse_config(data, str(path))
+    return parse_config(*_with_overrides(data, str(path), link, dry_run))
+
+
+def _with_overrides(
+    data: Any, source: str, link: str | None, dry_run: bool | None
+) -> tuple[Any, str]:
+    """``data`` with the command line's and the environment's link settings applied (a bad
+    top level or link section is left for :func:`parse_config` to report)."""
+    import os
+
+    if link is not None:
+        address, origin = link, "--link"
+    else:
+        address, origin = os.environ.get(LINK_ENV) or None, LINK_ENV
+    if (address is None and dry_run is None) or not isinstance(data, dict | None):
+        return data, source
+    section = (data or {}).get("link")
+    if section is None:
+        section = {}
+    if not isinstance(section, dict):
+        return data, source
+    section = dict(section)
+    notes = []
+    if address is not None:
+        section["address"] = address
+        notes.append(f"link.address from {origin}")
+    if dry_run is not None:
+        section["dry_run"] = dry_run
+        notes.append("link.dry_run from --dry-run")
+    return {**(data or {}), "link": section}, f"{source} ({', '.join(notes)})"

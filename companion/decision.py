@@ -8,13 +8,14 @@ upwards is the pitchfork (the undecided state has become unstable: *indecision*,
 the decision); the state then leaves it, and at the decided state ``lambda`` is negative again,
 so the trace shows a spike. The detector turns that into events:
 
-- :class:`Indecision` when ``Re(lambda) / rate_ref`` rises above ``+on`` while several options
-  are active (``on >= 0``; the exact crossing time is interpolated linearly between updates);
+- :class:`Indecision` when ``Re(lambda) / rate_ref`` rises above ``+indecision_threshold``
+  while several options are active (``indecision_threshold >= 0``; the exact crossing time is
+  interpolated linearly between updates);
 - :class:`Commitment` (kind ``"bifurcation"``) when, after an indecision, ``Re(lambda)/rate_ref``
-  falls below ``-off`` (the end of the spike), or a single option has been the only one for
-  ``single_option_s``. (A single option alone is not enough: while the eigenvalue is still
-  positive the state is in transit, the losing option can dip below the threshold for a frame
-  or two and come back, and then the robot goes the other way.)
+  falls below ``-commitment_threshold`` (the end of the spike), or a single option has been the
+  only one for ``single_option_s``. (A single option alone is not enough: while the eigenvalue
+  is still positive the state is in transit, the losing option can dip below the threshold for
+  a frame or two and come back, and then the robot goes the other way.)
 - an evidence dropout (no options) shorter than ``memory_s`` does not cancel a pending
   indecision: the neural state carries the decision in progress;
 - :class:`Commitment` (kind ``"vision"``) when the number of active options drops to one without
@@ -23,8 +24,9 @@ so the trace shows a spike. The detector turns that into events:
 
 ``rate_ref`` makes the thresholds dimensionless; the controller passes ``a * k`` (= ``c``), the
 scale of every rate in the model. Hysteresis: once committed, a new indecision needs the
-eigenvalue to have gone below ``-off`` and then to rise above ``+on`` again, and the phase
-returns to UNDECIDED only after ``reopen_updates`` consecutive updates with two or more options.
+eigenvalue to have gone below ``-commitment_threshold`` and then to rise above
+``+indecision_threshold`` again, and the phase returns to UNDECIDED only after
+``reopen_updates`` consecutive updates with two or more options.
 
 The detector is O(1) per update and has no dependence on the dynamics module.
 """
@@ -33,9 +35,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from companion.errors import InputError
 from companion.types import DecisionPhase
@@ -43,12 +45,34 @@ from companion.types import DecisionPhase
 __all__ = ["Commitment", "DecisionConfig", "DecisionDetector", "DecisionEvent", "Indecision"]
 
 
+# (old key as parsed, how to name it, new name): YAML 1.1 parses an unquoted on/off as a boolean.
+_RENAMED: tuple[tuple[object, str, str], ...] = (
+    ("on", "'on'", "indecision_threshold"),
+    ("off", "'off'", "commitment_threshold"),
+    (True, "True (an unquoted on)", "indecision_threshold"),
+    (False, "False (an unquoted off)", "commitment_threshold"),
+)
+
+
 class DecisionConfig(BaseModel):
     """Thresholds of the decision detector (dimensionless, eigenvalue / rate_ref)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    on: float = Field(
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data: Any) -> Any:
+        """``on``/``off`` were renamed: YAML 1.1 reads an unquoted ``on``/``off`` as a boolean."""
+        if isinstance(data, dict):
+            for old, shown, new in _RENAMED:
+                if any(key is old or (isinstance(old, str) and key == old) for key in data):
+                    raise ValueError(
+                        f"key {shown} was renamed to {new!r} (YAML 1.1 reads an unquoted on/off "
+                        f"as a boolean); allowed keys: {', '.join(sorted(cls.model_fields))}"
+                    )
+        return data
+
+    indecision_threshold: float = Field(
         0.0,
         ge=0.0,
         le=1.0,
@@ -74,15 +98,17 @@ class DecisionConfig(BaseModel):
         ge=0.0,
         le=60.0,
         description="After an indecision, a single remaining option commits (before the "
-        "eigenvalue is back below -off) once it has been the only option for this long (s): "
+        "eigenvalue is back below -commitment_threshold) once it has been the only option for "
+        "this long (s): "
         "while the eigenvalue is positive the state is in transit and the other option can "
         "come back. 0 = commit on the first single-option update. 0..60.",
     )
-    off: float = Field(
+    commitment_threshold: float = Field(
         0.002,
         ge=0.0,
         le=1.0,
-        description="After an indecision, commitment when Re(lambda)/rate_ref falls below -off "
+        description="After an indecision, commitment when Re(lambda)/rate_ref falls below minus "
+        "this "
         "(hysteresis against chatter at the crossing). Range 0..1.",
     )
 
@@ -174,7 +200,7 @@ class DecisionDetector:
         if not math.isfinite(x):
             x = self._x_prev if math.isfinite(self._x_prev) else -1.0
         events: list[DecisionEvent] = []
-        on, off = self.config.on, self.config.off
+        on, off = self.config.indecision_threshold, self.config.commitment_threshold
         self._multi_count = self._multi_count + 1 if n_options >= 2 else 0
         reopen = self._multi_count >= self.config.reopen_updates
         if n_options != 1:

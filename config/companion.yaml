@@ -65,12 +65,13 @@ controller:                   # evidence -> neural decision dynamics -> command 
   yaw_rate_limit_deg_s: 60.0  # the controller's own yaw limit (the safety envelope still applies)
   dropout_hold_s: 1.0         # hold the neural state this long through frames without evidence
   decision:
-    "on": 0.0                 # indecision when Re(lambda)/rate_ref rises above this
-    "off": 0.002              # commitment when it falls below -off (hysteresis)
+    indecision_threshold: 0.0 # indecision when Re(lambda)/rate_ref rises above this
+    commitment_threshold: 0.002  # commitment when it falls below minus this (hysteresis)
     single_option_s: 0.2      # a lone option commits after this long even if the spike has not ended
 
 link:                         # MAVSDK (in process) to the autopilot
-  address: "udpin://127.0.0.1:14540"   # listen for the vehicle (PX4 SITL convention). Others:
+  address: "udpin://127.0.0.1:14540"   # listen for the vehicle (PX4 SITL convention; overridden
+                              #   by `companion run --link URL`, else by $COMPANION_LINK). Others:
                               #   serial:///dev/ttyAMA0:921600, tcpout://HOST:PORT, udpout://HOST:PORT
                               #   (NOT udp://: in MAVSDK that means outgoing)
   connect_timeout_s: 10.0     # deadline for the first autopilot heartbeat at startup
@@ -84,6 +85,8 @@ link:                         # MAVSDK (in process) to the autopilot
   telemetry_rate_hz: 20.0     # requested rate of position and attitude
   telemetry_slow_rate_hz: 2.0 # requested rate of in-air, battery, home, health
   require_home: true          # refuse to arm without a home position (the geofence needs it)
+  dry_run: false              # true: compute and log setpoints, never arm or send anything that
+                              #   commands the vehicle (bench tests, props off; `run --dry-run`)
   audit:                      # the autopilot's own failsafes, checked before arming
     enabled: true
     px4_max_offboard_loss_s: 2.0                # COM_OF_LOSS_T must be in (0, this]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import types
 import typing
+from importlib.resources import files
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -371,8 +372,9 @@ class Scenario(_Frozen):
 
 
 def scenario_dir() -> Path:
-    """The directory holding the shipped scenarios (``config/scenarios`` of the repository)."""
-    return Path(__file__).resolve().parents[1] / "config" / "scenarios"
+    """The directory holding the shipped scenarios: ``scenarios/`` inside the ``sitl`` package
+    (package data; in the repository a symlink to ``config/scenarios``)."""
+    return Path(str(files("sitl").joinpath("scenarios")))
 
 
 def list_scenarios() -> list[str]:

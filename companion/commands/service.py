@@ -1,5 +1,5 @@
 """`companion run`, the flight commands (`arm`, `takeoff`, `start`, `stop`, `land`, `return`,
-`status`) and `companion config check`.
+`status`); `companion config ...` is in :mod:`companion.commands.config`.
 
 The flight commands talk to the running service over its control socket (``--socket``, default
 ``/run/companion/control.sock``, or the one named by ``--config FILE``).
@@ -80,7 +80,11 @@ def status_table(status: dict[str, Any]) -> Any:
     table.add_column("value")
     connected = link.get("connected")
     rows = [
-        ("service", status.get("phase", "-")),
+        (
+            "service",
+            str(status.get("phase", "-"))
+            + (" [yellow]DRY RUN: nothing is sent[/]" if status.get("dry_run") else ""),
+        ),
         (
             "link",
             f"{'[green]up' if connected else '[red]down'}[/] ({link.get('autopilot', '-')})",
@@ -135,8 +139,30 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def run(
         config: Annotated[
-            Path, typer.Option("--config", "-c", help="Service configuration (YAML).")
-        ],
+            Path | None,
+            typer.Option(
+                "--config",
+                "-c",
+                help="Service configuration (YAML; default: the packaged default config, which "
+                "`companion config init` writes out).",
+            ),
+        ] = None,
+        link: Annotated[
+            str | None,
+            typer.Option(
+                "--link",
+                help="Autopilot link URL (e.g. serial:///dev/ttyAMA0:921600); overrides "
+                "link.address and $COMPANION_LINK.",
+            ),
+        ] = None,
+        dry_run: Annotated[
+            bool,
+            typer.Option(
+                "--dry-run",
+                help="Compute and log setpoints but never arm or command the vehicle "
+                "(bench tests with props off; link.dry_run).",
+            ),
+        ] = False,
         log_level: Annotated[
             str, typer.Option(help="Logging level: debug, info, warning, error.")
         ] = "info",
@@ -145,22 +171,32 @@ def register(app: typer.Typer) -> None:
 
         Validates the config first: a bad config exits with status 2 before anything connects,
         so motors are never started. SIGTERM/SIGINT shut down in phases: zero velocity, leave
-        offboard (hold), flush the flight log, close the link.
+        offboard (hold), flush the flight log, close the link. Under systemd, log lines carry
+        journald priorities and no timestamps of their own.
         """
         import asyncio
-        import logging
 
         from companion.config import load_config
         from companion.errors import CompanionError, ConfigError
+        from companion.logs import configure_logging, parse_level, stderr_is_journal
 
+        # Under systemd, errors too carry their journal priority (<3> = error).
+        err = "<3>error" if stderr_is_journal() else "error"
         try:
-            cfg = load_config(config)
+            if config is None:
+                from companion.resources import CONFIG_NAME, resource
+
+                config = Path(str(resource(CONFIG_NAME)))
+            cfg = load_config(config, link=link, dry_run=True if dry_run else None)
         except ConfigError as exc:
-            raise _fail(str(exc), 2) from None
-        level = getattr(logging, log_level.upper(), None)
-        if not isinstance(level, int):
-            raise _fail(f"--log-level {log_level!r}; allowed: debug, info, warning, error", 2)
-        logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+            typer.echo(f"{err}: {exc}", err=True)
+            raise typer.Exit(2) from None
+        try:
+            level = parse_level(log_level)
+        except ValueError as exc:
+            typer.echo(f"{err}: --log-level: {exc}", err=True)
+            raise typer.Exit(2) from None
+        configure_logging(level)
         from companion.service import serve_config
         from companion.vehicle.mavsdk_link import route_mavsdk_logs
 
@@ -170,7 +206,7 @@ def register(app: typer.Typer) -> None:
             asyncio.run(serve_config(cfg))
         except* CompanionError as group:
             for exc in group.exceptions:
-                typer.echo(f"error: {exc}", err=True)
+                typer.echo(f"{err}: {exc}", err=True)
             raise typer.Exit(1) from None
 
     @app.command()
@@ -263,27 +299,6 @@ def register(app: typer.Typer) -> None:
                 Console().print(status_table(result))
             return
         _live_status(path, interval)
-
-    config_app = typer.Typer(help="Check configuration files.", no_args_is_help=True)
-    app.add_typer(config_app, name="config")
-
-    @config_app.command("check")
-    def config_check(
-        file: Annotated[Path, typer.Argument(help="The service configuration (YAML) to check.")],
-    ) -> None:
-        """Validate a service config; print what is wrong (file, key, allowed) or a summary."""
-        from companion.config import load_config
-        from companion.errors import ConfigError
-
-        try:
-            cfg = load_config(file)
-        except ConfigError as exc:
-            raise _fail(str(exc), 2) from None
-        typer.echo(
-            f"{file}: OK (link {cfg.link.address}, camera {cfg.camera.kind}, evidence "
-            f"{cfg.evidence.kind}, setpoints {cfg.loop.setpoint_rate_hz:g} Hz, freshness "
-            f"deadline {cfg.freshness.deadline_s:g} s, socket {cfg.control_socket.path})"
-        )
 
 
 def _live_status(path: Path, interval_s: float) -> None:

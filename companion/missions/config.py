@@ -1,4 +1,4 @@
-"""The service configuration for a mission in SITL: ``config/companion.yaml`` with the ports in.
+"""The service configuration for a mission in SITL: the default config with the ports in.
 
 The shipped file is the base (when it exists); the mission fills in the link address and the
 camera URL of its SITL, puts the flight log under the run's output directory, disables the
@@ -18,9 +18,10 @@ import yaml
 
 from companion.config import ServiceConfig, parse_config
 from companion.errors import ConfigError
+from companion.resources import CONFIG_NAME, resource
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG_PATH = REPO_ROOT / "config" / "companion.yaml"
+# The packaged default config (in the repository: a symlink to config/companion.yaml).
+DEFAULT_CONFIG_PATH = Path(str(resource(CONFIG_NAME)))
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:

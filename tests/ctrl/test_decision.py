@@ -70,7 +70,7 @@ def test_single_option_commits_once() -> None:
 
 
 def test_chatter_around_zero_gives_one_decision() -> None:
-    det = DecisionDetector(DecisionConfig(on=0.0, off=0.05))
+    det = DecisionDetector(DecisionConfig(indecision_threshold=0.0, commitment_threshold=0.05))
     lam = [-0.2, -0.1, 0.01, -0.01, 0.02, -0.02, 0.01, -0.3, -0.3]
     events = feed(det, [(0.1 * i, x, 2, LEFT) for i, x in enumerate(lam)])
     assert [type(e).__name__ for e in events] == ["Indecision", "Commitment"]
@@ -87,7 +87,7 @@ def test_reopen_needs_persistent_options() -> None:
 
 
 def test_rate_ref_scales_the_thresholds() -> None:
-    det = DecisionDetector(DecisionConfig(on=0.01))
+    det = DecisionDetector(DecisionConfig(indecision_threshold=0.01))
     assert det.update(0.0, 0.05, 2, LEFT, rate_ref=10.0) == []  # 0.005 < on
     assert isinstance(det.update(0.1, 0.5, 2, LEFT, rate_ref=10.0)[0], Indecision)
 
