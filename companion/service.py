@@ -599,6 +599,7 @@ class CompanionService:
         tel = self._link.telemetry() if self._link is not None else None
         s = self.loop.status if self.loop is not None else None
         out: dict[str, Any] = {"phase": self.phase.value, "log_path": str(self.log_path or "")}
+        out["dry_run"] = bool(getattr(self._link, "dry_run", False))  # nothing is sent
         if tel is not None:
             out["link"] = {
                 "connected": tel.connected,
