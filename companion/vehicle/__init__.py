@@ -13,7 +13,13 @@ __all__ = ["Autopilot", "FlightMode", "TelemetrySnapshot", "VehicleLink", "open_
 
 
 def open_link(config):  # noqa: ANN001, ANN201 - thin factory
-    """Build the MAVSDK link for a :class:`companion.config.LinkConfig` (not yet connected)."""
+    """Build the MAVSDK link for a :class:`companion.config.LinkConfig` (not yet connected);
+    with ``dry_run`` wrapped in :class:`companion.vehicle.dryrun.DryRunLink` (never commands)."""
     from companion.vehicle.mavsdk_link import MavsdkLink
 
-    return MavsdkLink(config)
+    link = MavsdkLink(config)
+    if getattr(config, "dry_run", False):
+        from companion.vehicle.dryrun import DryRunLink
+
+        return DryRunLink(link)
+    return link
