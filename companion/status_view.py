@@ -37,7 +37,11 @@ def status_table(status: dict[str, Any]) -> Any:
     table.add_column("value")
     connected = link.get("connected")
     rows = [
-        ("service", status.get("phase", "-")),
+        (
+            "service",
+            str(status.get("phase", "-"))
+            + (" [yellow]DRY RUN: nothing is sent[/]" if status.get("dry_run") else ""),
+        ),
         (
             "link",
             f"{'[green]up' if connected else '[red]down'}[/] ({link.get('autopilot', '-')})",
