@@ -80,11 +80,7 @@ def status_table(status: dict[str, Any]) -> Any:
     table.add_column("value")
     connected = link.get("connected")
     rows = [
-        (
-            "service",
-            str(status.get("phase", "-"))
-            + (" [yellow]DRY RUN: nothing is sent[/]" if status.get("dry_run") else ""),
-        ),
+        ("service", status.get("phase", "-")),
         (
             "link",
             f"{'[green]up' if connected else '[red]down'}[/] ({link.get('autopilot', '-')})",

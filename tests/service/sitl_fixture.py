@@ -5,10 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import os
 import socket
-import subprocess
-import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -26,33 +23,20 @@ def free_udp_port() -> int:
 async def running_sitl(
     tmp_path: Path, autopilot: str, scenario: str = "sym2", camera: bool = False
 ) -> AsyncIterator[dict[str, Any]]:
-    """Yields the SITL's ready line (``mavlink_url``, ``control_port``, ...)."""
-    port = free_udp_port()
-    args = [
-        sys.executable, "-m", "sitl", "--scenario", scenario, "--autopilot", autopilot,
-        "--mavlink-port", str(port), "--bind-port", "0", "--camera-port", "0",
-        "--control-port", "0", "--truth", str(tmp_path / "truth.jsonl"),
-    ]
-    if not camera:
-        args.append("--no-camera")
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = await asyncio.create_subprocess_exec(
-        *args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL
+    """Yields the SITL's ready line (``mavlink_url``, ``control_port``, ...); started by the one
+    launcher, :class:`companion.missions.sitl_process.SitlProcess`."""
+    from companion.missions.sitl_process import SitlProcess, SitlRequest
+
+    request = SitlRequest(
+        scenario=scenario,
+        truth_path=tmp_path / "truth.jsonl",
+        autopilot=autopilot,  # type: ignore[arg-type]
+        extra_args=() if camera else ("--no-camera",),
     )
-    try:
-        assert proc.stdout is not None
-        line = await asyncio.wait_for(proc.stdout.readline(), 30.0)
-        info = json.loads(line)
+    async with SitlProcess(request, ready_timeout_s=30.0) as sitl:
+        info = sitl.ready.raw
         assert info["ready"] is True
         yield info
-    finally:
-        if proc.returncode is None:
-            proc.terminate()
-            try:
-                await asyncio.wait_for(proc.wait(), 10.0)
-            except TimeoutError:
-                proc.kill()
-                await proc.wait()
 
 
 async def sitl_control(port: int, request: dict[str, Any]) -> dict[str, Any]:
