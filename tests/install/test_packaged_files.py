@@ -4,6 +4,8 @@ the link override (``--link`` / ``COMPANION_LINK``); the renamed decision keys."
 from __future__ import annotations
 
 import json
+import logging
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -182,3 +184,33 @@ def test_new_decision_keys_reach_the_detector() -> None:
     )
     decision = parse_config(data).controller.decision
     assert (decision.indecision_threshold, decision.commitment_threshold) == (0.01, 0.05)
+
+
+@pytest.fixture
+def root_logging() -> Iterator[None]:
+    """`companion run` installs its own root handler: put pytest's back afterwards."""
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
+
+
+@pytest.mark.usefixtures("root_logging")
+def test_cli_run_passes_link_and_dry_run_to_the_service(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`companion run --link URL --dry-run` (no --config: the packaged default)."""
+    seen: list[Any] = []
+
+    async def fake_serve(cfg: Any) -> None:
+        seen.append(cfg)
+
+    monkeypatch.setattr("companion.service.serve_config", fake_serve)
+    monkeypatch.setattr("companion.vehicle.mavsdk_link.route_mavsdk_logs", lambda: None)
+    monkeypatch.setenv(LINK_ENV, "udpin://127.0.0.1:14999")
+    result = CliRunner().invoke(app, ["run", "--link", "tcpout://127.0.0.1:5760", "--dry-run"])
+    assert result.exit_code == 0, result.output
+    (cfg,) = seen
+    assert cfg.link.address == "tcpout://127.0.0.1:5760" and cfg.link.dry_run is True
+    result = CliRunner().invoke(app, ["run"])
+    assert result.exit_code == 0, result.output
+    assert seen[-1].link.address == "udpin://127.0.0.1:14999" and seen[-1].link.dry_run is False
