@@ -494,9 +494,9 @@ def _with_overrides(
     top level or link section is left for :func:`parse_config` to report)."""
     import os
 
-    if link is not None:
-        address, origin = link, "--link"
-    else:
+    address: str | None = link
+    origin = "--link"
+    if link is None:
         address, origin = os.environ.get(LINK_ENV) or None, LINK_ENV
     if (address is None and dry_run is None) or not isinstance(data, dict | None):
         return data, source

@@ -28,7 +28,7 @@ _NOT_SOURCE = shutil.ignore_patterns(
 
 
 def _run(argv: list[str], **kw: object) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(  # type: ignore[call-overload, no-any-return]
+    return subprocess.run(  # type: ignore[call-overload]
         argv, capture_output=True, text=True, check=False, **kw
     )
 
