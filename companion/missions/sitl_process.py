@@ -215,7 +215,9 @@ class SitlProcess:
 
     async def _wait_ready(self) -> SitlReady:
         if self._proc is None or self._proc.stdout is None:
-            raise MissionError("the SITL is not running (call start() first)")
+            raise RuntimeError(
+                "_wait_ready: expected self._proc is not None and self._proc.stdout is not None"
+            )
         while True:
             raw = await self._proc.stdout.readline()
             if not raw:
@@ -232,7 +234,9 @@ class SitlProcess:
 
     async def _drain_stdout(self) -> None:
         if self._proc is None or self._proc.stdout is None:
-            return
+            raise RuntimeError(
+                "_drain_stdout: expected self._proc is not None and self._proc.stdout is not None"
+            )
         with contextlib.suppress(Exception):
             while raw := await self._proc.stdout.readline():
                 self._log.write(raw.decode("utf-8", "replace"))
