@@ -599,7 +599,6 @@ class CompanionService:
         tel = self._link.telemetry() if self._link is not None else None
         s = self.loop.status if self.loop is not None else None
         out: dict[str, Any] = {"phase": self.phase.value, "log_path": str(self.log_path or "")}
-        out["dry_run"] = bool(getattr(self._link, "dry_run", False))  # nothing is sent
         if tel is not None:
             out["link"] = {
                 "connected": tel.connected,
@@ -641,6 +640,7 @@ class CompanionService:
                 "latency_ms": self.loop.latency_stats_ms(),
                 "camera_error": self._camera_error,
             }
+        out["dry_run"] = bool(getattr(self._link, "dry_run", False))  # nothing is sent
         return out
 
     async def _handle_command(self, cmd: str, args: dict[str, Any]) -> dict[str, Any]:
