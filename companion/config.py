@@ -453,6 +453,35 @@ def _check_finite(model: BaseModel, source: str, prefix: str = "") -> None:
 LINK_ENV = "COMPANION_LINK"
 
 
+def _with_overrides(
+    data: Any, source: str, link: str | None, dry_run: bool | None
+) -> tuple[Any, str]:
+    """``data`` with the command line's and the environment's link settings applied (a bad
+    top level or link section is left for :func:`parse_config` to report)."""
+    import os
+
+    address: str | None = link
+    origin = "--link"
+    if link is None:
+        address, origin = os.environ.get(LINK_ENV) or None, LINK_ENV
+    if (address is None and dry_run is None) or not isinstance(data, dict | None):
+        return data, source
+    section = (data or {}).get("link")
+    if section is None:
+        section = {}
+    if not isinstance(section, dict):
+        return data, source
+    section = dict(section)
+    notes = []
+    if address is not None:
+        section["address"] = address
+        notes.append(f"link.address from {origin}")
+    if dry_run is not None:
+        section["dry_run"] = dry_run
+        notes.append("link.dry_run from --dry-run")
+    return {**(data or {}), "link": section}, f"{source} ({', '.join(notes)})"
+
+
 def load_config(
     path: str | Path, *, link: str | None = None, dry_run: bool | None = None
 ) -> ServiceConfig:
@@ -485,32 +514,3 @@ def load_config(
         problem = getattr(exc, "problem", None) or str(exc)
         raise ConfigError(f"{path}: YAML syntax error{where}: {problem}") from None
     return parse_config(*_with_overrides(data, str(path), link, dry_run))
-
-
-def _with_overrides(
-    data: Any, source: str, link: str | None, dry_run: bool | None
-) -> tuple[Any, str]:
-    """``data`` with the command line's and the environment's link settings applied (a bad
-    top level or link section is left for :func:`parse_config` to report)."""
-    import os
-
-    address: str | None = link
-    origin = "--link"
-    if link is None:
-        address, origin = os.environ.get(LINK_ENV) or None, LINK_ENV
-    if (address is None and dry_run is None) or not isinstance(data, dict | None):
-        return data, source
-    section = (data or {}).get("link")
-    if section is None:
-        section = {}
-    if not isinstance(section, dict):
-        return data, source
-    section = dict(section)
-    notes = []
-    if address is not None:
-        section["address"] = address
-        notes.append(f"link.address from {origin}")
-    if dry_run is not None:
-        section["dry_run"] = dry_run
-        notes.append("link.dry_run from --dry-run")
-    return {**(data or {}), "link": section}, f"{source} ({', '.join(notes)})"
