@@ -21,17 +21,19 @@ def free_udp_port() -> int:
 
 @contextlib.asynccontextmanager
 async def running_sitl(
-    tmp_path: Path, autopilot: str, scenario: str = "sym2", camera: bool = False
+    tmp_path: Path, autopilot: str, scenario: str = "sym2", camera: bool = False,
+    extra_args: tuple[str, ...] = (),
 ) -> AsyncIterator[dict[str, Any]]:
-    """Yields the SITL's ready line (``mavlink_url``, ``control_port``, ...); started by the one
-    launcher, :class:`companion.missions.sitl_process.SitlProcess`."""
+    """Yields the SITL's ready line (``mavlink_url``, ``control_port``, ...); ``extra_args`` are
+    more ``python -m sitl`` options (e.g. ``--rtp-port``). Started by the one launcher,
+    :class:`companion.missions.sitl_process.SitlProcess`."""
     from companion.missions.sitl_process import SitlProcess, SitlRequest
 
     request = SitlRequest(
         scenario=scenario,
         truth_path=tmp_path / "truth.jsonl",
         autopilot=autopilot,  # type: ignore[arg-type]
-        extra_args=() if camera else ("--no-camera",),
+        extra_args=(() if camera else ("--no-camera",)) + tuple(extra_args),
     )
     async with SitlProcess(request, ready_timeout_s=30.0) as sitl:
         info = sitl.ready.raw
