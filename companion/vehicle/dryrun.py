@@ -15,6 +15,9 @@ long as the vehicle's own mode stays what it was when the virtual one was set. T
 wins: a real mode change (a switch on the transmitter) cancels the virtual mode and the service
 sees a pilot override, as in flight.
 
+What still goes to the vehicle: MAVSDK's own heartbeat, the telemetry-rate requests made when
+connecting (``set_rate_*``) and parameter reads; none of them arms or moves anything.
+
 Enabled by ``link.dry_run: true`` or ``companion run --dry-run`` (see
 :func:`companion.vehicle.open_link`).
 """
