@@ -549,6 +549,35 @@ def _check_finite(model: BaseModel, source: str, prefix: str = "") -> None:
 LINK_ENV = "COMPANION_LINK"
 
 
+def _with_overrides(
+    data: Any, source: str, link: str | None, dry_run: bool | None
+) -> tuple[Any, str]:
+    """``data`` with the command line's and the environment's link settings applied (a bad
+    top level or link section is left for :func:`parse_config` to report)."""
+    import os
+
+    address: str | None = link
+    origin = "--link"
+    if link is None:
+        address, origin = os.environ.get(LINK_ENV) or None, LINK_ENV
+    if (address is None and dry_run is None) or not isinstance(data, dict | None):
+        return data, source
+    section = (data or {}).get("link")
+    if section is None:
+        section = {}
+    if not isinstance(section, dict):
+        return data, source
+    section = dict(section)
+    notes = []
+    if address is not None:
+        section["address"] = address
+        notes.append(f"link.address from {origin}")
+    if dry_run is not None:
+        section["dry_run"] = dry_run
+        notes.append("link.dry_run from --dry-run")
+    return {**(data or {}), "link": section}, f"{source} ({', '.join(notes)})"
+
+
 def load_config(
     path: str | Path, *, link: str | None = None, dry_run: bool | None = None
 ) -> ServiceConfig:
@@ -574,31 +603,3 @@ def read_config_file(path: str | Path) -> Any:
     except YamlLoadError as exc:
         raise ConfigError(str(exc)) from None
 
-
-def _with_overrides(
-    data: Any, source: str, link: str | None, dry_run: bool | None
-) -> tuple[Any, str]:
-    """``data`` with the command line's and the environment's link settings applied (a bad
-    top level or link section is left for :func:`parse_config` to report)."""
-    import os
-
-    if link is not None:
-        address, origin = link, "--link"
-    else:
-        address, origin = os.environ.get(LINK_ENV) or None, LINK_ENV
-    if (address is None and dry_run is None) or not isinstance(data, dict | None):
-        return data, source
-    section = (data or {}).get("link")
-    if section is None:
-        section = {}
-    if not isinstance(section, dict):
-        return data, source
-    section = dict(section)
-    notes = []
-    if address is not None:
-        section["address"] = address
-        notes.append(f"link.address from {origin}")
-    if dry_run is not None:
-        section["dry_run"] = dry_run
-        notes.append("link.dry_run from --dry-run")
-    return {**(data or {}), "link": section}, f"{source} ({', '.join(notes)})"
