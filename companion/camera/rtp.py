@@ -50,6 +50,7 @@ RECV_BUFFER_BYTES = 4 * 1024 * 1024
 POLL_S = 0.1
 FUTURE_TOLERANCE_S = 0.05
 PAIR_BIND_ATTEMPTS = 50
+KEYFRAME_WAIT_WARNING = 150  # access units (5 s at 30 Hz)
 AV_MISSING = (
     "PyAV is not installed; H.264 cameras (kinds rtp, rtsp) need it: "
     "pip install 'neuromorphic-companion[video]' (or pip install av)"
@@ -91,6 +92,7 @@ class RtpH264Source(ThreadedSource):
         self._pending: OrderedDict[int, AccessUnit] = OrderedDict()
         self._pts_base: tuple[int, int] | None = None
         self._warned_future = False
+        self._warned_keyframe = False
         self.capture_time_source = CaptureTimeSource.ARRIVAL
         self.port = cfg.port
         self.rtcp_port = cfg.rtcp_port or cfg.port + 1
@@ -188,11 +190,17 @@ class RtpH264Source(ThreadedSource):
             self._depacketizer.reset()
             self._pending.clear()
             self._pts_base = None
-        dropped = self._depacketizer.dropped
+        depacketizer = self._depacketizer
+        dropped = depacketizer.dropped
         frames: list[Frame] = []
-        for unit in self._depacketizer.push(packet, t_arrival_s):
+        for unit in depacketizer.push(packet, t_arrival_s):
             frames += self._decode(unit)
-        self._decode_failures += self._depacketizer.dropped - dropped
+        self._decode_failures += depacketizer.dropped - dropped
+        if depacketizer.joining >= KEYFRAME_WAIT_WARNING and not self._warned_keyframe:
+            self._warned_keyframe = True
+            _log.warning("camera %s: %d frames and no H.264 keyframe yet; set the sender's "
+                         "keyframe (IDR) interval to about a second", self.name,
+                         depacketizer.joining)
         return frames
 
     def _decode(self, unit: AccessUnit) -> list[Frame]:
@@ -210,7 +218,7 @@ class RtpH264Source(ThreadedSource):
             decoded = self._codec.decode(packet)
         except av.error.FFmpegError as exc:
             self._decode_failures += 1
-            self._depacketizer.reset()  # wait for a keyframe (keeps the SSRC)
+            self._depacketizer.reset(rejoin=False)  # wait for a keyframe (keeps the SSRC)
             _log.debug("camera %s: H.264 decode error: %s", self.name, exc)
             return []
         frames = []

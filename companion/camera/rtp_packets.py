@@ -116,11 +116,13 @@ class H264Depacketizer:
     """RTP packets of one H.264 stream in, access units out (see the module docstring).
 
     ``dropped``: access units not delivered (loss, unsupported packetization, too large, or
-    waiting for an IDR after one of those).
+    waiting for an IDR after one of those). ``joining``: access units skipped before the first
+    keyframe of the stream (joining a stream mid-way is not a failure).
     """
 
     max_frame_bytes: int = 4_000_000
     dropped: int = 0
+    joining: int = 0
     _nals: list[bytearray] = field(default_factory=list)
     _timestamp: int | None = None
     _arrival_s: float = 0.0
@@ -130,11 +132,15 @@ class H264Depacketizer:
     _next_seq: int | None = None
     _need_keyframe: bool = True
     _index: int = 0
+    _joined: bool = False
 
-    def reset(self) -> None:
-        """Forget the stream (a new sender): wait for its next keyframe."""
+    def reset(self, *, rejoin: bool = True) -> None:
+        """Wait for the next keyframe; ``rejoin``: a new stream (a new sender), so frames before
+        its first keyframe count as ``joining``, not ``dropped``."""
         self._nals, self._timestamp, self._broken, self._size = [], None, False, 0
         self._fragment, self._next_seq, self._need_keyframe = False, None, True
+        if rejoin:
+            self._joined = False
 
     def push(self, packet: RtpPacket, t_arrival_s: float) -> list[AccessUnit]:
         """Feed one packet (in arrival order); the access units it completed (0, 1 or 2)."""
@@ -210,13 +216,15 @@ class H264Depacketizer:
         self._index += 1
         types = {nal[0] & 0x1F for nal in nals}
         keyframe = NAL_IDR in types
-        if broken or size > self.max_frame_bytes or not nals:
-            self.dropped += 1
+        if broken or size > self.max_frame_bytes or not nals or (
+                self._need_keyframe and not keyframe):
+            if self._joined:
+                self.dropped += 1
+            else:
+                self.joining += 1
             self._need_keyframe = True
             return []
-        if self._need_keyframe and not keyframe:
-            self.dropped += 1
-            return []
         self._need_keyframe = False
+        self._joined = True
         data = b"".join(START_CODE + bytes(nal) for nal in nals)
         return [AccessUnit(index, timestamp, arrival_s, data, keyframe)]

@@ -247,3 +247,15 @@ async def test_capture_times_stay_right_across_rtp_timestamp_wraparound():
     times = [f.t_capture_s for f in frames]
     assert all(b > a for a, b in zip(times, times[1:], strict=False))
     assert times[-1] - times[0] < 1.0 and abs(t_now - times[-1]) < 1.0  # not 2^32 ticks off
+
+
+def test_joining_mid_stream_is_not_a_failure_but_a_loss_is():
+    data = packets(10)  # keyframes at frames 0 and 5
+    d = H264Depacketizer()
+    timestamps = sorted({parse_rtp(p).timestamp for p in data})  # type: ignore[union-attr]
+    joined = [p for p in data if parse_rtp(p).timestamp >= timestamps[2]]  # type: ignore[union-attr]
+    got = []
+    for raw in joined:
+        got += d.push(parse_rtp(raw), 0.0)  # type: ignore[arg-type]
+    assert [u.index for u in got] == [3, 4, 5, 6, 7]  # from the keyframe on (indices from 0)
+    assert (d.joining, d.dropped) == (3, 0)

@@ -24,9 +24,11 @@ def free_udp_port() -> int:
 
 @contextlib.asynccontextmanager
 async def running_sitl(
-    tmp_path: Path, autopilot: str, scenario: str = "sym2", camera: bool = False
+    tmp_path: Path, autopilot: str, scenario: str = "sym2", camera: bool = False,
+    extra_args: tuple[str, ...] = (),
 ) -> AsyncIterator[dict[str, Any]]:
-    """Yields the SITL's ready line (``mavlink_url``, ``control_port``, ...)."""
+    """Yields the SITL's ready line (``mavlink_url``, ``control_port``, ...); ``extra_args`` are
+    more ``python -m sitl`` options (e.g. ``--rtp-port``)."""
     port = free_udp_port()
     args = [
         sys.executable, "-m", "sitl", "--scenario", scenario, "--autopilot", autopilot,
@@ -35,6 +37,7 @@ async def running_sitl(
     ]
     if not camera:
         args.append("--no-camera")
+    args += extra_args
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = await asyncio.create_subprocess_exec(
         *args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL
