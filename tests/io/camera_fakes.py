@@ -1,5 +1,6 @@
 """Stand-ins for camera hardware in unit tests: a V4L2 ``cv2.VideoCapture`` and the
-``picamera2`` module (installed with the fixtures ``fake_v4l2`` / ``fake_picamera2``).
+``picamera2`` module (installed with the fixtures ``fake_v4l2`` / ``fake_picamera2``); and
+:func:`free_udp_port_pair` for RTP receivers.
 
 The V4L2 stand-in's ``CAP_PROP_POS_MSEC`` is a ``CLOCK_MONOTONIC`` buffer timestamp (what
 OpenCV's V4L2 backend returns); picamera2's requests carry ``SensorTimestamp`` metadata
@@ -9,6 +10,8 @@ OpenCV's V4L2 backend returns); picamera2's requests carry ``SensorTimestamp`` m
 
 from __future__ import annotations
 
+import contextlib
+import socket
 import sys
 import threading
 import time
@@ -23,6 +26,20 @@ from companion.camera.timing import BOOTTIME_CLOCK
 
 DELAY_S = 0.5
 PERIOD_S = 1 / 100
+
+
+def free_udp_port_pair() -> int:
+    """An even-odd pair of free UDP ports on loopback (RTP, RTCP); free when returned."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+            a.bind(("127.0.0.1", 0))
+            port = a.getsockname()[1]
+            if port < 65535:
+                with contextlib.suppress(OSError):
+                    b.bind(("127.0.0.1", port + 1))
+                    return port
+    raise RuntimeError("no free UDP port pair")
 
 
 class FakeV4L2Capture:

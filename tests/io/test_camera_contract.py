@@ -10,9 +10,7 @@ plugin kind whose config has required fields).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -32,6 +30,7 @@ from companion.camera import (
 )
 from companion.camera.opencv import gstreamer_available
 from companion.errors import CameraError, CameraOpenError, EndOfStream
+from tests.io.camera_fakes import free_udp_port_pair
 from tests.io.conftest import N_VIDEO_FRAMES, numbered_image
 
 KINDS = list(available_cameras())
@@ -41,20 +40,6 @@ try:
     import av  # noqa: F401
 except ImportError:  # pragma: no cover - av is in the dev extra
     HAS_AV = False
-
-
-def free_udp_port_pair() -> int:
-    """An even-odd pair of free UDP ports on loopback (RTP, RTCP); free when returned."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
-                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-            a.bind(("127.0.0.1", 0))
-            port = a.getsockname()[1]
-            if port < 65535:
-                with contextlib.suppress(OSError):
-                    b.bind(("127.0.0.1", port + 1))
-                    return port
-    raise RuntimeError("no free UDP port pair")
 
 
 class BackgroundLoop:

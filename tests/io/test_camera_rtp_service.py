@@ -15,7 +15,7 @@ pytest.importorskip("av", reason="the rtp camera needs PyAV (the video extra)")
 from companion.camera import CaptureTimeSource, open_camera  # noqa: E402
 from companion.config import parse_config  # noqa: E402
 from companion.service import run_service  # noqa: E402
-from tests.io.test_camera_contract import free_udp_port_pair  # noqa: E402
+from tests.io.camera_fakes import free_udp_port_pair  # noqa: E402
 from tests.service.sitl_fixture import running_sitl  # noqa: E402
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
