@@ -79,10 +79,14 @@ async def _latency(kind: str, n: int) -> dict[str, float]:
 
     task = asyncio.create_task(feed())
     try:
-        async with open_camera({**cfg, "stall_timeout_s": 5.0}) as source:
+        source = open_camera({**cfg, "stall_timeout_s": 5.0})
+        try:
+            await source.open()
             for _ in range(n + 30):
                 frame = await source.recv()
                 ages.append(time.time() - frame.t_capture_s)
+        finally:
+            await source.close()
     finally:
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):

@@ -24,6 +24,7 @@ from functools import cache
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from companion.camera.config import (
     DeviceCameraConfig,
@@ -112,7 +113,7 @@ class OpenCVSource(ThreadedSource):
             cap = cv2.VideoCapture(cfg.device, api)
             if cap.isOpened():
                 if cfg.fourcc:
-                    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*cfg.fourcc))
+                    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*cfg.fourcc))
                 if cfg.width_px and cfg.height_px:
                     cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width_px)
                     cap.set(cv2.CAP_PROP_FRAME_HEIGHT, cfg.height_px)
@@ -168,7 +169,7 @@ class OpenCVSource(ThreadedSource):
 
     # -- capture thread ------------------------------------------------------------------------
 
-    def _next_frame(self, image: object, t_capture_s: float | None = None) -> Frame:
+    def _next_frame(self, image: np.ndarray, t_capture_s: float | None = None) -> Frame:
         self._seq += 1
         t_s = time.time() if t_capture_s is None else t_capture_s
         return Frame(self._seq, t_s, fit_size(image, self.config.expected_size))
