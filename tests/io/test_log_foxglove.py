@@ -188,3 +188,25 @@ def test_messages_written_to_a_log_match_foxglove(tmp_path: Path):
         channels.IMAGE: "foxglove.CompressedImage", channels.EVIDENCE: "foxglove.CompressedImage",
     }
     assert channels.log_level(logging.WARNING) == 3
+
+
+def test_log_records_reach_the_log_channel_as_foxglove_log(tmp_path: Path):
+    import logging
+
+    from companion.recorder import read_log
+    from companion.recorder.loghandler import FlightLogHandler
+
+    rec = FlightRecorder.open(tmp_path / "log", RecorderConfig(flush_interval_s=0.05))
+    logger = logging.getLogger("companion.test_log_handler")
+    handler = FlightLogHandler(rec, level=logging.INFO)
+    logger.addHandler(handler)
+    try:
+        logger.debug("not logged")
+        logger.warning("camera %s: stalled", "rtp")
+    finally:
+        logger.removeHandler(handler)
+        rec.close()
+    logged = [m for ch, _, m in read_log(tmp_path / "log") if ch == channels.LOG]
+    assert [(m["level"], m["message"], m["name"]) for m in logged] == [
+        (3, "camera rtp: stalled", "companion.test_log_handler")]
+    check_message(logged[0], descriptor("foxglove.Log"), channels.LOG)
