@@ -11,7 +11,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from companion.camera.config import CameraConfig, MjpegCameraConfig
+from companion.camera.config import MjpegCameraConfig
+from companion.camera.registry import CameraConfig
 from companion.controller import ControllerConfig
 from companion.evidence.config import HsvConfig
 from companion.evidence.registry import EvidenceConfig

@@ -24,7 +24,6 @@ from companion.camera import registry
 from companion.camera.base import CameraSource, CameraStats, LatestSlot
 from companion.camera.config import (
     CAMERA_KINDS,
-    CameraConfig,
     CameraSourceConfig,
     DeviceCameraConfig,
     FileCameraConfig,
@@ -37,13 +36,14 @@ from companion.camera.config import (
     RtpCameraConfig,
     RtspCameraConfig,
     UrlCameraConfig,
-    parse_camera_config,
 )
 from companion.camera.registry import (
     ENTRY_POINT_GROUP,
+    CameraConfig,
     CameraPlugin,
     available_cameras,
     capture_time_source,
+    parse_camera_config,
 )
 from companion.camera.timing import CaptureTimeSource
 from companion.errors import CameraError

@@ -12,25 +12,16 @@ YAML examples::
     camera: {kind: rtsp, url: "rtsp://192.168.1.10:8554/cam"}             # RTSP via PyAV
     camera: {kind: picamera2, width_px: 640, height_px: 480}              # Pi camera module
 
-Parse a mapping with :func:`parse_camera_config`; embed :data:`CameraConfig` as a field type in
-a larger pydantic model.
+The models only. Which kinds exist and how a mapping is parsed into one (built-ins and
+plugins: ``companion.camera.registry.CameraConfig`` and ``parse_camera_config``) is the
+registry's: it imports this module and the sources, none of which import it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    TypeAdapter,
-    ValidatorFunctionWrapHandler,
-    WrapValidator,
-    model_validator,
-)
-from pydantic_core import PydanticCustomError
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class ReconnectConfig(BaseModel):
@@ -238,57 +229,3 @@ BUILTIN_CONFIGS: tuple[type[CameraSourceConfig], ...] = (
 
 CAMERA_KINDS: tuple[str, ...] = tuple(m.model_fields["kind"].default for m in BUILTIN_CONFIGS)
 """The built-in kinds; :func:`companion.camera.registry.available_cameras` adds plugins."""
-
-
-def _dispatch(data: Any, handler: ValidatorFunctionWrapHandler) -> Any:
-    """Built-in kinds go through the discriminated union (precise error paths); other kinds
-    through the ``companion.camera`` entry points."""
-    if isinstance(data, CameraSourceConfig):
-        return data
-    if isinstance(data, Mapping) and "kind" in data and data["kind"] not in CAMERA_KINDS:
-        from companion.camera.registry import available_cameras
-
-        cameras = available_cameras()
-        kind = data["kind"]
-        if kind not in cameras:
-            raise PydanticCustomError(
-                "camera_kind",
-                "unknown camera kind {kind}; available: {available}",
-                {"kind": repr(kind), "available": ", ".join(repr(k) for k in cameras)},
-            )
-        model = cameras[kind].config_type
-        unknown = sorted(str(k) for k in data if k not in model.model_fields)
-        if unknown and model.model_config.get("extra") == "forbid":
-            raise PydanticCustomError(
-                "camera_unknown_key",
-                "unknown key(s) {unknown} for camera kind {kind}; allowed keys here: {allowed}",
-                {"unknown": ", ".join(unknown), "kind": repr(kind),
-                 "allowed": ", ".join(sorted(model.model_fields))},
-            )
-        return model.model_validate(dict(data))
-    return handler(data)
-
-
-CameraConfig = Annotated[
-    DeviceCameraConfig
-    | GStreamerCameraConfig
-    | UrlCameraConfig
-    | MjpegCameraConfig
-    | FileCameraConfig
-    | ReplayCameraConfig
-    | RtpCameraConfig
-    | RtspCameraConfig
-    | Picamera2CameraConfig,
-    Field(discriminator="kind"),
-    WrapValidator(_dispatch),
-]
-"""Any camera configuration: the built-in kinds (a discriminated union on ``kind``) or a kind
-registered in the ``companion.camera`` entry-point group."""
-
-_ADAPTER: TypeAdapter[Any] = TypeAdapter(CameraConfig)
-
-
-def parse_camera_config(data: Any) -> CameraSourceConfig:
-    """Validate a mapping into a camera config (raises ``pydantic.ValidationError``)."""
-    result: CameraSourceConfig = _ADAPTER.validate_python(data)
-    return result

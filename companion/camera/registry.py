@@ -12,15 +12,23 @@ capture_time=CaptureTimeSource.DRIVER)``; ``ThermalConfig`` subclasses
 :class:`~companion.camera.base.CameraSource` (not yet open). The built-in kinds are registered
 the same way in our own pyproject.toml and are always available from a source tree that was not
 installed. A plugin that fails to load is skipped (logged) and can never replace a built-in.
+
+The registry also owns parsing: :data:`CameraConfig` (a field type for larger models) and
+:func:`parse_camera_config` send built-in kinds through a discriminated union and other kinds
+to their plugin. Imports run one way: registry -> config models, timing, and (lazily) the
+sources; none of those imports the registry.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field, TypeAdapter, ValidatorFunctionWrapHandler, WrapValidator
+from pydantic_core import PydanticCustomError
 
 from companion.camera.base import CameraSource
 from companion.camera.config import (
@@ -114,7 +122,8 @@ PICAMERA2 = CameraPlugin("picamera2", Picamera2CameraConfig, _picamera2, Capture
 _BUILTINS: tuple[CameraPlugin, ...] = (
     DEVICE, GSTREAMER, URL, MJPEG, FILE, REPLAY, RTP, RTSP, PICAMERA2,
 )
-assert tuple(p.name for p in _BUILTINS) == CAMERA_KINDS
+if tuple(p.name for p in _BUILTINS) != CAMERA_KINDS:  # pragma: no cover - a programming error
+    raise RuntimeError("camera registry: the built-in plugins do not match CAMERA_KINDS")
 
 
 def available_cameras() -> dict[str, CameraPlugin]:
@@ -164,3 +173,55 @@ def capture_time_source(
         return CaptureTimeSource.DELIVERY
     plugin = available_cameras().get(str(getattr(cfg, "kind", "")))
     return None if plugin is None else plugin.capture_time
+
+
+def _dispatch(data: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+    """Built-in kinds go through the discriminated union (precise error paths); other kinds
+    through the ``companion.camera`` entry points."""
+    if isinstance(data, CameraSourceConfig):
+        return data
+    if isinstance(data, Mapping) and "kind" in data and data["kind"] not in CAMERA_KINDS:
+        cameras = available_cameras()
+        kind = data["kind"]
+        if kind not in cameras:
+            raise PydanticCustomError(
+                "camera_kind",
+                "unknown camera kind {kind}; available: {available}",
+                {"kind": repr(kind), "available": ", ".join(repr(k) for k in cameras)},
+            )
+        model = cameras[kind].config_type
+        unknown = sorted(str(k) for k in data if k not in model.model_fields)
+        if unknown and model.model_config.get("extra") == "forbid":
+            raise PydanticCustomError(
+                "camera_unknown_key",
+                "unknown key(s) {unknown} for camera kind {kind}; allowed keys here: {allowed}",
+                {"unknown": ", ".join(unknown), "kind": repr(kind),
+                 "allowed": ", ".join(sorted(model.model_fields))},
+            )
+        return model.model_validate(dict(data))
+    return handler(data)
+
+
+CameraConfig = Annotated[
+    DeviceCameraConfig
+    | GStreamerCameraConfig
+    | UrlCameraConfig
+    | MjpegCameraConfig
+    | FileCameraConfig
+    | ReplayCameraConfig
+    | RtpCameraConfig
+    | RtspCameraConfig
+    | Picamera2CameraConfig,
+    Field(discriminator="kind"),
+    WrapValidator(_dispatch),
+]
+"""Any camera configuration: the built-in kinds (a discriminated union on ``kind``) or a kind
+registered in the ``companion.camera`` entry-point group."""
+
+_ADAPTER: TypeAdapter[Any] = TypeAdapter(CameraConfig)
+
+
+def parse_camera_config(data: Any) -> CameraSourceConfig:
+    """Validate a mapping into a camera config (raises ``pydantic.ValidationError``)."""
+    result: CameraSourceConfig = _ADAPTER.validate_python(data)
+    return result
