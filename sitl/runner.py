@@ -236,6 +236,7 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
             velocity_noise_m_s=v.velocity_noise_m_s,
             battery_capacity_s=v.battery_capacity_s,
             arming_delay_s=options.arming_delay_s,
+            gps=v.gps,
         )
         box: list[MavlinkEndpoint] = []
         autopilot = SimulatedAutopilot(

@@ -92,6 +92,9 @@ class VehicleSpec(_Frozen):
     wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     velocity_noise_m_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.02
     battery_capacity_s: PositiveFloat = 900.0
+    # False: no GPS (indoor, position from vision / motion capture): the autopilot sends local
+    # position only (no GPS_RAW_INT, GLOBAL_POSITION_INT, HOME_POSITION; no GPS bit in SYS_STATUS)
+    gps: bool = True
 
     @field_validator("start_ned_m", "wind_ned_m_s")
     @classmethod

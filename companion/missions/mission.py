@@ -69,6 +69,10 @@ PROFILES: dict[str, ScenarioProfile] = {
     "sym2": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
     "asym2": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
     "asym3": ScenarioProfile(targets_to_reach=1, timeout_s=60.0),
+    # GPS-denied (vision / motion capture, no GPS): position from the autopilot's local frame
+    "nogps": ScenarioProfile(
+        targets_to_reach=1, timeout_s=60.0, overrides={"link": {"position_source": "local"}}
+    ),
     # sequential navigation: after the turn away, search (turn in place) for the next target
     "six": ScenarioProfile(
         targets_to_reach=4,

@@ -106,6 +106,9 @@ def ned_offset_m(
 class MavsdkLink:
     """:class:`~companion.vehicle.base.VehicleLink` over MAVSDK 4.x."""
 
+    # link.position_source local: the local NED position (autopilot frame) the vehicle armed at
+    _local_home: tuple[float, float, float] | None = None
+
     def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.time) -> None:
         self._cfg = config
         self._clock = clock
@@ -226,6 +229,15 @@ class MavsdkLink:
                 await self._call(f"telemetry.set_rate_{name}", lambda s=setter, r=rate: s(r), 3.0)
             except VehicleError as exc:  # PX4 sends most of these anyway; note and go on
                 log.info("could not set %s rate: %s", name, exc)
+        if self._cfg.position_source == "local":  # GPS-denied: LOCAL_POSITION_NED carries it all
+            try:
+                await self._call(
+                    "telemetry.set_rate_position_velocity_ned",
+                    lambda: tel.set_rate_position_velocity_ned(fast),
+                    3.0,
+                )
+            except VehicleError as exc:
+                log.info("could not set position_velocity_ned rate: %s", exc)
 
     def _start_watchers(self) -> None:
         tel, system = self._telemetry, self._system
@@ -238,7 +250,11 @@ class MavsdkLink:
         def on_mode(mode: Any) -> None:
             self._update(flight_mode=_flight_mode(mode), t_mode_s=clock())
 
+        local = self._cfg.position_source == "local"  # then the global frame is not used at all
+
         def on_position(pos: Any) -> None:
+            if local:
+                return
             fields: dict[str, Any] = {
                 "relative_altitude_m": float(pos.relative_altitude_m),
                 "t_position_s": clock(),
@@ -249,6 +265,8 @@ class MavsdkLink:
             self._update(**fields)
 
         def on_home(home: Any) -> None:
+            if local:
+                return
             if math.isfinite(home.latitude_deg) and math.isfinite(home.longitude_deg):
                 self._home = (float(home.latitude_deg), float(home.longitude_deg))
                 self._update(home_set=True)
@@ -257,12 +275,16 @@ class MavsdkLink:
             self._update(yaw_deg=float(att.yaw_deg) % 360.0, t_attitude_s=clock())
 
         def on_velocity(v: Any) -> None:
+            if local:
+                return
             velocity = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
             self._update(velocity_ned_m_s=velocity)
 
         def on_health(health: Any) -> None:
             self._health = health
             ok = bool(health.is_global_position_ok and health.is_local_position_ok)
+            if local:
+                ok = bool(health.is_local_position_ok) or self._local_position_fresh()
             self._update(health_ok=ok, armable=bool(health.is_armable))
 
         def on_battery(bat: Any) -> None:
@@ -283,6 +305,33 @@ class MavsdkLink:
         self._watch("health", tel.subscribe_health, on_health)
         self._watch("battery", tel.subscribe_battery, on_battery)
         self._watch("status_text", tel.subscribe_status_text, on_text)
+        if local:
+            local_stream = tel.subscribe_position_velocity_ned
+            self._watch("position_velocity_ned", local_stream, self._on_local_position)
+
+    def _on_local_position(self, pv: Any) -> None:
+        """link.position_source local: north/east/height relative to where the vehicle armed (the
+        home follows the vehicle until it arms or is in the air, as PX4 sets home on arming)."""
+        p, v = pv.position, pv.velocity
+        here = (float(p.north_m), float(p.east_m), float(p.down_m))
+        if not all(math.isfinite(x) for x in here):
+            return  # no valid local estimate: t_position_s does not advance, so it goes stale
+        if self._local_home is None or not (self._tel.armed or self._tel.in_air):
+            self._local_home = here
+        home_n, home_e, home_d = self._local_home
+        self._update(
+            north_m=here[0] - home_n,
+            east_m=here[1] - home_e,
+            relative_altitude_m=home_d - here[2],
+            velocity_ned_m_s=(float(v.north_m_s), float(v.east_m_s), float(v.down_m_s)),
+            home_set=True,
+            t_position_s=self._clock(),
+        )
+
+    def _local_position_fresh(self, max_age_s: float = 1.0) -> bool:
+        return self._local_home is not None and (
+            self._clock() - self._tel.t_position_s <= max_age_s
+        )
 
     def telemetry(self) -> TelemetrySnapshot:
         return self._tel
@@ -304,12 +353,20 @@ class MavsdkLink:
             out = []
             if h is None:
                 return ["health telemetry (none received; stream rates?)"]
-            if not h.is_global_position_ok:
-                out.append("global position")
-            if not h.is_local_position_ok:
-                out.append("local position")
-            if cfg.require_home and (not h.is_home_position_ok or self._home is None):
-                out.append("home position")
+            if cfg.position_source == "local":
+                # GPS-denied: a fresh LOCAL_POSITION_NED is the evidence (MAVSDK's local flag
+                # follows SYS_STATUS bits some autopilots never set); home is where it arms.
+                if not self._local_position_fresh():
+                    out.append("local position (no fresh LOCAL_POSITION_NED; "
+                               "link.position_source is local)")
+            else:
+                if not h.is_global_position_ok:
+                    out.append("global position (a GPS fix; without GPS set "
+                               "link.position_source: local)")
+                if not h.is_local_position_ok:
+                    out.append("local position")
+                if cfg.require_home and (not h.is_home_position_ok or self._home is None):
+                    out.append("home position")
             if not h.is_armable:
                 out.append("pre-arm checks (is_armable)")
             return out

@@ -18,7 +18,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot.flavour import BatteryLevel, Flavour, Refusal, TakeoffPlan
-from sitl.autopilot.messages import BUILDERS, DEFAULT_RATES_HZ, TelemetryMessages
+from sitl.autopilot.messages import (
+    BUILDERS,
+    DEFAULT_RATES_HZ,
+    GPS_ONLY_MESSAGES,
+    TelemetryMessages,
+)
 from sitl.autopilot.modes import Behaviour, Mode
 from sitl.autopilot.protocol import MavlinkHandlers
 from sitl.autopilot.setpoints import Setpoint
@@ -65,6 +70,9 @@ class AutopilotConfig:
     component_id: int = 1
     origin: GeoOrigin = GeoOrigin()
     dynamics: DynamicsParams = DynamicsParams()
+    # False: no GPS receiver (position from vision / motion capture): LOCAL_POSITION_NED only, no
+    # GPS_RAW_INT / GLOBAL_POSITION_INT / HOME_POSITION, SYS_STATUS without the GPS bit.
+    gps: bool = True
 
 
 class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
@@ -517,6 +525,8 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
     def _send_message(self, msg_id: int, now_s: float) -> None:
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             self._send_heartbeat()
+            return
+        if not self.config.gps and msg_id in GPS_ONLY_MESSAGES:
             return
         builder = BUILDERS.get(msg_id)
         if builder is not None:
