@@ -177,6 +177,12 @@ class LinkConfig(BaseModel):
     require_home: bool = True
     dry_run: bool = False
     audit: FailsafeAuditConfig = FailsafeAuditConfig()
+    # Where north/east/altitude (envelope, geofence, target suppression) come from. global: GPS
+    # (GLOBAL_POSITION_INT relative to HOME_POSITION); arming waits for a global fix and home.
+    # local: the autopilot's local frame (LOCAL_POSITION_NED, vision / motion capture / flow),
+    # relative to where the vehicle armed; arming waits for local position only (no fix, no
+    # home needed: GPS-denied flight). One switch, so the frame and the arming check agree.
+    position_source: Literal["global", "local"] = "global"
     # The link's defences (see SigningConfig and companion.vehicle.relay): MAVSDK connects to a
     # filtering relay that locks onto the autopilot's source (udpin/udpout/tcpout links).
     relay: bool = True

@@ -15,7 +15,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from companion.camera.base import CameraSource
-from companion.camera.config import CameraConfig, MjpegCameraConfig
+from companion.camera.config import MjpegCameraConfig
+from companion.camera.registry import CameraConfig
 from companion.controller import ControllerConfig
 from companion.evidence.base import EvidenceStage
 from companion.evidence.config import HsvConfig
