@@ -16,6 +16,7 @@ from __future__ import annotations
 import enum
 import math
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -339,7 +340,7 @@ def _camera_models() -> dict[str, type[BaseModel]]:
     return {m.model_fields["kind"].default: m for m in models}
 
 
-def _describe_constraint(err: dict[str, Any]) -> str:
+def _describe_constraint(err: Mapping[str, Any]) -> str:
     ctx = err.get("ctx") or {}
     kind = err.get("type", "")
     bounds = {

@@ -836,7 +836,10 @@ class CoarseModel:
 
     @staticmethod
     @kernels.njit(nogil=True, error_model="numpy")  # no fastmath: every rounding as written
-    def update_into(n, P_bar, C, a, alpha, dt, noise, out, v0, v_out):  # noqa: ANN001, ANN205
+    def update_into(  # numba infers the types at the call; these are for the reader and mypy
+        n: np.ndarray, P_bar: np.ndarray, C: np.ndarray, a: float, alpha: float, dt: float,
+        noise: np.ndarray | None, out: np.ndarray, v0: float, v_out: np.ndarray | None,
+    ) -> bool:  # fmt: skip
         """The update, compiled (numba), into ``out`` (K,), and the readout ``v0 P_bar out`` into
         ``v_out`` (d,) unless it is None; False (nothing written) if a shape is wrong.
 

@@ -20,6 +20,8 @@ user-wide cache when the package directory is read-only).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numba
 import numpy as np
@@ -39,13 +41,16 @@ _REDUCE = {"contract", "reassoc"}  # sums may be reordered (vectorised), roundin
 _opts = {"nogil": True, "error_model": "numpy"}
 
 
-def njit(**flags):  # noqa: ANN003, ANN201 - a decorator factory, as numba.njit
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def njit(**flags: Any) -> Callable[[_F], _F]:
     """``numba.njit`` with an on-disk cache when a writable cache location exists (the package
     directory, ``NUMBA_CACHE_DIR`` or the user's cache directory); without one (a read-only
     install run by a user without a home) numba refuses ``cache=True``, and the kernels are then
     compiled in every process instead."""
 
-    def decorate(fn):  # noqa: ANN001, ANN202
+    def decorate(fn: _F) -> _F:  # the compiled dispatcher is called like ``fn``
         try:
             return numba.njit(cache=True, **flags)(fn)
         except RuntimeError:  # "cannot cache function ...: no locator available"
@@ -393,7 +398,7 @@ def _cardano(A: float, B: float, disc: float) -> tuple[float, float, float]:
 
 
 @njit(fastmath=_EXACT, **_opts)
-def _newton_cubic(lam, tr: float, c2: float, det: float):  # noqa: ANN001, ANN202 - float|complex
+def _newton_cubic(lam: complex, tr: float, c2: float, det: float) -> complex:  # or float
     """Two Newton steps on ``lambda^3 - tr lambda^2 + c2 lambda - det`` (real stays real)."""
     for _ in range(2):
         f = ((lam - tr) * lam + c2) * lam - det

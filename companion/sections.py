@@ -70,4 +70,4 @@ def build_evidence(cfg: Any) -> EvidenceStage:
 def build_controller(cfg: Any) -> Controller:
     from companion.controller import NeuralController
 
-    return NeuralController.from_config(cfg)  # type: ignore[return-value]
+    return NeuralController.from_config(cfg)

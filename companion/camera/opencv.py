@@ -15,6 +15,7 @@ from functools import cache
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from companion.camera.config import (
     DeviceCameraConfig,
@@ -94,7 +95,7 @@ class OpenCVSource(ThreadedSource):
             cap = cv2.VideoCapture(cfg.device, api)
             if cap.isOpened():
                 if cfg.fourcc:
-                    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*cfg.fourcc))
+                    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*cfg.fourcc))
                 if cfg.width_px and cfg.height_px:
                     cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width_px)
                     cap.set(cv2.CAP_PROP_FRAME_HEIGHT, cfg.height_px)
@@ -150,7 +151,7 @@ class OpenCVSource(ThreadedSource):
 
     # -- capture thread ------------------------------------------------------------------------
 
-    def _next_frame(self, image: object) -> Frame:
+    def _next_frame(self, image: np.ndarray) -> Frame:
         self._seq += 1
         return Frame(self._seq, time.time(), fit_size(image, self.config.expected_size))
 

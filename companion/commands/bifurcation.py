@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -45,7 +45,7 @@ def register(app: typer.Typer) -> None:
 
         try:
             mu = critical_mu(alpha)
-            result = {
+            result: dict[str, Any] = {
                 "alpha": alpha,
                 "mu_star": mu,
                 "theta_star_deg": critical_angle_deg(alpha),

@@ -6,8 +6,9 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
 import typer
 
@@ -76,7 +77,12 @@ def register(app: typer.Typer) -> None:
             print(json.dumps(summary), flush=True)
 
 
-def _run_with_progress(go, runs: int, *, interactive: bool):  # noqa: ANN001, ANN202
+_T = TypeVar("_T")
+
+
+def _run_with_progress(
+    go: Callable[[Callable[[int, dict[str, Any]], None]], _T], runs: int, *, interactive: bool
+) -> _T:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 

@@ -95,8 +95,8 @@ def register(app: typer.Typer) -> None:
         try:
             asyncio.run(serve_config(cfg))
         except* CompanionError as group:
-            for exc in group.exceptions:
-                typer.echo(f"error: {exc}", err=True)
+            for error in group.exceptions:
+                typer.echo(f"error: {error}", err=True)
             raise typer.Exit(1) from None
 
     @app.command()

@@ -264,7 +264,7 @@ class FlowStage:
         self._obj_since_s: np.ndarray | None = None
         self._dis = None
         if config.method == "dis":
-            self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+            self._dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
             self._dis.setFinestScale(0)  # the preset stops at 1/4 size: too coarse here
 
     def _reduce(self, image: np.ndarray, seq: object) -> np.ndarray:
@@ -283,7 +283,7 @@ class FlowStage:
 
     def _flow(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
         if self._dis is not None:
-            return self._dis.calc(prev, cur, None)
+            return self._dis.calc(prev, cur, None)  # type: ignore[call-overload]  # stubs: no None
         return cv2.calcOpticalFlowFarneback(prev, cur, None, 0.5, 3, 9, 3, 5, 1.1, 0)
 
     def _grid_points(self, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -348,7 +348,7 @@ class FlowStage:
         flow is only the smoothness prior's guess, and its residual is no evidence of motion."""
         cfg = self.config
         eig = cv2.cornerMinEigenVal(grey, 3, ksize=3)
-        gate = (eig >= cfg.min_texture).astype(np.uint8)
+        gate: np.ndarray = (eig >= cfg.min_texture).astype(np.uint8)
         if cfg.texture_dilate_px > 0:
             k = 2 * cfg.texture_dilate_px + 1
             gate = cv2.dilate(gate, np.ones((k, k), np.uint8))
@@ -444,8 +444,9 @@ class FlowStage:
         cfg = self.config
         h, w = evidence.shape
         rh, rw = gate_r.shape
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        n, labels_cv, stats, _ = cv2.connectedComponentsWithStats(
             gate_r.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        labels = np.asarray(labels_cv, dtype=np.int32)  # CV_32S already: no copy
         small = stats[:, cv2.CC_STAT_AREA] <= cfg.object_max_share * rh * rw
         small[0] = False  # label 0: no texture
         if evidence.shape != (rh, rw):
@@ -456,7 +457,7 @@ class FlowStage:
         since_s = np.full(n, np.inf)
         if (self._obj_age_s is not None and self._obj_age_s.shape == (rh, rw)
                 and self._obj_since_s is not None and shift_px is not None):
-            m = np.float32([[1, 0, shift_px[0]], [0, 1, shift_px[1]]])
+            m = np.array([[1, 0, shift_px[0]], [0, 1, shift_px[1]]], dtype=np.float32)
             moved_age = cv2.warpAffine(self._obj_age_s, m, (rw, rh), flags=cv2.INTER_NEAREST,
                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             moved_since = cv2.warpAffine(self._obj_since_s, m, (rw, rh),
@@ -497,7 +498,7 @@ class FlowStage:
         if self._trace is not None and shift_px is not None:
             decay = np.float32(np.exp(-dt_s / tau))
             d = self.config.downscale
-            shift = np.float32([[1, 0, shift_px[0] * d], [0, 1, shift_px[1] * d]])
+            shift = np.array([[1, 0, shift_px[0] * d], [0, 1, shift_px[1] * d]], dtype=np.float32)
             h, w = evidence.shape
             moved = cv2.warpAffine(self._trace, shift, (w, h), flags=cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -80,7 +80,7 @@ class HsvStage:
     def process(self, frame: Frame) -> np.ndarray:
         """H x W float32 in [0, 1] for an H x W x 3 uint8 BGR frame."""
         image = check_frame(frame, self.name)
-        hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL)
+        hsv: np.ndarray = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL)
         evidence = self._lut_h.take(hsv[..., 0])
         evidence *= self._lut_s.take(hsv[..., 1])
         evidence *= self._lut_v.take(hsv[..., 2])

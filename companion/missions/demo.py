@@ -42,7 +42,7 @@ def summary_lines(s: MissionSummary) -> list[str]:
     reached = ", ".join(s.targets_reached) if s.targets_reached else "none"
     lines.append(f"  target reached (truth): {reached}")
     if s.decision_time_s is not None:
-        p = s.decision_position_m or [None, None, None]
+        p: list[float] | list[None] = s.decision_position_m or [None, None, None]
         where = f"N {_fmt(p[0])} E {_fmt(p[1])} D {_fmt(p[2])} m" if p[0] is not None else "-"
         geo = s.decision_geometry
         sep = (
@@ -72,8 +72,8 @@ def summary_lines(s: MissionSummary) -> list[str]:
         lines.append(f"  autopilot failsafes: {', '.join(s.failsafes)}")
     lines.append(f"  flight log: {s.log_path or '-'}")
     lines.append(f"  ground truth: {s.truth_path}")
-    for p in s.report_paths:
-        lines.append(f"  report: {p}")
+    for path in s.report_paths:
+        lines.append(f"  report: {path}")
     return lines
 
 
@@ -206,7 +206,7 @@ def run_demo(spec: MissionSpec, *, headless: bool, as_json: bool) -> int:
     except TimeoutError:
         print(f"companion demo: gave up after {budget_s:g} s", file=sys.stderr)
     if summary is None:
-        record = {
+        record: dict[str, Any] = {
             "success": False,
             "reached_target": None,
             "decision_time_s": None,

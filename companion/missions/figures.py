@@ -103,8 +103,8 @@ def mission_figure(
         ax2.set_ylabel("dominant eigenvalue (1/s)")
     if decision_wall_s is not None:
         ax_e.axvline(decision_wall_s - t0, color="tab:orange", ls="--", label="decision")
-    for r in reached.values():
-        ax_e.axvline(r.wall_time_s - t0, color="tab:red", ls=":", lw=1)
+    for hit in reached.values():
+        ax_e.axvline(hit.wall_time_s - t0, color="tab:red", ls=":", lw=1)
     ax_e.legend(loc="upper right", fontsize=8)
     ax_e.set_title("distances and eigenvalue")
     fig.suptitle(title)

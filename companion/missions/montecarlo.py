@@ -187,7 +187,7 @@ def write_outputs(
 
     fig, (ax, ax_h) = plt.subplots(1, 2, figsize=(10, 4.5))
     targets = sorted({str(t) for _, t in points})
-    colours = dict(zip(targets, plt.cm.tab10.colors, strict=False))
+    colours = dict(zip(targets, [plt.cm.tab10(i) for i in range(10)], strict=False))
     for p, t in points:
         ax.plot(p[1], p[0], "o", color=colours[str(t)], ms=5)
     for t in targets:

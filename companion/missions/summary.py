@@ -172,8 +172,8 @@ def summarise(
             for t, s in samples
             if decision_wall - 5.0 <= t <= decision_wall + 0.2
         ]
-        window = [v for v in window if v is not None]
-        peak = max(window) if window else None
+        finite = [v for v in window if v is not None]
+        peak = max(finite) if finite else None
     decision_position = None
     geometry = None
     before_arrival = None

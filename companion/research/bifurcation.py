@@ -22,12 +22,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import brentq
 
 from companion.errors import InputError
 from companion.pitchfork import critical_angle_deg, critical_mu
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 __all__ = [
     "Branch",
@@ -313,7 +317,9 @@ def _special_points(b: Branch, p: tuple[float, float, float, float]) -> list[Spe
         p0, p1 = np.array([b.mu[i], b.n1[i]]), np.array([b.mu[i + 1], b.n1[i + 1]])
         c = 0 if abs(p1[0] - p0[0]) >= abs(p1[1] - p0[1]) else 1  # 0: mu, 1: n1
 
-        def on_branch(s_: float, p0=p0, p1=p1, c=c) -> np.ndarray:
+        def on_branch(
+            s_: float, p0: np.ndarray = p0, p1: np.ndarray = p1, c: int = c
+        ) -> np.ndarray:
             pt = p0 + (s_ - p0[c]) / (p1[c] - p0[c]) * (p1 - p0)
             for _ in range(30):  # Newton in the other coordinate
                 g = two_option_rhs(pt[1], pt[0], *p)
@@ -418,7 +424,7 @@ def symmetric_fold(alpha: float, a: float = 0.8) -> SpecialPoint | None:
 # Fig. 7
 
 
-def _plot_branches(ax, cont: Continuation, mu_star: float) -> None:  # noqa: ANN001
+def _plot_branches(ax: Axes, cont: Continuation, mu_star: float) -> None:
     for b in cont.branches:
         stable = b.stable
         # split into runs of equal stability so that each run is one line

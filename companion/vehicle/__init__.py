@@ -2,6 +2,8 @@
 (:mod:`.mavsdk_link`, the only module that imports ``mavsdk``) and an in-memory fake (:mod:`.fake`).
 """
 
+from typing import TYPE_CHECKING
+
 from companion.vehicle.base import (
     Autopilot,
     FlightMode,
@@ -9,10 +11,13 @@ from companion.vehicle.base import (
     VehicleLink,
 )
 
+if TYPE_CHECKING:
+    from companion.config import LinkConfig
+
 __all__ = ["Autopilot", "FlightMode", "TelemetrySnapshot", "VehicleLink", "open_link"]
 
 
-def open_link(config):  # noqa: ANN001, ANN201 - thin factory
+def open_link(config: "LinkConfig") -> VehicleLink:
     """Build the MAVSDK link for a :class:`companion.config.LinkConfig` (not yet connected)."""
     from companion.vehicle.mavsdk_link import MavsdkLink
 

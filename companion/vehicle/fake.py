@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 from companion.errors import VehicleError, VehicleLinkLostError, VehicleRejectedError
 from companion.types import VelocityCommand
@@ -80,7 +81,7 @@ class FakeLink:
         """The pilot (RC switch, ground station, failsafe) changes the flight mode."""
         self._set(flight_mode=mode)
 
-    def set_state(self, **fields: object) -> None:
+    def set_state(self, **fields: Any) -> None:
         """Overwrite telemetry fields (e.g. ``relative_altitude_m``, ``north_m``, ``yaw_deg``)."""
         self._set(**fields)
 

@@ -100,7 +100,8 @@ def metrics(runs: list[BiasRun]) -> BiasMetrics:
     m1 = sum(r.reached_slot == r.closest_slot for r in runs) / len(runs)
     m2 = np.bincount([r.closest_slot for r in runs], minlength=k) / len(runs)
     m3 = (
-        np.bincount([r.reached_slot for r in reached], minlength=k) / len(reached)
+        np.bincount([r.reached_slot for r in reached if r.reached_slot is not None], minlength=k)
+        / len(reached)
         if reached
         else np.zeros(k)
     )

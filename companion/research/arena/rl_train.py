@@ -53,7 +53,7 @@ class TrainSettings:
 def _make_gym_env(settings: TrainSettings, env_seed: int) -> Any:
     import gymnasium as gym
 
-    class MultiGoalEnv(gym.Env):  # type: ignore[misc]
+    class MultiGoalEnv(gym.Env):
         metadata: dict[str, Any] = {"render_modes": []}
 
         def __init__(self) -> None:

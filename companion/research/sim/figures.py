@@ -181,7 +181,7 @@ def plot_separation_histogram(
     return _save(plt, fig, path)
 
 
-def plot_predictor_check(rows_2d: list, rows_3d: list, path: str | Path) -> Path:  # type: ignore[type-arg]
+def plot_predictor_check(rows_2d: list, rows_3d: list, path: str | Path) -> Path:
     """Left: measured vs predicted decision separation (2-D closed loop, kappa x alpha_eff).
     Right: 3-D sweep, decision separation against target size, adaptive vs fixed gain."""
     plt = _mpl()
@@ -203,9 +203,9 @@ def plot_predictor_check(rows_2d: list, rows_3d: list, path: str | Path) -> Path
     ax1.legend(fontsize=8)
     labels = sorted({r.experiment for r in rows_3d})
     for lab in labels:
-        sel = [r for r in rows_3d if r.experiment == lab]
-        ha = [float(r.target.split()[1]) for r in sel]
-        ax2.plot(ha, [r.measured_deg for r in sel], "o-", label=lab.replace("3d-sweep ", ""))
+        rows = [r for r in rows_3d if r.experiment == lab]
+        ha = [float(r.target.split()[1]) for r in rows]
+        ax2.plot(ha, [r.measured_deg for r in rows], "o-", label=lab.replace("3d-sweep ", ""))
     if rows_3d:
         ax2.axhline(
             float(np.nanmax([r.predicted_deg for r in rows_3d])),

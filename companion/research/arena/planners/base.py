@@ -47,7 +47,7 @@ def unit_vectors_to_goals(position_m: np.ndarray, goals_m: np.ndarray) -> np.nda
 
 
 @kernels.njit(nogil=True, error_model="numpy")
-def unit_vectors_into(position_m, goals_m, out):  # noqa: ANN001, ANN201 - numba kernel
+def unit_vectors_into(position_m: np.ndarray, goals_m: np.ndarray, out: np.ndarray) -> bool:
     """:func:`unit_vectors_to_goals` into ``out`` (2, K), compiled: ``position_m`` (2,),
     ``goals_m`` (K, 2), ``out`` (2, K), float64. Returns False (nothing written) if a shape is
     wrong. Per goal, as numpy's ``d / max(hypot(d), 1e-12)``: the same libm ``hypot``, the same

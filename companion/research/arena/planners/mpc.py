@@ -104,7 +104,7 @@ class _MPCBase:
         )
         amax = cfg.a_max_m_s2
         x0 = np.clip(x0, -amax, amax)
-        res = minimize(
+        res = minimize(  # type: ignore[call-overload]  # plain dicts, not scipy-stubs' TypedDicts
             cost,
             x0,
             jac=True,

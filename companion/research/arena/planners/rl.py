@@ -80,7 +80,7 @@ def load_weights(path: Path | str | None = None) -> MLPWeights:
     with np.load(p) as data:
         arrays = {k: np.asarray(data[k], dtype=float) for k in ("w1", "b1", "w2", "b2", "w3", "b3")}
         scales = {k: float(data[k]) for k in ("pos_scale_m", "vel_scale_m_s", "a_max_m_s2")}
-    w = MLPWeights(**arrays, **scales)
+    w = MLPWeights(**arrays, **scales)  # type: ignore[arg-type]  # keyed by field name
     if w.w1.shape[1] != OBS_DIM or w.w3.shape[0] != 2 or w.w2.shape[0] != w.w2.shape[1]:
         raise ConfigError(
             f"RL weights at {p} have shapes {w.w1.shape}, {w.w2.shape}, {w.w3.shape}; "
