@@ -49,7 +49,8 @@ async def measure(autopilot: str, seconds: float) -> dict[str, object]:
                 await svc.arm()
                 await svc.takeoff(5.0)
                 await svc.start()
-                assert svc.loop is not None
+                if svc.loop is None:
+                    raise RuntimeError("measure: expected svc.loop is not None")
                 svc.loop._latencies_s.clear()  # measure the flight only
                 svc.loop._e2e_s.clear()
                 svc.loop._send_t_s.clear()

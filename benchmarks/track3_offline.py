@@ -119,7 +119,8 @@ def masks(renderer: Renderer, bare: Renderer, t_s: float, pose: Pose,
     empty = bare.render(t_s, pose)
     target = np.any(img != empty, axis=2)
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-    assert ok
+    if not ok:
+        raise RuntimeError("masks: expected ok")
     frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
     cam = renderer.camera
     r_nc = camera_to_ned(pose, cam)

@@ -82,7 +82,8 @@ def steer(config: dict, controller: dict, speed_m_s: float, rate_hz: float = 15.
     for i, (_, t_s, pose) in enumerate(camera_path(rate_hz, phases, jitter_deg)):
         image = renderer.render(t_s, pose)
         ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, s.camera.jpeg_quality])
-        assert ok
+        if not ok:
+            raise RuntimeError("steer: expected ok")
         frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
         evidence = stage.process(Frame(i, t_s, frame))
         cmd = ctl.update(evidence, 1.0 / rate_hz).direction_body

@@ -116,7 +116,8 @@ class ControlServer:
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
-        assert task is not None
+        if task is None:
+            raise RuntimeError("_serve: expected task is not None")
         self._clients.add(task)
         me = object()
         pid = _peer_pid(writer)
@@ -239,7 +240,10 @@ class ControlClient:
         """Send one command; return its result or raise ``ControlSocketError`` with the message."""
         if self._reader is None or self._writer is None:
             await self.connect()
-        assert self._reader is not None and self._writer is not None
+        if self._reader is None or self._writer is None:
+            raise RuntimeError(
+                "request: expected self._reader is not None and self._writer is not None"
+            )
         self._next_id += 1
         rid = self._next_id
         line = json.dumps({"id": rid, "cmd": cmd, "args": args or {}}) + "\n"

@@ -216,7 +216,8 @@ class CameraLoop:
         faults = self._active(t_s)
         freeze = next((f for f in faults if f.kind == "camera_freeze"), None)
         if freeze is not None:
-            assert isinstance(freeze.params, CameraFreezeParams)
+            if not isinstance(freeze.params, CameraFreezeParams):
+                raise TypeError("_plan: expected isinstance(freeze.params, CameraFreezeParams)")
             if freeze.params.mode == "stuck" and self._last_frame is not None:
                 old = self._last_frame
                 if not freeze.params.repeat_seq:
@@ -230,7 +231,8 @@ class CameraLoop:
         pose = self._pose_source()
         for f in faults:
             if f.kind == "frame_drop":
-                assert isinstance(f.params, FrameDropParams)
+                if not isinstance(f.params, FrameDropParams):
+                    raise TypeError("_plan: expected isinstance(f.params, FrameDropParams)")
                 nth = f.params.every_nth
                 if (nth is not None and self.seq % nth == 0) or (
                     f.params.probability > 0 and self._rng.random() < f.params.probability
@@ -242,7 +244,8 @@ class CameraLoop:
         truncate_to: float | None = None
         for f in faults:
             if f.kind == "corrupt_frames":
-                assert isinstance(f.params, CorruptFramesParams)
+                if not isinstance(f.params, CorruptFramesParams):
+                    raise TypeError("_plan: expected isinstance(f.params, CorruptFramesParams)")
                 if self._rng.random() >= f.params.probability:
                     continue
                 mode = f.params.modes[int(self._rng.integers(len(f.params.modes)))]
@@ -271,7 +274,8 @@ class CameraLoop:
         latency = 0.0
         for f in faults:
             if f.kind == "camera_latency":
-                assert isinstance(f.params, CameraLatencyParams)
+                if not isinstance(f.params, CameraLatencyParams):
+                    raise TypeError("_enqueue: expected isinstance(f.params, CameraLatencyParams)")
                 latency = max(latency, f.params.latency_s)
         due = now_mono_s + latency
         if self._delayed:

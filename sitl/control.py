@@ -60,7 +60,8 @@ class ControlServer:
 
     async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
-        assert task is not None
+        if task is None:
+            raise RuntimeError("_on_client: expected task is not None")
         self._clients.add(task)
         try:
             while True:

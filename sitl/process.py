@@ -73,7 +73,8 @@ class SitlProcess:
             except TimeoutError:
                 proc.kill()
                 await proc.wait()
-        assert proc.returncode is not None
+        if proc.returncode is None:
+            raise RuntimeError("stop: expected proc.returncode is not None")
         return proc.returncode
 
 
@@ -104,7 +105,8 @@ async def sitl_process(
     )  # fmt: skip
     handle: SitlProcess | None = None
     try:
-        assert proc.stdout is not None
+        if proc.stdout is None:
+            raise RuntimeError("sitl_process: expected proc.stdout is not None")
         try:
             async with asyncio.timeout(ready_timeout_s):
                 line = await proc.stdout.readline()

@@ -204,10 +204,12 @@ class Renderer:
     ) -> None:
         rel = np.asarray(target.position_ned_m, float) - cam_pos_ned  # centre from camera, NED
         if target.shape == "sphere":
-            assert target.radius_m is not None
+            if target.radius_m is None:
+                raise RuntimeError("_draw_target: expected target.radius_m is not None")
             bound = float(target.radius_m)
         else:
-            assert target.size_m is not None
+            if target.size_m is None:
+                raise RuntimeError("_draw_target: expected target.size_m is not None")
             bound = 0.5 * float(np.linalg.norm(target.size_m))
         roi = self._roi(r_cn @ rel, bound)
         if roi is None:
@@ -215,7 +217,7 @@ class Renderer:
         r0, r1, c0, c1 = roi
         d = rays[r0:r1, c0:c1].astype(np.float64)  # (h, w, 3)
         if target.shape == "sphere":
-            hit, t, normal = _hit_sphere(d, rel, float(target.radius_m))
+            hit, t, normal = _hit_sphere(d, rel, float(target.radius_m))  # type: ignore[arg-type]  # a sphere has one
         else:
             hit, t, normal = _hit_box(d, rel, np.asarray(target.size_m, float) / 2.0)
         zbuf = depth[r0:r1, c0:c1]

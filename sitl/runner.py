@@ -190,9 +190,10 @@ class _CameraFaults:
         from sitl.scenario import FaultSpec
 
         try:
-            return FaultSpec(
-                kind=fault.kind, at_s=fault.at_s, duration_s=fault.duration_s, params=fault.params
-            )
+            return FaultSpec.model_validate(
+                {"kind": fault.kind, "at_s": fault.at_s, "duration_s": fault.duration_s,
+                 "params": fault.params}
+            )  # fmt: skip
         except ValueError as exc:
             raise FaultError(f"{fault.kind}: {exc}") from None
 
@@ -468,7 +469,7 @@ async def run_until_stopped(
     stop = asyncio.Event()
     reason = "duration"
     loop = asyncio.get_running_loop()
-    installed: list[int] = []
+    installed: list[signal.Signals] = []
 
     def on_signal(signame: str) -> None:
         nonlocal reason

@@ -208,7 +208,8 @@ class TargetSpec(_Frozen):
         """Radius of the smallest sphere around the target's centre that holds it, in metres."""
         if self.radius_m is not None:
             return float(self.radius_m)
-        assert self.size_m is not None
+        if self.size_m is None:
+            raise RuntimeError("bounding_radius_m: expected self.size_m is not None")
         return 0.5 * math.sqrt(sum(s * s for s in self.size_m))
 
 

@@ -161,7 +161,8 @@ class MjpegServer:
 
     async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
-        assert task is not None
+        if task is None:
+            raise RuntimeError("_on_client: expected task is not None")
         self._clients.add(task)
         self._writers.add(writer)
         sock = writer.get_extra_info("socket")

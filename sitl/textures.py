@@ -60,6 +60,7 @@ def ground_texture(spec: BackgroundSpec, rng: np.random.Generator) -> np.ndarray
     a, b = _bgr(spec.ground_rgb), _bgr(spec.ground_alt_rgb)
     fine = tiling_noise((n, n), (n // 4, n // 4), rng)
     medium = tiling_noise((n, n), (n // 32, n // 32), rng)
+    mix: np.ndarray
     if spec.ground_texture == "noise":
         mix = np.clip(0.5 + 0.25 * medium + 0.12 * fine, 0, 1)
     else:
@@ -68,7 +69,7 @@ def ground_texture(spec: BackgroundSpec, rng: np.random.Generator) -> np.ndarray
             per_tile = ((ii + jj) % 2).astype(np.float32)
         else:  # tiles: every tile its own shade
             per_tile = rng.uniform(0.0, 1.0, (n_t, n_t)).astype(np.float32)
-        mix = np.kron(per_tile, np.ones((k, k), np.float32))
+        mix = np.kron(per_tile, np.ones((k, k), np.float32))  # float32
         mix = np.clip(mix + 0.10 * fine + 0.08 * medium, 0, 1)
     img = a[None, None, :] * (1 - mix[..., None]) + b[None, None, :] * mix[..., None]
     if spec.ground_texture != "noise":

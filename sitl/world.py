@@ -42,7 +42,8 @@ class _Path:
         self._spec = spec
         self._spline: CubicHermiteSpline | None = None
         if spec is not None and spec.kind == "waypoints":
-            assert spec.waypoints is not None
+            if spec.waypoints is None:
+                raise RuntimeError("__init__: expected spec.waypoints is not None")
             t = np.array([w.t_s for w in spec.waypoints])
             p = np.array([w.offset_ned_m for w in spec.waypoints], dtype=float)
             slopes = PchipInterpolator(t, p, axis=0).derivative()(t)
@@ -61,7 +62,10 @@ class _Path:
             tc = min(max(t_s, self._t0), self._t1)
             vel = self._spline(tc, 1) if self._t0 < t_s < self._t1 else np.zeros(3)
             return np.asarray(self._spline(tc), dtype=float), np.asarray(vel, dtype=float)
-        assert spec.radius_m is not None and spec.period_s is not None
+        if spec.radius_m is None or spec.period_s is None:
+            raise RuntimeError(
+                "at: expected spec.radius_m is not None and spec.period_s is not None"
+            )
         sign = 1.0 if spec.clockwise else -1.0
         omega = sign * 2.0 * math.pi / spec.period_s
         ang = math.radians(spec.phase_deg) + omega * t_s

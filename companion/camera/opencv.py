@@ -164,7 +164,8 @@ class OpenCVSource(ThreadedSource):
     def _produce_file(self, cfg: FileCameraConfig, emit: Callable[[Frame], None],
                       emit_wait: Callable[[Frame], bool]) -> None:
         cap = self._cap
-        assert cap is not None
+        if cap is None:
+            raise RuntimeError("_produce_file: expected cap is not None")
         fps = cfg.fps_hz or cap.get(cv2.CAP_PROP_FPS) or DEFAULT_FILE_FPS_HZ
         period_s = 1.0 / fps
         t_next = time.monotonic()

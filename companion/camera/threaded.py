@@ -83,7 +83,8 @@ class ThreadedSource(OpenCloseContext):
 
     def _thread_main(self) -> None:
         slot = self._slot
-        assert slot is not None
+        if slot is None:
+            raise RuntimeError("_thread_main: expected slot is not None")
         try:
             self._produce(slot.put, lambda f: slot.put_wait(f, self._stop))
         except CameraError as exc:

@@ -176,7 +176,8 @@ def run_demo(spec: MissionSpec, *, headless: bool, as_json: bool) -> int:
         # zero velocity, hold, flush the log, close MAVSDK, then terminate the SITL.
         loop = asyncio.get_running_loop()
         task = asyncio.current_task()
-        assert task is not None
+        if task is None:
+            raise RuntimeError("go: expected task is not None")
 
         def on_signal(sig: int) -> None:
             stop_signal.append(sig)

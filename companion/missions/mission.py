@@ -422,7 +422,8 @@ async def _inject_faults(flight: Flight) -> None:
     start = flight.t_mission_start_s or time.time()
     for fault in sorted(flight.spec.faults, key=lambda f: f.at_s):
         await asyncio.sleep(max(0.0, start + fault.at_s - time.time()))
-        assert flight.sitl is not None
+        if flight.sitl is None:
+            raise RuntimeError("_inject_faults: expected flight.sitl is not None")
         try:
             await flight.sitl.inject(fault.kind, fault.duration_s, fault.params or None)
         except CompanionError as exc:

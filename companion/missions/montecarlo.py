@@ -56,7 +56,7 @@ async def run_one(
     hard_timeout_s: float = 600.0,
 ) -> dict[str, Any]:
     """One run; its JSON summary (or a failure record with ``success: false``)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     with (out_dir / "demo.stderr.log").open("wb") as err:
         proc = await asyncio.create_subprocess_exec(
             *demo_command(scenario, seed, out_dir, autopilot=autopilot, timeout_s=timeout_s),

@@ -194,7 +194,10 @@ class SitlProcess:
         return self._ready
 
     async def _wait_ready(self) -> SitlReady:
-        assert self._proc is not None and self._proc.stdout is not None
+        if self._proc is None or self._proc.stdout is None:
+            raise RuntimeError(
+                "_wait_ready: expected self._proc is not None and self._proc.stdout is not None"
+            )
         while True:
             raw = await self._proc.stdout.readline()
             if not raw:
@@ -210,7 +213,10 @@ class SitlProcess:
                 return ready
 
     async def _drain_stdout(self) -> None:
-        assert self._proc is not None and self._proc.stdout is not None
+        if self._proc is None or self._proc.stdout is None:
+            raise RuntimeError(
+                "_drain_stdout: expected self._proc is not None and self._proc.stdout is not None"
+            )
         with contextlib.suppress(Exception):
             while raw := await self._proc.stdout.readline():
                 self._log.write(raw.decode("utf-8", "replace"))

@@ -240,7 +240,8 @@ class _Images:
 
     def _take(self) -> Frame | None:
         record = self._next
-        assert record is not None
+        if record is None:
+            raise RuntimeError("_take: expected record is not None")
         self._held = record
         self._advance()
         return self._decode(record)
@@ -319,7 +320,8 @@ def replay_log(log: str | Path, config_file: str | Path | None = None, *,
                 result.resized_frames += 1
                 frame = Frame(frame.seq, frame.t_capture_s, fit_size(frame.image_bgr, size_wh))
             evidence = stage.process(frame)
-        assert evidence is not None
+        if evidence is None:
+            raise RuntimeError("replay_log: expected evidence is not None")
         out = controller.update(evidence, dt_s)
         phase = str(msg.get("phase", recorded_phase))
         if "committed_now" in msg:

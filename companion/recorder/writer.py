@@ -331,7 +331,8 @@ class FlightRecorder:
     def _run(self) -> None:
         cfg = self.config
         segment = self._segment
-        assert segment is not None
+        if segment is None:
+            raise RuntimeError("_run: expected segment is not None")
         next_flush = time.monotonic() + cfg.flush_interval_s
         try:
             while True:

@@ -63,7 +63,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         transport, _ = await loop.create_datagram_endpoint(
             lambda: self, local_addr=(self.host, self.bind_port)
         )
-        self._transport = transport  # type: ignore[assignment]
+        self._transport = transport
         self.bind_port = transport.get_extra_info("sockname")[1]
 
     def close(self) -> None:

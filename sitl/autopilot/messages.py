@@ -33,7 +33,10 @@ class TelemetryMessages:
     flavour: Any
     _battery_frac: float
     _rtl_landing: bool
-    in_air: bool
+
+    @property
+    def in_air(self) -> bool:  # overridden by SimulatedAutopilot.in_air
+        raise NotImplementedError
 
     def _altitude_amsl_m(self) -> float:
         return self.config.origin.alt_amsl_m - float(self.state.position_ned_m[2])

@@ -39,6 +39,14 @@ class MavlinkHandlers:
     params: Any
     state: Any
     setpoint_count: int
+    statustext: Any
+    _event: Any
+    _arm: Any
+    _disarm: Any
+    _request_mode: Any
+    _takeoff: Any
+    _accept_target: Any
+    _send_message: Any
 
     def handle(self, msg: Any, now_s: float) -> None:
         """Act on one decoded MAVLink message (replies go to its sender)."""

@@ -75,7 +75,8 @@ def _make_gym_env(settings: TrainSettings, env_seed: int) -> Any:
                     return goals, start
 
         def _obs(self) -> np.ndarray:
-            assert self._env is not None
+            if self._env is None:
+                raise RuntimeError("_obs: expected self._env is not None")
             goals = self._goals
             if settings.shuffle_every_step:
                 goals = goals[self._rng.permutation(goals.shape[0])]
@@ -92,7 +93,8 @@ def _make_gym_env(settings: TrainSettings, env_seed: int) -> Any:
             return self._obs(), {}
 
         def step(self, action: np.ndarray) -> Any:
-            assert self._env is not None
+            if self._env is None:
+                raise RuntimeError("step: expected self._env is not None")
             env = self._env
             accel = env.config.a_max_m_s2 * np.tanh(np.asarray(action, dtype=float))
             env.step(Command.acceleration(accel))
