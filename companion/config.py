@@ -18,6 +18,7 @@ from __future__ import annotations
 import enum
 import math
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -439,7 +440,7 @@ def _camera_models() -> dict[str, type[BaseModel]]:
     return dict(camera_config_models())
 
 
-def _describe_constraint(err: dict[str, Any]) -> str:
+def _describe_constraint(err: Mapping[str, Any]) -> str:
     ctx = err.get("ctx") or {}
     kind = err.get("type", "")
     bounds = {

@@ -56,7 +56,7 @@ async def run_one(
     hard_timeout_s: float = 600.0,
 ) -> dict[str, Any]:
     """One run; its JSON summary (or a failure record with ``success: false``)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     with (out_dir / "demo.stderr.log").open("wb") as err:
         proc = await asyncio.create_subprocess_exec(
             *demo_command(scenario, seed, out_dir, autopilot=autopilot, timeout_s=timeout_s),
@@ -188,7 +188,7 @@ def write_outputs(
 
     fig, (ax, ax_h) = plt.subplots(1, 2, figsize=(10, 4.5))
     targets = sorted({str(t) for _, t in points})
-    colours = dict(zip(targets, plt.cm.tab10.colors, strict=False))
+    colours = dict(zip(targets, [plt.cm.tab10(i) for i in range(10)], strict=False))
     for p, t in points:
         ax.plot(p[1], p[0], "o", color=colours[str(t)], ms=5)
     for t in targets:
