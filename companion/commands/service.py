@@ -120,11 +120,21 @@ def status_table(status: dict[str, Any]) -> Any:
         ),
         ("limits", ", ".join(loop.get("limits") or []) or "-"),
         ("corrupt frames", str(loop.get("corrupt_frames", 0))),
+        ("recorder", _recorder_cell(status.get("recorder"))),
         ("last event", str(loop.get("last_event") or "-")),
     ]
     for key, value in rows:
         table.add_row(key, value)
     return table
+
+
+def _recorder_cell(recorder: Any) -> str:
+    if not isinstance(recorder, dict):
+        return "-"
+    if recorder.get("error"):
+        return f"[red]STOPPED[/] ({recorder['error']}); the flight goes on without a log"
+    return f"recording ({recorder.get('written') or 0} written, {recorder.get('dropped') or 0} " \
+        "dropped)" if recorder.get("written") is not None else "ok"
 
 
 def _ms(seconds: Any) -> float | None:

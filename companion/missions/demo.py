@@ -70,7 +70,8 @@ def summary_lines(s: MissionSummary) -> list[str]:
     )
     if s.failsafes:
         lines.append(f"  autopilot failsafes: {', '.join(s.failsafes)}")
-    lines.append(f"  flight log: {s.log_path or '-'}")
+    dead = f" (RECORDER STOPPED: {s.recorder_error})" if s.recorder_error else ""
+    lines.append(f"  flight log: {s.log_path or '-'}{dead}")
     lines.append(f"  ground truth: {s.truth_path}")
     for p in s.report_paths:
         lines.append(f"  report: {p}")

@@ -67,6 +67,8 @@ class MissionSummary(BaseModel):
     truth_path: str
     report_paths: list[str]
     failure: str | None
+    #: Why the flight recorder stopped during the mission (e.g. a full disk), or None.
+    recorder_error: str | None = None
 
     def as_json(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
@@ -224,4 +226,7 @@ def summarise(
         truth_path=str(truth_path),
         report_paths=[str(p) for p in report_paths],
         failure=failure,
+        recorder_error=next(
+            (err for _t, s in samples if (err := (s.get("recorder") or {}).get("error"))), None
+        ),
     )

@@ -22,7 +22,12 @@ from companion.recorder.reader import (
     log_segments,
     read_log,
 )
-from companion.recorder.writer import FlightRecorder, RecorderError, RecorderStats
+from companion.recorder.writer import (
+    FlightRecorder,
+    RecorderError,
+    RecorderStats,
+    recorder_status,
+)
 
 __all__ = [
     "FlightRecorder",
@@ -36,4 +41,5 @@ __all__ = [
     "decode_image",
     "log_segments",
     "read_log",
+    "recorder_status",
 ]

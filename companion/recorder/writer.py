@@ -8,6 +8,11 @@
     rec.log_array("/evidence/map", t_s, evidence)     # 8-bit PNG, Foxglove-viewable
     rec.close()                                       # idempotent; flushes and finishes
 
+Health: if writing fails (a full disk, ENOSPC; a removed directory; ...) the writer thread logs
+the error once and stops; the flight goes on without a log. :attr:`FlightRecorder.error` then says
+why (``None`` while healthy), ``log*`` return False (counted as dropped), and
+:func:`recorder_status` (what the service's ``status`` shows) reports it.
+
 Crash safety: the log is a directory of complete-or-truncated MCAP segments
 (``segment-000001.mcap``, ...). The open segment's chunk is closed and written every
 ``flush_interval_s``; a new segment starts every ``segment_s``. After a SIGKILL, every segment but
@@ -58,6 +63,8 @@ class RecorderStats:
     dropped_by_channel: dict[str, int] = field(default_factory=dict)
     segments: int = 0
     encode_errors: int = 0
+    #: Why the writer stopped (e.g. ``"OSError: [Errno 28] No space left on device"``), or None.
+    error: str | None = None
 
 
 def _stamp(t_s: float) -> dict[str, int]:
@@ -197,6 +204,7 @@ class FlightRecorder:
         self._dropped: Counter[str] = Counter()
         self._segments = 0
         self._closed = False
+        self._error: str | None = None
         self._segment: _Segment | None = None
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
 
@@ -225,6 +233,9 @@ class FlightRecorder:
     def _offer(self, channel: str, item: tuple[Any, ...]) -> bool:
         with self._lock:
             if self._closed:
+                return False
+            if self._error is not None:  # the writer stopped: nothing will be written
+                self._dropped[channel] += 1
                 return False
         try:
             self._queue.put_nowait(item)
@@ -258,8 +269,11 @@ class FlightRecorder:
     def flush(self, timeout_s: float = 5.0) -> bool:
         """Wait until everything queued so far is written and flushed to the file.
 
-        Returns False on timeout or when closed. Blocks: not for the control loop.
+        Returns False on timeout, when closed or after the writer stopped on an error. Blocks:
+        not for the control loop.
         """
+        if self.error is not None:
+            return False
         done = threading.Event()
         try:
             self._queue.put(("flush", done), timeout=timeout_s)
@@ -276,7 +290,20 @@ class FlightRecorder:
                 dropped_by_channel=dict(self._dropped),
                 segments=self._segments,
                 encode_errors=self._encode_errors,
+                error=self._error,
             )
+
+    @property
+    def error(self) -> str | None:
+        """Why the recorder stopped writing (the flight goes on without a log); None while it
+        records (and after a normal ``close()``)."""
+        with self._lock:
+            return self._error
+
+    @property
+    def healthy(self) -> bool:
+        """True while the recorder writes (False once it stopped on an error)."""
+        return self.error is None
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Write what is queued, finish the segment, stop the thread. Idempotent."""
@@ -380,11 +407,38 @@ class FlightRecorder:
                     with self._lock:
                         self._written += 1
             self._write_stats(segment)
-        except Exception:  # the recorder must never take the service down
+        except Exception as exc:  # the recorder must never take the service down
+            with self._lock:
+                self._error = f"{type(exc).__name__}: {exc}"
             _log.exception("flight recorder stopped on an error; the log ends here")
+            self._discard_queue()
         finally:
             try:
                 segment.finish()
             except Exception:
                 _log.exception("flight recorder: could not finish %s", segment.path)
             self._segment = None
+
+    def _discard_queue(self) -> None:
+        """After a failure: empty the queue (so producers see no backlog) and wake flushers."""
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(item, tuple) and item[0] == "flush":
+                item[1].set()
+            elif item is not _STOP:
+                with self._lock:
+                    self._dropped[item[1]] += 1
+
+
+def recorder_status(recorder: object) -> dict[str, Any]:
+    """The recorder's health for the service's ``status``: ``{"ok": bool, "error": str|None,
+    "written": int|None, "dropped": int|None}``. Works for any recorder: one without ``stats()``
+    (a null or in-memory recorder) is reported ok."""
+    stats = getattr(recorder, "stats", None)
+    s = stats() if callable(stats) else None
+    if not isinstance(s, RecorderStats):
+        return {"ok": True, "error": None, "written": None, "dropped": None}
+    return {"ok": s.error is None, "error": s.error, "written": s.written, "dropped": s.dropped}
