@@ -50,6 +50,7 @@ from companion.errors import (
 from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
 from companion.recorder import channels
 from companion.recorder.channels import telemetry_message
+from companion.recorder.writer import recorder_status
 from companion.safety import (
     GuardState,
     age_within,
@@ -597,6 +598,7 @@ class CompanionService:
         tel = self._link.telemetry() if self._link is not None else None
         s = self.loop.status if self.loop is not None else None
         out: dict[str, Any] = {"phase": self.phase.value, "log_path": str(self.log_path or "")}
+        out["recorder"] = recorder_status(self._recorder)  # a writer stopped by ENOSPC shows here
         if tel is not None:
             out["link"] = {
                 "connected": tel.connected,

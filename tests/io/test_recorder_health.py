@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import time
 from pathlib import Path
@@ -57,6 +58,37 @@ def test_recorders_without_stats_are_reported_ok() -> None:
 
     assert recorder_status(Null()) == {"ok": True, "error": None, "written": None,
                                        "dropped": None}
+
+
+async def test_the_service_status_and_the_status_table_show_a_dead_recorder(
+    tmp_path: Path,
+) -> None:
+    from rich.console import Console
+
+    from companion.commands.service import status_table
+    from companion.service import run_service
+    from companion.vehicle.fake import FakeLink
+    from tests.service.conftest import FakeCamera, FakeController, FakeEvidence, service_config
+
+    cfg = service_config(recorder={"enabled": True, "directory": str(tmp_path),
+                                   "segment_s": 1.0, "flush_interval_s": 0.05})
+    link = FakeLink()
+    async with run_service(cfg, link=link, camera=FakeCamera(), evidence=FakeEvidence(),
+                           controller=FakeController()) as svc:
+        assert svc.status()["recorder"]["ok"] is True
+        assert svc.log_path is not None
+        _full_disk_after_first_segment(svc.log_path)
+        async with asyncio.timeout(10.0):
+            while svc.status()["recorder"]["ok"]:
+                link.refresh()
+                await asyncio.sleep(0.05)
+        status = svc.status()
+        assert "No space left on device" in status["recorder"]["error"]
+        assert status["phase"] == "running"  # the flight goes on
+    console = Console(width=200, record=True)
+    console.print(status_table(status))
+    text = console.export_text()
+    assert "recorder" in text and "STOPPED" in text and "No space left on device" in text
 
 
 def test_the_mission_summary_reports_a_dead_recorder(tmp_path: Path) -> None:
