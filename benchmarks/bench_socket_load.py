@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -32,43 +34,66 @@ from tests.service.sitl_fixture import running_sitl  # noqa: E402
 
 async def _clients(path: str, busy: int, idle: int, seconds: float) -> dict[str, object]:
     """The child process: ``busy`` clients asking status back to back, ``idle`` silent ones."""
+    import resource
+
+    _soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)  # the clients' own fds
+    resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
     rtts: list[float] = []
     refused = 0
     errors = 0
-    held: list[asyncio.StreamWriter] = []
+    held: list[socket.socket] = []
+
+    def connect() -> socket.socket:
+        # A blocking connect (no timeout: Python's timeouts make it non-blocking) waits while
+        # the listen backlog is full; a non-blocking one fails with EAGAIN on a Unix socket.
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.connect(path)
+        sock.setblocking(False)
+        return sock
+
+    busy_socks: list[socket.socket] = []
+    for _ in range(busy):  # the busy clients first: they are admitted, the idle ones may not be
+        try:
+            busy_socks.append(await asyncio.to_thread(connect))
+        except OSError:
+            refused += 1
     for _ in range(idle):
         try:
-            _r, w = await asyncio.open_unix_connection(path)
-            held.append(w)
+            held.append(await asyncio.to_thread(connect))
         except OSError:
             refused += 1
     end = time.monotonic() + seconds
 
-    async def one() -> None:
+    async def one(sock: socket.socket) -> None:
         nonlocal refused, errors
         try:
-            reader, writer = await asyncio.open_unix_connection(path, limit=1 << 20)
+            reader, writer = await asyncio.open_unix_connection(sock=sock, limit=1 << 20)
         except OSError:
             refused += 1
             return
         n = 0
-        while time.monotonic() < end:
-            n += 1
-            t0 = time.perf_counter()
-            writer.write(json.dumps({"id": n, "cmd": "status"}).encode() + b"\n")
-            await writer.drain()
-            line = await reader.readline()
-            if not line:
-                refused += 1
-                return
-            if not json.loads(line).get("ok"):
-                errors += 1
-            rtts.append(time.perf_counter() - t0)
-        writer.close()
+        try:
+            while time.monotonic() < end:
+                n += 1
+                t0 = time.perf_counter()
+                writer.write(json.dumps({"id": n, "cmd": "status"}).encode() + b"\n")
+                await writer.drain()
+                async with asyncio.timeout(5.0):
+                    line = await reader.readline()
+                if not line:
+                    refused += 1
+                    return
+                if not json.loads(line).get("ok"):
+                    errors += 1
+                rtts.append(time.perf_counter() - t0)
+        except (ConnectionError, TimeoutError):
+            errors += 1  # the service dropped the connection or did not answer within 5 s
+        finally:
+            writer.close()
 
-    await asyncio.gather(asyncio.sleep(seconds), *(one() for _ in range(busy)))
-    for w in held:
-        w.close()
+    await asyncio.gather(asyncio.sleep(seconds), *(one(sock) for sock in busy_socks))
+    for sock in held:
+        sock.close()
     rtts.sort()
     return {
         "status_requests": len(rtts),
@@ -101,14 +126,24 @@ async def measure(clients: int, idle: int, seconds: float) -> dict[str, object]:
                 svc.loop._latencies_s.clear()  # measure the loaded flight only
                 svc.loop._e2e_s.clear()
                 svc.loop._send_t_s.clear()
+                service_fds = len(os.listdir("/proc/self/fd"))  # flying, before any client
                 child = await asyncio.create_subprocess_exec(
                     sys.executable, __file__, "--worker", str(sock), str(clients), str(idle),
                     str(seconds), stdout=subprocess.PIPE,
                 )
-                out, _ = await child.communicate()
+                communicate = asyncio.create_task(child.communicate())
+                frame_age_max_s = 0.0
+                server = svc._server
+                clients_max = 0
+                while not communicate.done():
+                    await asyncio.sleep(0.25)
+                    clients_max = max(clients_max, getattr(server, "clients", 0))
+                    age = svc.status()["loop"]["frame_age_s"]
+                    if age is not None:
+                        frame_age_max_s = max(frame_age_max_s, age)
+                out, _ = await communicate
                 stats = svc.loop.latency_stats_ms()
                 status = svc.status()
-                server = svc._server
                 refused = getattr(server, "refused_clients", None)
                 await svc.land()
     worker = json.loads(out) if out else {}
@@ -118,7 +153,12 @@ async def measure(clients: int, idle: int, seconds: float) -> dict[str, object]:
         "seconds": seconds,
         "setpoints_sent": status["loop"]["setpoints_sent"],
         "overrun_ticks": status["loop"]["overrun_ticks"],
+        "service_fds": service_fds,
         "server_refused": refused,
+        "server_max_clients": getattr(server, "max_clients", None),
+        "server_clients_max": clients_max if server is not None and hasattr(server, "clients")
+        else None,
+        "frame_age_max_ms": round(frame_age_max_s * 1e3, 1),
         **worker,
         **{k + "_ms": (round(v, 3) if v is not None else None) for k, v in stats.items()
            if k.startswith("setpoint_interval")},

@@ -24,7 +24,9 @@ refused command (by the service or by the lease) does not make its sender the dr
 socket admits, always, and do not move the lease.
 
 Bounds (:class:`SocketLimits`): at most ``max_clients`` connections (the next one gets one error
-line and is closed); a connection that sends no request for ``idle_timeout_s`` is closed; a
+line and is closed; fewer when the open-file limit leaves no room, with :data:`FD_RESERVE`
+descriptors kept for the rest of the service; asyncio's own accept-error tracebacks are
+rate-limited too); a connection that sends no request for ``idle_timeout_s`` is closed; a
 request line is at most 64 KiB; a client that does not read its replies for ``write_timeout_s`` is
 dropped; refusals and drops are logged at most once per ``log_interval_s`` (with a count of the
 ones not logged). Requests other than driving commands share one budget of
@@ -62,9 +64,15 @@ DRIVING_COMMANDS = frozenset({"arm", "takeoff", "start", "stop", "land", "return
 ALWAYS_ACCEPTED = frozenset({"land", "return", "stop"})
 READ_COMMANDS = frozenset({"status"})
 MAX_LINE_BYTES = 64 * 1024
-#: File descriptors kept free for everything else (link, camera, log, threads) when the
-#: process's open-file limit caps ``max_clients``.
-FD_RESERVE = 64
+#: Connections the kernel queues for accept. asyncio accepts up to this many per pass of the
+#: event loop, so a small backlog spreads a connection storm over many passes (the setpoint
+#: timer runs between them): 1,100 connections at once stretched the setpoint interval to
+#: p99 131 ms with 100, 74 ms with 32.
+BACKLOG = 32
+#: File descriptors kept free when the process's open-file limit caps ``max_clients``: the rest
+#: of the service (about 20 while flying: link, camera, log, eventfds) plus one accept burst of
+#: connections that are refused (each holds a descriptor until its transport closes).
+FD_RESERVE = 256
 
 Handler = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 
@@ -229,6 +237,7 @@ class ControlServer:
         self._closing = False
         self._refused_log = RateLimitedLog(self._limits.log_interval_s, clock)
         self._drop_log = RateLimitedLog(self._limits.log_interval_s, clock)
+        self._accept_errors = _AcceptErrorFilter(self._limits.log_interval_s, clock)
         self._status: tuple[float, bytes] | None = None  # (computed at, reply body without id)
         self._status_running: asyncio.Future[bytes] | None = None
         self._next_slot_s = 0.0  # the request budget (time.monotonic)
@@ -287,7 +296,7 @@ class ControlServer:
         old_umask = os.umask(0o777 & ~self._mode)  # never world-accessible, even for a moment
         try:
             self._server = await asyncio.start_unix_server(
-                self._serve, path=str(path), limit=MAX_LINE_BYTES
+                self._serve, path=str(path), limit=MAX_LINE_BYTES, backlog=BACKLOG
             )
         except PermissionError:
             raise ControlSocketError(
@@ -297,12 +306,14 @@ class ControlServer:
         finally:
             os.umask(old_umask)
         os.chmod(path, self._mode)
+        logging.getLogger("asyncio").addFilter(self._accept_errors)
 
     async def close(self) -> None:
         server, self._server = self._server, None
         if server is None:
             return
         self._closing = True
+        logging.getLogger("asyncio").removeFilter(self._accept_errors)
         server.close()
         for task in list(self._clients):
             task.cancel()
@@ -470,6 +481,32 @@ class ControlServer:
             finally:
                 self._status_running = None
         return b'{"id": ' + json.dumps(rid).encode() + b", " + body + b"\n"
+
+
+class _AcceptErrorFilter(logging.Filter):
+    """Rate-limits asyncio's own "socket.accept() out of system resource" ERROR records (one
+    traceback per failed accept, every second while the process is out of descriptors) to one
+    per ``interval_s``, with the number not logged."""
+
+    def __init__(self, interval_s: float, clock: Callable[[], float]) -> None:
+        super().__init__()
+        self._interval_s = interval_s
+        self._clock = clock
+        self._last_s: float | None = None
+        self._suppressed = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not str(record.msg).startswith("socket.accept() out of system resource"):
+            return True
+        now = self._clock()
+        if self._last_s is not None and now - self._last_s < self._interval_s:
+            self._suppressed += 1
+            return False
+        self._last_s = now
+        if self._suppressed:
+            record.msg = f"{record.msg} (and {self._suppressed} more not logged)"
+        self._suppressed = 0
+        return True
 
 
 def _fit_open_file_limit(wanted: int) -> int:

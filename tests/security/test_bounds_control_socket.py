@@ -332,3 +332,24 @@ async def test_status_clients_share_a_request_budget_and_land_never_waits_for_it
             await c.close()
     finally:
         await srv.close()
+
+
+async def test_asyncio_accept_errors_are_rate_limited_while_the_server_runs(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Out of descriptors, asyncio logs one traceback per failed accept; keep one per 10 s."""
+    srv = await started(tmp_path, Handler())
+    asyncio_log = logging.getLogger("asyncio")
+    try:
+        with caplog.at_level(logging.ERROR, logger="asyncio"):
+            for _ in range(50):
+                asyncio_log.error("socket.accept() out of system resource\nsocket: <...>")
+            asyncio_log.error("another asyncio error")  # not filtered
+    finally:
+        await srv.close()
+    accepts = [r for r in caplog.records if "accept() out of system" in r.getMessage()]
+    assert len(accepts) == 1
+    assert any(r.getMessage() == "another asyncio error" for r in caplog.records)
+    with caplog.at_level(logging.ERROR, logger="asyncio"):
+        asyncio_log.error("socket.accept() out of system resource")  # after close: not filtered
+    assert len([r for r in caplog.records if "accept() out of system" in r.getMessage()]) == 2
