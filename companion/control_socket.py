@@ -536,6 +536,27 @@ async def _reply(writer: asyncio.StreamWriter, rid: Any, *, error: tuple[str, st
         await writer.drain()
 
 
+async def _connect_unix(path: Path, timeout_s: float) -> socket.socket:
+    """A connected Unix stream socket (non-blocking). While the service's accept backlog is full
+    the kernel answers EAGAIN (asyncio's own connect would take that for success and hand back
+    an unconnected socket): retry until ``timeout_s``, then TimeoutError."""
+    deadline_s = time.monotonic() + timeout_s
+    while True:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.setblocking(False)
+        try:
+            sock.connect(str(path))
+            return sock
+        except BlockingIOError:
+            sock.close()
+            if time.monotonic() >= deadline_s:
+                raise TimeoutError(f"the accept queue stayed full for {timeout_s:g} s") from None
+            await asyncio.sleep(0.01)
+        except BaseException:
+            sock.close()
+            raise
+
+
 async def _is_live(path: Path) -> bool:
     try:
         _reader, writer = await asyncio.wait_for(asyncio.open_unix_connection(str(path)), 1.0)
@@ -566,8 +587,9 @@ class ControlClient:
 
     async def connect(self) -> None:
         try:
-            self._reader, self._writer = await asyncio.wait_for(
-                asyncio.open_unix_connection(str(self._path), limit=MAX_LINE_BYTES), 5.0
+            sock = await _connect_unix(self._path, 5.0)
+            self._reader, self._writer = await asyncio.open_unix_connection(
+                sock=sock, limit=MAX_LINE_BYTES
             )
         except FileNotFoundError:
             raise ControlSocketError(

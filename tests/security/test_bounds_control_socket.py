@@ -228,9 +228,9 @@ async def test_concurrent_status_requests_share_one_computation(tmp_path: Path) 
 
     srv = await started(tmp_path, handler, status_cache_s=1.0)
     try:
-        clients = [ControlClient(srv.path) for _ in range(50)]
+        clients = [ControlClient(srv.path) for _ in range(100)]  # > BACKLOG connecting at once
         replies = await asyncio.gather(*(c.request("status") for c in clients))
-        assert replies == [{"n": 1}] * 50 and calls == 1
+        assert replies == [{"n": 1}] * 100 and calls == 1
         for c in clients:
             await c.close()
     finally:
