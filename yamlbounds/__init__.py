@@ -79,15 +79,15 @@ class _BoundedLoader(yaml.SafeLoader):
         super().__init__(stream)
         self._depth = 0
 
-    def compose_node(self, parent: Node | None, index: object) -> Node | None:
+    def compose_node(self, parent: Node | None, index: int) -> Node | None:
         self._depth += 1
         try:
             if self._depth > self.limits.max_depth:
                 depth = self.limits.max_depth
                 raise _fail(self.source, self.limits,
                             f"nested more than {depth} levels deep{{at}}; allowed: at most {depth}",
-                            mark=self.peek_event().start_mark)
-            return super().compose_node(parent, index)  # type: ignore[no-any-return]
+                            mark=self.peek_event().start_mark)  # type: ignore[no-untyped-call]
+            return super().compose_node(parent, index)
         finally:
             self._depth -= 1
 
@@ -97,14 +97,14 @@ class _BoundedLoader(yaml.SafeLoader):
             raise _fail(self.source, self.limits,
                         f"nested more than {depth} levels deep{{at}}; allowed: at most {depth}",
                         mark=self.get_mark())
-        super().fetch_flow_collection_start(TokenClass)  # type: ignore[misc]
+        super().fetch_flow_collection_start(TokenClass)
 
     def construct_bounded_int(self, node: ScalarNode) -> int:
         if len(node.value) > self.limits.max_int_chars:
             raise _fail(self.source, self.limits,
                         f"an integer of {len(node.value)} characters{{at}}; allowed: at most "
                         f"{self.limits.max_int_chars}", node)
-        return super().construct_yaml_int(node)  # type: ignore[no-any-return]
+        return super().construct_yaml_int(node)
 
 
 _BoundedLoader.add_constructor("tag:yaml.org,2002:int", _BoundedLoader.construct_bounded_int)
