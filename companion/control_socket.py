@@ -432,6 +432,7 @@ class ControlServer:
             ok = bool(reply["ok"])
         finally:
             self._lease.end(me, pid, started, ok)
+            self._status = None  # a status asked after this command shows its effect
         return _line(reply)
 
     async def _run(self, rid: Any, cmd: str, args: dict[str, Any]) -> dict[str, Any]:

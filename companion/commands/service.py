@@ -258,7 +258,8 @@ def register(app: typer.Typer) -> None:
         """Show the live status table of the running service (Ctrl-C leaves).
 
         Rows: link, mode, armed, altitude, frame age, loop latency, decision state, chosen
-        direction, dominant eigenvalue, command, limits, events.
+        direction, dominant eigenvalue, command, limits, recorder (STOPPED when the flight log
+        could not be written, e.g. a full disk), events.
         """
         path = _socket_path(socket, config)
         if as_json or once:

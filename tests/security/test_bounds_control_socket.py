@@ -353,3 +353,23 @@ async def test_asyncio_accept_errors_are_rate_limited_while_the_server_runs(
     with caplog.at_level(logging.ERROR, logger="asyncio"):
         asyncio_log.error("socket.accept() out of system resource")  # after close: not filtered
     assert len([r for r in caplog.records if "accept() out of system" in r.getMessage()]) == 2
+
+
+async def test_a_status_after_a_driving_command_is_never_served_from_before_it(
+    tmp_path: Path,
+) -> None:
+    state = {"armed": False}
+
+    async def handler(cmd: str, args: dict[str, Any]) -> dict[str, Any]:
+        if cmd == "arm":
+            state["armed"] = True
+        return dict(state)
+
+    srv = await started(tmp_path, handler, status_cache_s=60.0)
+    try:
+        async with ControlClient(srv.path) as client:
+            assert await client.request("status") == {"armed": False}
+            await client.request("arm")
+            assert await client.request("status") == {"armed": True}
+    finally:
+        await srv.close()
