@@ -48,10 +48,15 @@ import stat
 import struct
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from companion.control_policy import (
+    AcceptErrorFilter,
+    DriverLease,
+    RateLimitedLog,
+    SocketLimits,
+)
 from companion.errors import CompanionError, ControlSocketError
 
 if TYPE_CHECKING:
@@ -60,8 +65,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 DRIVING_COMMANDS = frozenset({"arm", "takeoff", "start", "stop", "land", "return"})
-#: Accepted from every admitted connection, whoever holds the driver lease.
-ALWAYS_ACCEPTED = frozenset({"land", "return", "stop"})
 READ_COMMANDS = frozenset({"status"})
 MAX_LINE_BYTES = 64 * 1024
 #: Connections the kernel queues for accept. asyncio accepts up to this many per pass of the
@@ -77,32 +80,6 @@ FD_RESERVE = 256
 Handler = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 
 
-@dataclass(frozen=True, slots=True)
-class SocketLimits:
-    """The control socket's bounds (``control_socket.*`` in the config; see module docstring)."""
-
-    max_clients: int = 1000
-    idle_timeout_s: float = 30.0
-    driver_lease_s: float = 10.0
-    write_timeout_s: float = 5.0
-    status_cache_s: float = 0.05
-    log_interval_s: float = 10.0
-    max_requests_per_s: float = 200.0
-    request_burst: int = 20
-
-    def __post_init__(self) -> None:
-        if self.max_clients < 1:
-            raise ValueError(f"max_clients must be >= 1 (got {self.max_clients})")
-        for name in ("idle_timeout_s", "driver_lease_s", "write_timeout_s", "log_interval_s",
-                     "max_requests_per_s"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0 (got {getattr(self, name)})")
-        if self.request_burst < 1:
-            raise ValueError(f"request_burst must be >= 1 (got {self.request_burst})")
-        if not self.status_cache_s >= 0.0:
-            raise ValueError(f"status_cache_s must be >= 0 (got {self.status_cache_s})")
-
-
 def _peer_pid(writer: asyncio.StreamWriter) -> int | None:
     sock = writer.get_extra_info("socket")
     if sock is None or not hasattr(socket, "SO_PEERCRED"):
@@ -112,106 +89,7 @@ def _peer_pid(writer: asyncio.StreamWriter) -> int | None:
     except OSError:
         return None
     pid, _uid, _gid = struct.unpack("3i", creds)
-    return pid
-
-
-class RateLimitedLog:
-    """At most one log record per ``interval_s`` for one kind of event; the next record says how
-    many were not logged in between."""
-
-    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic) -> None:
-        self._interval_s = interval_s
-        self._clock = clock
-        self._last_s: float | None = None
-        self._suppressed = 0
-
-    def warning(self, message: str, *args: object) -> None:
-        now = self._clock()
-        if self._last_s is not None and now - self._last_s < self._interval_s:
-            self._suppressed += 1
-            return
-        self._last_s = now
-        if self._suppressed:
-            log.warning(message + " (and %d more like it not logged)", *args, self._suppressed)
-        else:
-            log.warning(message, *args)
-        self._suppressed = 0
-
-
-class DriverLease:
-    """Who may send driving commands: one connection at a time, released when it closes or after
-    ``lease_s`` without a driving command from it (see module docstring)."""
-
-    def __init__(self, lease_s: float, clock: Callable[[], float] = time.monotonic) -> None:
-        self._lease_s = lease_s
-        self._clock = clock
-        self._holder: object | None = None
-        self._pid: int | None = None
-        self._last_s = 0.0
-        self._running = 0  # driving commands of the holder in progress
-
-    @property
-    def holder(self) -> object | None:
-        self._expire()
-        return self._holder
-
-    def _expire(self) -> None:
-        if (
-            self._holder is not None
-            and self._running == 0
-            and self._clock() - self._last_s > self._lease_s
-        ):
-            self._holder, self._pid = None, None
-
-    def refusal(self, me: object, cmd: str) -> str | None:
-        """Why ``me`` may not send ``cmd`` now, or None when it may."""
-        if cmd in ALWAYS_ACCEPTED:
-            return None
-        self._expire()
-        if self._holder is None or self._holder is me:
-            return None
-        who = f"pid {self._pid}" if self._pid else "another client"
-        return (
-            f"{cmd}: another client ({who}) is driving the vehicle; only one at a time (the "
-            f"lease ends when it disconnects or {self._lease_s:g} s after its last driving "
-            "command); land, return and stop are always accepted"
-        )
-
-    def begin(self, me: object, pid: int | None, cmd: str) -> tuple[bool, bool]:
-        """A driving command of ``me`` starts (after :meth:`refusal` said None).
-
-        A free lease is claimed for it at once (so nobody else drives meanwhile), except by
-        ``land``/``return``/``stop``. Returns (counted against ``me``'s lease, claimed now).
-        """
-        self._expire()
-        claimed = False
-        if self._holder is None and cmd not in ALWAYS_ACCEPTED:
-            self._holder, self._pid, claimed = me, pid, True
-        if self._holder is me:
-            self._running += 1
-            return True, claimed
-        return False, claimed
-
-    def end(self, me: object, pid: int | None, started: tuple[bool, bool], ok: bool) -> None:
-        """A driving command of ``me`` ended; ``ok``: the service accepted it. Only an accepted
-        command takes (a free lease) or renews (its own) the lease."""
-        counted, claimed = started
-        if counted:
-            self._running -= 1
-        if not ok:
-            if claimed and self._holder is me:
-                self._holder, self._pid = None, None
-            return
-        self._expire()
-        if self._holder is None:
-            self._holder, self._pid = me, pid
-        if self._holder is me:
-            self._last_s = self._clock()
-
-    def release(self, me: object) -> None:
-        """``me``'s connection closed."""
-        if self._holder is me:
-            self._holder, self._pid = None, None
+    return int(pid)
 
 
 class ControlServer:
@@ -237,7 +115,7 @@ class ControlServer:
         self._closing = False
         self._refused_log = RateLimitedLog(self._limits.log_interval_s, clock)
         self._drop_log = RateLimitedLog(self._limits.log_interval_s, clock)
-        self._accept_errors = _AcceptErrorFilter(self._limits.log_interval_s, clock)
+        self._accept_errors = AcceptErrorFilter(self._limits.log_interval_s, clock)
         self._status: tuple[float, bytes] | None = None  # (computed at, reply body without id)
         self._status_running: asyncio.Future[bytes] | None = None
         self._next_slot_s = 0.0  # the request budget (time.monotonic)
@@ -482,32 +360,6 @@ class ControlServer:
             finally:
                 self._status_running = None
         return b'{"id": ' + json.dumps(rid).encode() + b", " + body + b"\n"
-
-
-class _AcceptErrorFilter(logging.Filter):
-    """Rate-limits asyncio's own "socket.accept() out of system resource" ERROR records (one
-    traceback per failed accept, every second while the process is out of descriptors) to one
-    per ``interval_s``, with the number not logged."""
-
-    def __init__(self, interval_s: float, clock: Callable[[], float]) -> None:
-        super().__init__()
-        self._interval_s = interval_s
-        self._clock = clock
-        self._last_s: float | None = None
-        self._suppressed = 0
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if not str(record.msg).startswith("socket.accept() out of system resource"):
-            return True
-        now = self._clock()
-        if self._last_s is not None and now - self._last_s < self._interval_s:
-            self._suppressed += 1
-            return False
-        self._last_s = now
-        if self._suppressed:
-            record.msg = f"{record.msg} (and {self._suppressed} more not logged)"
-        self._suppressed = 0
-        return True
 
 
 def _fit_open_file_limit(wanted: int) -> int:
