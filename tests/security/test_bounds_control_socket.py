@@ -228,9 +228,9 @@ async def test_concurrent_status_requests_share_one_computation(tmp_path: Path) 
 
     srv = await started(tmp_path, handler, status_cache_s=1.0)
     try:
-        clients = [ControlClient(srv.path) for _ in range(50)]
+        clients = [ControlClient(srv.path) for _ in range(100)]  # > BACKLOG connecting at once
         replies = await asyncio.gather(*(c.request("status") for c in clients))
-        assert replies == [{"n": 1}] * 50 and calls == 1
+        assert replies == [{"n": 1}] * 100 and calls == 1
         for c in clients:
             await c.close()
     finally:
@@ -330,5 +330,46 @@ async def test_status_clients_share_a_request_budget_and_land_never_waits_for_it
         assert await asyncio.gather(*queued) == [{"cmd": "status"}] * 10
         for c in readers:
             await c.close()
+    finally:
+        await srv.close()
+
+
+async def test_asyncio_accept_errors_are_rate_limited_while_the_server_runs(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Out of descriptors, asyncio logs one traceback per failed accept; keep one per 10 s."""
+    srv = await started(tmp_path, Handler())
+    asyncio_log = logging.getLogger("asyncio")
+    try:
+        with caplog.at_level(logging.ERROR, logger="asyncio"):
+            for _ in range(50):
+                asyncio_log.error("socket.accept() out of system resource\nsocket: <...>")
+            asyncio_log.error("another asyncio error")  # not filtered
+    finally:
+        await srv.close()
+    accepts = [r for r in caplog.records if "accept() out of system" in r.getMessage()]
+    assert len(accepts) == 1
+    assert any(r.getMessage() == "another asyncio error" for r in caplog.records)
+    with caplog.at_level(logging.ERROR, logger="asyncio"):
+        asyncio_log.error("socket.accept() out of system resource")  # after close: not filtered
+    assert len([r for r in caplog.records if "accept() out of system" in r.getMessage()]) == 2
+
+
+async def test_a_status_after_a_driving_command_is_never_served_from_before_it(
+    tmp_path: Path,
+) -> None:
+    state = {"armed": False}
+
+    async def handler(cmd: str, args: dict[str, Any]) -> dict[str, Any]:
+        if cmd == "arm":
+            state["armed"] = True
+        return dict(state)
+
+    srv = await started(tmp_path, handler, status_cache_s=60.0)
+    try:
+        async with ControlClient(srv.path) as client:
+            assert await client.request("status") == {"armed": False}
+            await client.request("arm")
+            assert await client.request("status") == {"armed": True}
     finally:
         await srv.close()
