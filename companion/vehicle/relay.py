@@ -444,7 +444,7 @@ class LinkRelay:
 
     def _foreign(self, packets: list[Packet | None], source: Address) -> None:
         self._count("dropped_foreign")
-        claims = [p for p in packets if p is not None and p.system_id == self._sysid]
+        claims = [p for p in packets if p is not None and p.checked and p.system_id == self._sysid]
         if self._sysid is None or not claims:
             self._warn(
                 f"foreign {source}", "link relay: ignoring traffic from %s (locked onto %s)",
@@ -533,7 +533,9 @@ class LinkRelay:
                 continue
             signed = signer.sign(packet)
             if signed is None:
-                self._count("dropped_mavlink1_from_mavsdk")
+                self._count("dropped_unsignable_from_mavsdk")
+                self._warn("unsignable", "link relay: dropped MAVLink 1 or unknown message id %d "
+                           "from MAVSDK (cannot be signed)", packet.msg_id)
                 continue
             out.append(signed)
         if out:

@@ -32,6 +32,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from pymavlink.dialects.v20 import all as all_dialects
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import CompanionError
@@ -244,6 +245,9 @@ class Packet:
     system_id: int
     component_id: int
     signed: bool
+    #: False for a message id no pymavlink dialect knows (PX4's EVENT, 410, for one): framed by
+    #: its length, CRC unchecked (the receiver checks it), and it cannot be re-signed or stripped.
+    checked: bool = True
 
     @property
     def payload(self) -> bytes:
@@ -268,15 +272,16 @@ def _crc(data: bytes, crc_extra: int) -> int:
 
 
 def _crc_extra(msg_id: int) -> int | None:
-    cls = mavlink.mavlink_map.get(msg_id)
+    cls = all_dialects.mavlink_map.get(msg_id)
     return None if cls is None else int(cls.crc_extra)
 
 
 def split_packets(data: bytes) -> Iterator[Packet | None]:
     """The packets in one datagram (or stream chunk that holds whole packets).
 
-    Yields None for a stretch that is not a valid packet (bad CRC, unknown message, truncated):
-    the caller counts it. Unknown message ids cannot be CRC-checked and count as invalid.
+    Yields None for a stretch that is not a valid packet (bad CRC, truncated): the caller counts
+    it. A message id that no dialect knows cannot be CRC-checked: it is framed by its length and
+    yielded with ``checked=False``.
     """
     i, n = 0, len(data)
     while i < n:
@@ -312,7 +317,7 @@ def split_packets(data: bytes) -> Iterator[Packet | None]:
             sysid, compid = data[i + 5], data[i + 6]
         extra = _crc_extra(msg_id)
         end_crc = i + header + length
-        if extra is None or _crc(data[i + 1 : end_crc], extra) != (
+        if extra is not None and _crc(data[i + 1 : end_crc], extra) != (
             data[end_crc] | data[end_crc + 1] << 8
         ):
             yield None
@@ -325,6 +330,7 @@ def split_packets(data: bytes) -> Iterator[Packet | None]:
             system_id=sysid,
             component_id=compid,
             signed=bool(flags & IFLAG_SIGNED),
+            checked=extra is not None,
         )
         i += total
 
@@ -345,8 +351,9 @@ def _with_flags(raw: bytes, flags: int, msg_id: int) -> bytes:
 
 
 def strip_signature(packet: Packet) -> bytes:
-    """The packet without its signature (flag cleared, CRC recomputed)."""
-    if not packet.signed:
+    """The packet without its signature (flag cleared, CRC recomputed). An unknown message id
+    (``checked`` False) stays signed: MAVLink receivers without a key accept signed packets."""
+    if not packet.signed or not packet.checked:
         return packet.raw
     end = 10 + packet.raw[1]
     return _with_flags(packet.raw[:end], packet.raw[2] & ~IFLAG_SIGNED, packet.msg_id)
@@ -396,8 +403,10 @@ class Signer:
         return hashlib.sha256(self._key + signed_part + tail).digest()[:6]
 
     def sign(self, packet: Packet) -> bytes | None:
-        """``packet`` signed with the next timestamp; None for MAVLink 1 (cannot be signed)."""
-        if packet.version != 2:
+        """``packet`` signed with the next timestamp; None for MAVLink 1 or an unknown message id
+        (neither can be signed: the CRC, which covers the signed flag, needs the message's
+        CRC_EXTRA)."""
+        if packet.version != 2 or not packet.checked:
             return None
         end = 10 + packet.raw[1]
         body = _with_flags(packet.raw[:end], packet.raw[2] | IFLAG_SIGNED, packet.msg_id)

@@ -185,3 +185,25 @@ def test_garbage_and_bad_crc_are_not_packets() -> None:
     assert None in list(split_packets(b"\x00\x01\x02hello"))
     two = _heartbeat(mavlink.MAVLink(None, srcSystem=1, srcComponent=1)) * 2
     assert [p is not None for p in split_packets(two)] == [True, True]
+
+
+def test_unknown_message_ids_are_framed_unchecked_and_never_signed(tmp_path: Path) -> None:
+    """PX4 sends ids no pymavlink dialect knows (EVENT, 410): they pass (the receiver checks
+    their CRC), verify when signed, stay signed (the CRC covers the flag), and cannot be signed."""
+    mav = _pymavlink(KEY, sign=True)
+    raw = bytearray(_heartbeat(mav))
+    # Re-label it as id 410 and re-sign: a well-formed signed packet of an unknown id.
+    raw[7:10] = (410).to_bytes(3, "little")
+    from companion.vehicle.signing import SIGNATURE_LEN
+
+    body = bytes(raw[: -SIGNATURE_LEN])
+    tail = bytes(raw[-SIGNATURE_LEN : -6])
+    import hashlib
+
+    signature = hashlib.sha256(KEY + body + tail).digest()[:6]
+    packet = _packet(body + tail + signature)
+    assert not packet.checked and packet.msg_id == 410 and packet.signed
+    signer = _signer(tmp_path)
+    assert signer.verify(packet) is Verdict.OK
+    assert strip_signature(packet) == packet.raw
+    assert signer.sign(packet) is None
