@@ -91,6 +91,18 @@ link:                         # MAVSDK (in process) to the autopilot
     px4_require_stick_override: false          # require COM_RC_OVERRIDE bit 1 (sticks win)
     ardupilot_max_guided_timeout_s: 3.0        # GUID_TIMEOUT must be in (0, this]
     ardupilot_require_fence: false             # require FENCE_ENABLE = 1, FENCE_RADIUS >= ours
+  # Only the autopilot is believed (docs/threat-model.md). MAVSDK connects to a filtering relay
+  # on a private loopback port; the relay opens `address` (udpin/udpout/tcpout; serial and tcpin
+  # are point to point and not relayed) and locks onto the autopilot's source.
+  relay: true                 # false: MAVSDK opens `address` itself (anyone on it is believed)
+  allowed_source: null        # udpin: null locks onto the first autopilot heartbeat heard;
+                              #   HOST:PORT believes only that source (e.g. 127.0.0.1:14580)
+  signing:                    # MAVLink 2 signing (off while key_file is null)
+    key_file: null            # 64 hex digits, owner-only (0600); `companion signing keygen`,
+                              #   then `companion signing provision --config FILE`
+    timestamp_file: null      # persisted signing timestamp; null: <key_file>.timestamp
+    allow_unsigned: [RADIO_STATUS, RADIO]   # accepted unsigned (a telemetry radio cannot sign)
+    link_id: 0                # our link id in signatures
 
 loop:
   setpoint_rate_hz: 20.0      # fixed setpoint rate, independent of the camera rate
