@@ -114,6 +114,7 @@ def latency_us(n: int, signing: bool, tmp: Path) -> dict[str, float]:
             out[f"{name}_relay_p50_us"] = round(statistics.median(relayed), 1)
             out[f"{name}_relay_p99_us"] = round(_pct(relayed, 0.99), 1)
             out[f"{name}_direct_p50_us"] = round(statistics.median(direct), 1)
+            out[f"{name}_direct_p99_us"] = round(_pct(direct, 0.99), 1)
             out[f"{name}_added_p50_us"] = round(statistics.median(added), 1)
             out[f"{name}_added_p99_us"] = round(_pct(added, 0.99), 1)
         return out
