@@ -255,3 +255,54 @@ def test_build_relay_from_config(tmp_path: Path) -> None:
     key.chmod(0o644)
     with pytest.raises(Exception, match="group or others"):
         build_relay(cfg)
+
+
+def test_tcpout_link_frames_a_byte_stream(peers: dict[str, Peer]) -> None:
+    """ArduPilot's SITL serves MAVLink on TCP (5760): packets arrive split and glued together."""
+    import time
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    ap, mavsdk = peers["autopilot"], peers["mavsdk"]
+    relay = LinkRelay(f"tcpout://localhost:{server.getsockname()[1]}")
+    try:
+        relay.start()
+        conn, _ = server.accept()
+        conn.settimeout(1.0)
+        mav_port = int(relay.mavsdk_address.rsplit(":", 1)[1])
+        mavsdk.send(mavsdk.heartbeat(mavlink.MAV_AUTOPILOT_INVALID), mav_port)
+        time.sleep(0.1)
+        data = ap.heartbeat() + ap.mav.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(ap.mav)
+        conn.sendall(data[:7])  # half a header
+        time.sleep(0.05)
+        conn.sendall(data[7:])
+        assert _types(mavsdk.received()) == ["HEARTBEAT", "ATTITUDE"]
+        assert relay.status().locked_source == f"127.0.0.1:{server.getsockname()[1]}"
+        mavsdk.send(
+            mavsdk.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mavsdk.mav),
+            mav_port,
+        )
+        time.sleep(0.2)
+        got = mavlink.MAVLink(None).parse_buffer(conn.recv(65535))
+        assert [m.get_type() for m in got or []] == ["HEARTBEAT", "COMMAND_LONG"]  # hello first
+        conn.close()
+    finally:
+        relay.close()
+        server.close()
+
+
+def test_udpout_link_believes_only_its_peer(peers: dict[str, Peer]) -> None:
+    """PX4's GCS port answers whoever spoke first: the relay speaks first, from a fixed port."""
+    ap, spoofer, mavsdk = peers["autopilot"], peers["spoofer"], peers["mavsdk"]
+    relay = LinkRelay(f"udpout://127.0.0.1:{ap.address[1]}")
+    try:
+        mav_port = _start(relay, mavsdk)
+        hello = ap.sock.recvfrom(65535)  # MAVSDK's heartbeat, through the relay
+        ap.sock.sendto(ap.heartbeat(), hello[1])
+        spoofer.sock.sendto(spoofer.heartbeat(), hello[1])  # the kernel drops it (connected)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        assert relay.status().counters.get("dropped_foreign", 0) == 0
+        assert mav_port > 0
+    finally:
+        relay.close()
