@@ -13,7 +13,8 @@ hands MAVSDK only what the autopilot said::
   source sends, and sends MAVSDK's traffic only to that source. Anything from another source is
   dropped before MAVSDK sees it; another source claiming the autopilot's system id is a
   **security event** (kept in :attr:`LinkRelay.events`, logged, shown by ``status``; the service
-  then holds the vehicle and refuses ``start``).
+  then holds the vehicle and refuses ``start``). With signing only, a signed autopilot heartbeat
+  from a new source moves the lock once the old source has been silent (:data:`RELOCK_AFTER_S`).
 * **Signing** (when a :class:`~companion.vehicle.signing.Signer` is given): every packet from
   MAVSDK is signed on its way out; every packet from the autopilot must carry a valid signature
   (unsigned ones only for the message ids in ``allow_unsigned``, e.g. RADIO_STATUS, which a
@@ -32,6 +33,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import logging
+import math
 import selectors
 import socket
 import threading
@@ -80,6 +82,10 @@ _MAX_DATAGRAM = 65_535
 _LOG_EVERY_S = 10.0
 _NUDGE_EVERY_S = 1.0
 _TCP_RETRY_S = 1.0
+#: With signing, a correctly signed autopilot heartbeat from a new source moves the lock there once
+#: the locked source has been silent this long (ArduPilot's udpclient after a reboot sends from a
+#: new port). Without signing a new source is indistinguishable from a spoofer: no move.
+RELOCK_AFTER_S = 3.0
 _LOCAL_HOSTS = frozenset({"127.0.0.1", "::1", "localhost"})
 
 
@@ -158,6 +164,7 @@ class LinkRelay:
         allow_unsigned: frozenset[int] = frozenset(),
         clock: Callable[[], float] = time.time,
         on_event: Callable[[SecurityEvent], None] | None = None,
+        relock_after_s: float = RELOCK_AFTER_S,
     ) -> None:
         scheme, _, rest = address.partition("://")
         if scheme not in ("udpin", "udpout", "tcpout"):
@@ -179,6 +186,8 @@ class LinkRelay:
         self._event_count = 0
         self._counters: collections.Counter[str] = collections.Counter()
         self._locked: Address | None = None
+        self._locked_heard_s = -math.inf  # monotonic time of the last datagram from it
+        self._relock_after_s = relock_after_s
         self._sysid: int | None = None
         self._mavsdk_peer: Address | None = None
         self._last_log: dict[str, float] = {}
@@ -365,9 +374,15 @@ class LinkRelay:
     def _from_vehicle(self, data: bytes, source: Address) -> None:
         self._count("datagrams_in")
         packets = list(split_packets(data))
-        if self._locked is not None and source != self._locked:
+        if (
+            self._locked is not None
+            and source != self._locked
+            and not self._relock(packets, source)
+        ):
             self._foreign(packets, source)
             return
+        if source == self._locked:
+            self._locked_heard_s = time.monotonic()
         if self._locked is None and self._allowed is not None and source != self._allowed:
             self._foreign(packets, source)
             return
@@ -385,6 +400,7 @@ class LinkRelay:
                     continue
                 with self._lock:
                     self._locked, self._sysid = source, packet.system_id
+                self._locked_heard_s = time.monotonic()
                 log.info(
                     "link relay: locked onto the autopilot at %s (system %d)",
                     _show(source), packet.system_id,
@@ -392,6 +408,35 @@ class LinkRelay:
             out.append(accepted)
         if out:
             self._to_mavsdk(b"".join(out))
+
+    def _relock(self, packets: list[Packet | None], source: Address) -> bool:
+        """Move the lock to ``source`` if it proves (a signed heartbeat) to be the autopilot and
+        the locked source has gone silent; see :data:`RELOCK_AFTER_S`."""
+        signer = self._signer
+        if (
+            signer is None
+            or self._scheme != "udpin"
+            or self._allowed is not None
+            or time.monotonic() - self._locked_heard_s < self._relock_after_s
+        ):
+            return False
+        for packet in packets:
+            if (
+                packet is not None
+                and packet.system_id == self._sysid
+                and self._is_autopilot_heartbeat(packet)
+                and signer.verify(packet) is Verdict.OK
+            ):
+                old = self._locked
+                with self._lock:
+                    self._locked = source
+                    self._counters["relocks"] += 1
+                log.warning(
+                    "link relay: the autopilot (system %s, signed) moved from %s to %s",
+                    self._sysid, _show(old) if old else "?", _show(source),
+                )
+                return True
+        return False
 
     @staticmethod
     def _is_autopilot_heartbeat(packet: Packet) -> bool:

@@ -306,3 +306,34 @@ def test_udpout_link_believes_only_its_peer(peers: dict[str, Peer]) -> None:
         assert mav_port > 0
     finally:
         relay.close()
+
+
+def test_with_signing_a_rebooted_autopilot_on_a_new_port_is_followed(tmp_path: Path) -> None:
+    """ArduPilot's udpclient sends from a new port after a reboot: with signing, its signed
+    heartbeat moves the lock once the old source is silent; an unsigned claim stays an event."""
+    import time
+
+    vehicle_port = _free_port()
+    first, moved, spoofer, mavsdk = Peer(1, key=KEY), Peer(1, key=KEY), Peer(1), Peer(245, 190)
+    moved.mav.signing.timestamp = first.mav.signing.timestamp + 1000  # the same key and clock
+    signer = Signer(KEY, TimestampStore(tmp_path / "ts"))
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}", signer=signer, relock_after_s=0.5)
+    try:
+        _start(relay, mavsdk)
+        first.send(first.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        moved.send(moved.heartbeat(), vehicle_port)  # too soon: the old source was just heard
+        assert mavsdk.received() == [] and relay.status().security_events == 1
+        time.sleep(0.6)
+        spoofer.send(spoofer.heartbeat(), vehicle_port)  # unsigned: never moves the lock
+        assert mavsdk.received() == [] and relay.status().security_events == 2
+        moved.send(moved.heartbeat(), vehicle_port)  # signed, old source silent: move
+        moved.send(moved.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        status = relay.status()
+        assert status.locked_source == f"127.0.0.1:{moved.address[1]}"
+        assert status.counters["relocks"] == 1 and status.security_events == 2
+    finally:
+        relay.close()
+        for p in (first, moved, spoofer, mavsdk):
+            p.close()
