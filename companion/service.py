@@ -421,8 +421,10 @@ class CompanionService:
         self._log_event("security_event", **self._security_event)
         if self.loop.mode is not LoopMode.IDLE:
             self.loop.disengage(now, "security_event")
-            self._link.zero_velocity_threadsafe()  # what MAVSDK re-sends until the hold: zero
-            self.loop.watchdog.sent(VelocityCommand.zero(), None)
+            zero = getattr(self._link, "zero_velocity_threadsafe", None)
+            if zero is not None:  # what MAVSDK re-sends until the hold: zero
+                zero()
+                self.loop.watchdog.sent(VelocityCommand.zero(), None)
         if self._link.telemetry().flight_mode is FlightMode.OFFBOARD and (
             now - self._security_hold_s > 2.0
         ):
