@@ -1,0 +1,84 @@
+"""The service's answer to a security event on the link, on fakes (fast; the real MAVSDK path is
+test_spoofing_sitl.py): stop commanding, zero, hold an offboard vehicle, refuse start, show it."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from companion.errors import SafetyError
+from companion.loop import LoopMode
+from companion.service import run_service
+from companion.vehicle.base import FlightMode
+from companion.vehicle.fake import FakeLink
+from companion.vehicle.relay import RelayStatus, SecurityEvent
+from tests.service.conftest import (
+    FakeCamera,
+    FakeController,
+    FakeEvidence,
+    ListRecorder,
+    make_frame,
+    service_config,
+)
+
+
+class GuardedLink(FakeLink):
+    """A FakeLink behind a (fake) relay whose security events the test raises."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.events: list[SecurityEvent] = []
+
+    def spoof(self) -> None:
+        self.events.append(SecurityEvent(time.time(), "spoofed_autopilot", "127.0.0.1:4242",
+                                         "claims system 1 (HEARTBEAT)"))
+
+    def link_security(self) -> RelayStatus:
+        return RelayStatus("udpin://127.0.0.1:14540", 40000, "127.0.0.1:14580", 1, False,
+                           len(self.events), self.events[-1] if self.events else None, {})
+
+
+async def _feed(link: FakeLink, camera: FakeCamera) -> None:
+    seq = 0
+    while True:
+        seq += 1
+        camera.push(make_frame(seq, time.time()))
+        link.refresh()
+        await asyncio.sleep(1 / 30)
+
+
+async def _until(predicate, timeout_s: float = 5.0) -> None:  # noqa: ANN001
+    async with asyncio.timeout(timeout_s):
+        while not predicate():
+            await asyncio.sleep(0.01)
+
+
+async def test_security_event_holds_and_refuses_start() -> None:
+    link, camera, recorder = GuardedLink(), FakeCamera(), ListRecorder()
+    feeding = asyncio.create_task(_feed(link, camera))
+    try:
+        async with run_service(service_config(), link=link, camera=camera,
+                               evidence=FakeEvidence(), controller=FakeController(),
+                               recorder=recorder) as svc:
+            await svc.arm()
+            await svc.takeoff(5.0)
+            await _until(lambda: svc.loop.status.frame_seq is not None)  # type: ignore[union-attr]
+            await svc.start()
+            assert svc.status()["link_security"]["event"] is None
+            link.spoof()
+            await _until(lambda: link.telemetry().flight_mode is FlightMode.HOLD)
+            assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+            assert link.setpoints[-1].command.is_zero()
+            assert "hold" in link.calls
+            status = svc.status()["link_security"]
+            assert status["event"]["kind"] == "spoofed_autopilot"
+            assert status["event"]["source"] == "127.0.0.1:4242"
+            assert "security_event" in recorder.events()
+            with pytest.raises(SafetyError, match="security event"):
+                await svc.start()
+            await svc.land()  # the operator still lands
+            assert link.telemetry().flight_mode is FlightMode.LAND
+    finally:
+        feeding.cancel()
