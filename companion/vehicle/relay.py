@@ -80,6 +80,7 @@ RELAY_SYSTEM_ID = 245
 RELAY_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 _MAX_DATAGRAM = 65_535
 _LOG_EVERY_S = 10.0
+_LOG_KEYS_MAX = 256
 _NUDGE_EVERY_S = 1.0
 _TCP_RETRY_S = 1.0
 #: With signing, a correctly signed autopilot heartbeat from a new source moves the lock there once
@@ -318,6 +319,10 @@ class LinkRelay:
             self._counters[name] += n
 
     def _warn(self, key: str, message: str, *args: Any) -> None:
+        """Log at most once per :data:`_LOG_EVERY_S` per key. Keys name a source for the first
+        :data:`_LOG_KEYS_MAX` sources; beyond that (a flood from many ports) they share one."""
+        if key not in self._last_log and len(self._last_log) >= _LOG_KEYS_MAX:
+            key = key.split(" ", 1)[0] + " *"
         now = self._clock()
         if now - self._last_log.get(key, -1e9) >= _LOG_EVERY_S:
             self._last_log[key] = now

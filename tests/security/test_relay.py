@@ -337,3 +337,26 @@ def test_with_signing_a_rebooted_autopilot_on_a_new_port_is_followed(tmp_path: P
         relay.close()
         for p in (first, moved, spoofer, mavsdk):
             p.close()
+
+
+def test_a_flood_from_many_ports_is_dropped_and_logs_stay_bounded(
+    peers: dict[str, Peer], caplog: pytest.LogCaptureFixture
+) -> None:
+    vehicle_port = _free_port()
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}")
+    ap, mavsdk = peers["autopilot"], peers["mavsdk"]
+    try:
+        _start(relay, mavsdk)
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        with caplog.at_level("WARNING", logger="companion.vehicle.relay"):
+            for _ in range(400):  # 400 spoofers, each from its own port
+                s = Peer(1)
+                s.send(s.heartbeat(), vehicle_port)
+                s.close()
+            mavsdk.received(0.5)
+        assert relay.status().security_events == 400
+        assert len(caplog.records) <= 257  # one per source for the first 256, then one shared
+        assert mavsdk.received(0.1) == []
+    finally:
+        relay.close()
