@@ -255,3 +255,108 @@ def test_build_relay_from_config(tmp_path: Path) -> None:
     key.chmod(0o644)
     with pytest.raises(Exception, match="group or others"):
         build_relay(cfg)
+
+
+def test_tcpout_link_frames_a_byte_stream(peers: dict[str, Peer]) -> None:
+    """ArduPilot's SITL serves MAVLink on TCP (5760): packets arrive split and glued together."""
+    import time
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    ap, mavsdk = peers["autopilot"], peers["mavsdk"]
+    relay = LinkRelay(f"tcpout://localhost:{server.getsockname()[1]}")
+    try:
+        relay.start()
+        conn, _ = server.accept()
+        conn.settimeout(1.0)
+        mav_port = int(relay.mavsdk_address.rsplit(":", 1)[1])
+        mavsdk.send(mavsdk.heartbeat(mavlink.MAV_AUTOPILOT_INVALID), mav_port)
+        time.sleep(0.1)
+        data = ap.heartbeat() + ap.mav.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(ap.mav)
+        conn.sendall(data[:7])  # half a header
+        time.sleep(0.05)
+        conn.sendall(data[7:])
+        assert _types(mavsdk.received()) == ["HEARTBEAT", "ATTITUDE"]
+        assert relay.status().locked_source == f"127.0.0.1:{server.getsockname()[1]}"
+        mavsdk.send(
+            mavsdk.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mavsdk.mav),
+            mav_port,
+        )
+        time.sleep(0.2)
+        got = mavlink.MAVLink(None).parse_buffer(conn.recv(65535))
+        assert [m.get_type() for m in got or []] == ["HEARTBEAT", "COMMAND_LONG"]  # hello first
+        conn.close()
+    finally:
+        relay.close()
+        server.close()
+
+
+def test_udpout_link_believes_only_its_peer(peers: dict[str, Peer]) -> None:
+    """PX4's GCS port answers whoever spoke first: the relay speaks first, from a fixed port."""
+    ap, spoofer, mavsdk = peers["autopilot"], peers["spoofer"], peers["mavsdk"]
+    relay = LinkRelay(f"udpout://127.0.0.1:{ap.address[1]}")
+    try:
+        mav_port = _start(relay, mavsdk)
+        hello = ap.sock.recvfrom(65535)  # MAVSDK's heartbeat, through the relay
+        ap.sock.sendto(ap.heartbeat(), hello[1])
+        spoofer.sock.sendto(spoofer.heartbeat(), hello[1])  # the kernel drops it (connected)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        assert relay.status().counters.get("dropped_foreign", 0) == 0
+        assert mav_port > 0
+    finally:
+        relay.close()
+
+
+def test_with_signing_a_rebooted_autopilot_on_a_new_port_is_followed(tmp_path: Path) -> None:
+    """ArduPilot's udpclient sends from a new port after a reboot: with signing, its signed
+    heartbeat moves the lock once the old source is silent; an unsigned claim stays an event."""
+    import time
+
+    vehicle_port = _free_port()
+    first, moved, spoofer, mavsdk = Peer(1, key=KEY), Peer(1, key=KEY), Peer(1), Peer(245, 190)
+    moved.mav.signing.timestamp = first.mav.signing.timestamp + 1000  # the same key and clock
+    signer = Signer(KEY, TimestampStore(tmp_path / "ts"))
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}", signer=signer, relock_after_s=0.5)
+    try:
+        _start(relay, mavsdk)
+        first.send(first.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        moved.send(moved.heartbeat(), vehicle_port)  # too soon: the old source was just heard
+        assert mavsdk.received() == [] and relay.status().security_events == 1
+        time.sleep(0.6)
+        spoofer.send(spoofer.heartbeat(), vehicle_port)  # unsigned: never moves the lock
+        assert mavsdk.received() == [] and relay.status().security_events == 2
+        moved.send(moved.heartbeat(), vehicle_port)  # signed, old source silent: move
+        moved.send(moved.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        status = relay.status()
+        assert status.locked_source == f"127.0.0.1:{moved.address[1]}"
+        assert status.counters["relocks"] == 1 and status.security_events == 2
+    finally:
+        relay.close()
+        for p in (first, moved, spoofer, mavsdk):
+            p.close()
+
+
+def test_a_flood_from_many_ports_is_dropped_and_logs_stay_bounded(
+    peers: dict[str, Peer], caplog: pytest.LogCaptureFixture
+) -> None:
+    vehicle_port = _free_port()
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}")
+    ap, mavsdk = peers["autopilot"], peers["mavsdk"]
+    try:
+        _start(relay, mavsdk)
+        ap.send(ap.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        with caplog.at_level("WARNING", logger="companion.vehicle.relay"):
+            for _ in range(400):  # 400 spoofers, each from its own port
+                s = Peer(1)
+                s.send(s.heartbeat(), vehicle_port)
+                s.close()
+            mavsdk.received(0.5)
+        assert relay.status().security_events == 400
+        assert len(caplog.records) <= 257  # one per source for the first 256, then one shared
+        assert mavsdk.received(0.1) == []
+    finally:
+        relay.close()
