@@ -2,8 +2,12 @@
 
 Per frame (``NeuralController.update``):
 
-1. **Downsample** the ``H x W`` evidence map to the ``rows x cols`` population by area averaging
-   (OpenCV ``INTER_AREA``, identical to :class:`companion.geometry.AreaDownsampler`).
+1. **Evidence per neuron.** ``evidence_cells="equal_angle"`` (default): the ``H x W`` evidence
+   map integrated over ``rows x cols`` cells uniform in azimuth and elevation, each cell's value
+   the solid-angle-weighted mean of its pixels (:class:`companion.geometry.SolidAngleResampler`),
+   so a target's drive does not depend on where it sits in the image; the neurons' rays are the
+   cells' centres. ``"pixels"``: area averaging (OpenCV ``INTER_AREA``, identical to
+   :class:`companion.geometry.AreaDownsampler`) with the camera's own pixel rays.
 2. **Gain.** ``u = g * u_pop``. ``gain_mode="adaptive"`` (default) sets
    ``g^2 = alpha_eff / (alpha * u_max * sum_i u_i n_i)`` from the state before the frame, so the
    two-option reduction always has the effective slope ``alpha_eff`` whatever the target size
@@ -22,7 +26,12 @@ Per frame (``NeuralController.update``):
    split between far-apart options) times ``undecided_speed_factor`` while undecided.
 6. **Yaw.** PD on the azimuth of ``d``: ``yawspeed = kp e + kd de/dt``, limited; positive to the
    right (FRD, clockwise seen from above).
-7. **Decision events** from :class:`companion.decision.DecisionDetector`.
+7. **Decision events** from :class:`companion.decision.DecisionDetector`, fed with the
+   eigenvalue (per model time unit; the detector divides it by ``c``) and the options (clusters
+   of above-threshold activity with their bearings and shares): ``Indecision``, ``Commitment``
+   (naming the chosen option) and ``Reversal`` (a change of mind after a commitment), in
+   :attr:`NeuralController.last_events`; the output's ``committed_now`` / ``reversed_now`` flag
+   the update where they happened.
 
 All-zero evidence (nothing above ``evidence_floor``) gives the zero command and phase
 ``NO_EVIDENCE``; for ``dropout_hold_s`` after the last frame with evidence the neural state is
@@ -392,7 +401,12 @@ class NeuralController:
         return self._u_pop
 
     def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput:
-        """One frame: ``evidence_hw`` (H, W) >= 0 finite, ``dt_s`` > 0 seconds since the last."""
+        """One frame: ``evidence_hw`` (H, W) >= 0 finite, ``dt_s`` > 0 seconds since the last.
+
+        Returns the command, the phase (COMMITTED also after a ``"vision"`` commitment, which
+        has no eigenvalue crossing), the dominant tangent eigenvalue at the new state (per model
+        time unit; the detector compares ``Re / c``), the commanded direction and the flags
+        ``committed_now`` / ``reversed_now``; the events are in :attr:`last_events`."""
         cfg = self.config
         dt = float(dt_s)
         if not (dt > 0.0 and math.isfinite(dt)):
@@ -438,12 +452,12 @@ class NeuralController:
             )
 
         w = self._weights(n, u, u_pop)
-        found = self._options(w) if float(w.sum()) > 0.0 else ()
+        w_sum = float(w.sum())
+        pw = self.P_body @ w
+        found = self._options(w, pw) if w_sum > 0.0 else ()
         options = len(found)
         self.last_options = options
         self.last_option_list = found
-        pw = self.P_body @ w
-        w_sum = float(w.sum())
         norm = float(np.linalg.norm(pw))
         direction: tuple[float, float, float] | None
         if w_sum > 0.0 and norm > 1e-12 * w_sum:
@@ -494,15 +508,20 @@ class NeuralController:
         np.maximum(w, 0.0, out=w)
         return w
 
-    def _options(self, w: np.ndarray) -> tuple[Option, ...]:
+    def _options(self, w: np.ndarray, pw: np.ndarray) -> tuple[Option, ...]:
         """The options: 8-connected clusters of above-threshold activity holding at least
         ``min_option_share`` of it, ordered left to right, each with its bearing (of the
-        cluster's activity-weighted mean true ray) and its share of the activity."""
+        cluster's activity-weighted mean true ray) and its share of the activity.
+        ``pw``: ``P_body @ w`` (the bearing of a single cluster)."""
         cfg = self.config
         import cv2
 
         active = (w > 0.0).reshape(cfg.rows, cfg.cols).view(np.uint8)
         n_labels, labels = cv2.connectedComponents(active, connectivity=8)
+        if n_labels == 2:
+            x, y, z = float(pw[0]), float(pw[1]), float(pw[2])
+            az = math.degrees(math.atan2(y, x))
+            return (Option(az, math.degrees(math.atan2(-z, math.hypot(x, y))), 1.0),)
         flat = labels.ravel()
         mass = np.bincount(flat, weights=w, minlength=n_labels)[1:]  # label 0: background
         total = float(mass.sum())
@@ -512,10 +531,13 @@ class NeuralController:
             else [0]
         )
         P = self.P_body
+        n_l = n_labels
+        px = np.bincount(flat, weights=w * P[0], minlength=n_l)[1:]
+        py = np.bincount(flat, weights=w * P[1], minlength=n_l)[1:]
+        pz = np.bincount(flat, weights=w * P[2], minlength=n_l)[1:]
         out: list[Option] = []
         for j in keep:
-            cluster = np.where(flat == j + 1, w, 0.0)
-            x, y, z = P @ cluster
+            x, y, z = float(px[j]), float(py[j]), float(pz[j])
             az = math.degrees(math.atan2(y, x))
             el = math.degrees(math.atan2(-z, math.hypot(x, y)))
             out.append(Option(az, el, float(mass[j]) / total))

@@ -18,13 +18,22 @@ so the trace shows a spike. The detector turns that into events:
 - an evidence dropout (no options) shorter than ``memory_s`` does not cancel a pending
   indecision: the neural state carries the decision in progress;
 - :class:`Commitment` (kind ``"vision"``) when the number of active options drops to one without
-  a preceding indecision (a target left the view or was occluded), or when evidence first shows
-  a single option.
+  a preceding indecision (a target left the view or was occluded, or an unfolded pitchfork:
+  unequal targets, whose state follows the winner's branch with no eigenvalue crossing), or
+  when evidence first shows a single option. The phase becomes COMMITTED without a crossing.
+- With the options passed to :meth:`DecisionDetector.update` (the controller passes them), a
+  commitment of either kind also needs the state to have actually chosen: the leading option
+  holds ``commit_share`` of the above-background activity and leads the next by
+  ``commit_margin``. The commitment names that option (index, bearing, share), the detector
+  follows it frame to frame, and another option leading like that for ``reversal_s`` is a
+  :class:`Reversal` (a change of mind; the phase stays COMMITTED, to the new option). A
+  commitment to another option after the phase reopened is a :class:`Reversal` too.
 
 ``rate_ref`` makes the thresholds dimensionless; the controller passes ``a * k`` (= ``c``), the
 scale of every rate in the model. Hysteresis: once committed, a new indecision needs the
 eigenvalue to have gone below ``-off`` and then to rise above ``+on`` again, and the phase
-returns to UNDECIDED only after ``reopen_updates`` consecutive updates with two or more options.
+returns to UNDECIDED only after ``reopen_updates`` consecutive updates with two or more options
+none of which leads decisively.
 
 The detector is O(1) per update and has no dependence on the dynamics module.
 """

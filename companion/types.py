@@ -58,7 +58,9 @@ class ControllerOutput:
     """What the neural controller returns for one evidence map.
 
     ``eigenvalue``: the dominant eigenvalue of the Jacobian restricted to the simplex's tangent
-    space (1/s in the model's time units). ``direction_body``: unit FRD vector of the commanded
+    space, per model time unit (the neurons' time constant is 1; not per second: one frame is
+    ``dt * substeps`` model time). The decision detector compares ``Re(eigenvalue) / c``.
+    ``direction_body``: unit FRD vector of the commanded
     direction, or None when there is none. ``target_share``: fraction of the view whose evidence is
     above background (the service uses it for target-reached / local avoidance).
     ``committed_now``: True only in the update where a commitment event happened;

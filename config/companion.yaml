@@ -41,6 +41,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   hfov_deg: 90.0              # camera horizontal field of view; also used for target suppression
   vfov_deg: null              # null: square pixels
   mount_pitch_deg: 0.0        # camera tilt above body forward, + up
+  evidence_cells: equal_angle # equal_angle: evidence per equal-angle cell (solid-angle weighted) | pixels
   c: 8.0                      # saturation bound x population size (neural time scale)
   alpha: 6.0                  # sigmoid slope
   gain_mode: adaptive         # adaptive | fixed
@@ -51,7 +52,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   kappa: 2.0                  # virtual widening of the rays' angles (1 = the paper's geometry)
   dt: 0.25                    # Euler step, model time units
   substeps: 3                 # neural sub-steps per frame
-  noise_sigma: 0.0            # state noise per sub-step (0 = none)
+  noise_sigma: 1.0e-5         # state noise per sub-step: breaks exact ties (0 = none)
   noise_seed: null            # null: seeded by the OS
   threshold_mode: background  # background (adaptive) | centre (the paper's literal rule)
   evidence_floor: 0.02        # population evidence at or below this is background
@@ -68,6 +69,9 @@ controller:                   # evidence -> neural decision dynamics -> command 
     "on": 0.0                 # indecision when Re(lambda)/rate_ref rises above this
     "off": 0.002              # commitment when it falls below -off (hysteresis)
     single_option_s: 0.2      # a lone option commits after this long even if the spike has not ended
+    commit_share: 0.8         # commit only when the leading option holds this share of the activity
+    commit_margin: 0.6        # ... and leads the next one by this share
+    reversal_s: 0.2           # another option leading like that for this long after a commitment: Reversal
 
 link:                         # MAVSDK (in process) to the autopilot
   address: "udpin://127.0.0.1:14540"   # listen for the vehicle (PX4 SITL convention). Others:

@@ -187,6 +187,16 @@ def disk_coverage(
     half = np.arcsin(np.clip(disks[:, 2] / np.maximum(dist, 1e-12), 0.0, 1.0))
     lo_e, hi_e = edges_rad[:-1], edges_rad[1:]
     width = hi_e - lo_e
+    visible = np.abs(rel) - half <= math.pi / 2.0
+    lo_all, hi_all = rel - half, rel + half
+    order = np.argsort(lo_all[visible])
+    lo_v, hi_v = lo_all[visible][order], hi_all[visible][order]
+    if np.all(dist > disks[:, 2]) and np.all(hi_v[:-1] < lo_v[1:]):
+        # fast path (the common case): no disk overlaps another in azimuth, no occlusion
+        lo, hi = lo_all[visible][:, None], hi_all[visible][:, None]
+        part = np.clip(np.minimum(hi, hi_e) - np.maximum(lo, lo_e), 0.0, None) / width
+        out[visible] = np.clip(part, 0.0, 1.0)
+        return out
     covered = np.zeros(cols)  # union coverage of the nearer disks, as a fraction
     intervals: list[tuple[float, float]] = []
     for t in np.argsort(dist - disks[:, 2]):

@@ -9,7 +9,7 @@ import pytest
 from pydantic import ValidationError
 
 from companion.controller import ControllerConfig, NeuralController
-from companion.decision import Commitment, DecisionDetector, Indecision, Option, Reversal
+from companion.decision import Commitment, DecisionDetector, Option, Reversal
 from companion.errors import InputError
 from companion.types import DecisionPhase
 

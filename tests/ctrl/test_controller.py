@@ -70,9 +70,10 @@ def test_centred_target_no_deadlock_with_background_threshold() -> None:
     assert ours.command.forward_m_s > 0.9 * 2.0
     assert abs(ours.command.right_m_s) < 0.05 and abs(ours.command.yawspeed_deg_s) < 1.0
     assert ours.phase == DecisionPhase.COMMITTED
-    literal = run(
-        NeuralController.from_config(ControllerConfig(threshold_mode="centre", speed_m_s=2.0)), e
-    )
+    # the literal rule as the paper states it: no state noise (the default state noise lets
+    # noisy neurons beat the centre one by chance)
+    literal_cfg = ControllerConfig(threshold_mode="centre", speed_m_s=2.0, noise_sigma=0.0)
+    literal = run(NeuralController.from_config(literal_cfg), e)
     assert literal.command.is_zero()
 
 
@@ -134,9 +135,10 @@ def test_reset_and_state_on_simplex() -> None:
 
 def test_uint8_and_bool_evidence_accepted() -> None:
     e = blob(W // 2, H // 2)
-    a = run(NeuralController.from_config(ControllerConfig()), e, 5).command
-    b = run(NeuralController.from_config(ControllerConfig()), e.astype(bool), 5).command
-    c = run(NeuralController.from_config(ControllerConfig()), e.astype(np.uint8), 5).command
+    cfg = ControllerConfig(noise_seed=1)  # the same state noise for the three
+    a = run(NeuralController.from_config(cfg), e, 5).command
+    b = run(NeuralController.from_config(cfg), e.astype(bool), 5).command
+    c = run(NeuralController.from_config(cfg), e.astype(np.uint8), 5).command
     assert a == b == c
 
 
@@ -228,7 +230,8 @@ def test_target_filling_the_view_is_no_deadlock() -> None:
     """No zero-evidence neuron left (the target fills the view): the background level comes
     from the model (S(0) / sum S), so most neurons stay above it and the robot keeps flying
     straight on, at most mildly slowed by the spread of the active directions."""
-    ctrl = NeuralController.from_config(ControllerConfig(speed_m_s=2.0))
+    # noise-free (the shipped state noise would tilt the exactly symmetric command)
+    ctrl = NeuralController.from_config(ControllerConfig(speed_m_s=2.0, noise_sigma=0.0))
     out = run(ctrl, np.ones((H, W), np.float32))
     assert out.phase == DecisionPhase.COMMITTED
     assert out.command.forward_m_s > 0.8 * 2.0
@@ -240,7 +243,7 @@ def test_a_dropped_frame_does_not_erase_the_decision() -> None:
     """An all-zero frame (dropped or corrupted) relaxes the paper's state almost to uniform in
     one frame; the controller holds the state for dropout_hold_s instead, then lets it relax."""
     e = blob(60, H // 2)
-    ctrl = NeuralController.from_config(ControllerConfig())
+    ctrl = NeuralController.from_config(ControllerConfig(noise_sigma=0.0))  # exact relaxation
     run(ctrl, e, 20)
     decided = ctrl.state.copy()
     out = ctrl.update(np.zeros((H, W), np.float32), DT)
@@ -251,7 +254,7 @@ def test_a_dropped_frame_does_not_erase_the_decision() -> None:
     uniform = 1.0 / ctrl.k
     assert np.abs(ctrl.state - uniform).max() < 0.01 * np.abs(decided - uniform).max()
     # dropout_hold_s = 0: the paper's behaviour, one zero frame wipes most of the decision
-    ctrl0 = NeuralController.from_config(ControllerConfig(dropout_hold_s=0.0))
+    ctrl0 = NeuralController.from_config(ControllerConfig(dropout_hold_s=0.0, noise_sigma=0.0))
     run(ctrl0, e, 20)
     ctrl0.update(np.zeros((H, W), np.float32), DT)
     assert np.abs(ctrl0.state - uniform).max() < 0.2 * np.abs(decided - uniform).max()
