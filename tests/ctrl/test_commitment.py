@@ -9,7 +9,7 @@ import pytest
 from pydantic import ValidationError
 
 from companion.controller import ControllerConfig, NeuralController
-from companion.decision import Commitment, DecisionDetector, Indecision, Option, Reversal
+from companion.decision import Commitment, DecisionDetector, Option, Reversal
 from companion.errors import InputError
 from companion.types import DecisionPhase
 
@@ -153,8 +153,8 @@ def test_an_exactly_symmetric_scene_splits_over_seeds() -> None:
     default state noise splits 200 seeds 40-60 %; without it every run picks the same side."""
     from dataclasses import replace
 
-    from companion.sim.scenarios import get_scenario
-    from companion.sim.vision2d import run_batch, summarise
+    from companion.research.sim.scenarios import get_scenario
+    from companion.research.sim.vision2d import run_batch, summarise
 
     base = replace(
         get_scenario("hard-sym110"),

@@ -70,7 +70,7 @@ def test_a_target_gives_the_same_drive_at_the_centre_and_40_deg_off_axis(
 def test_the_2d_world_row_counts_a_target_by_its_angle(hfov: float, width: int) -> None:
     """A 1 x W pinhole row (the 2-D world): a disk 6 deg wide covers the same total evidence at
     the centre and 40 deg off axis, within 5 %."""
-    from companion.sim.vision2d import disk_coverage, pinhole_column_edges_rad
+    from companion.research.sim.vision2d import disk_coverage, pinhole_column_edges_rad
 
     cfg = ControllerConfig(
         evidence_height=1, evidence_width=width, rows=1, cols=64, hfov_deg=hfov, vertical=False
