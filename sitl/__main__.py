@@ -59,9 +59,9 @@ def options_from_args(args: argparse.Namespace) -> SitlOptions:
         control_port=args.control_port,
         truth_path=args.truth,
         seed=args.seed,
+        rtp_port=args.rtp_port,
         camera=not args.no_camera,
         arming_delay_s=args.arming_delay,
-        rtp_port=args.rtp_port,
     )
 
 

@@ -61,11 +61,11 @@ class SitlOptions:
     bind_port: int | None = None  # where the vehicle listens
     camera_port: int | None = None
     control_port: int | None = None
+    rtp_port: int | None = None  # also send the camera as H.264 RTP to UDP 127.0.0.1:N (RTCP N+1)
     truth_path: Path | None = None  # default out/sitl/truth-<instance>.jsonl
     seed: int | None = None  # None: the scenario's
     camera: bool = True
     arming_delay_s: float = 0.0  # arming refused for this long after start
-    rtp_port: int | None = None  # also send the camera as H.264 RTP to UDP 127.0.0.1:N (RTCP N+1)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.arming_delay_s) and self.arming_delay_s >= 0):
@@ -230,13 +230,13 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
     try:
         v = scenario.vehicle
         config = AutopilotConfig(
+            gps=v.gps,
             start_ned_m=tuple(v.start_ned_m),
             start_yaw_deg=v.start_yaw_deg,
             wind_ned_m_s=tuple(v.wind_ned_m_s),
             velocity_noise_m_s=v.velocity_noise_m_s,
             battery_capacity_s=v.battery_capacity_s,
             arming_delay_s=options.arming_delay_s,
-            gps=v.gps,
         )
         box: list[MavlinkEndpoint] = []
         autopilot = SimulatedAutopilot(

@@ -353,29 +353,43 @@ class MavsdkLink:
             out = []
             if h is None:
                 return ["health telemetry (none received; stream rates?)"]
-            if cfg.position_source == "local":
-                # GPS-denied: a fresh LOCAL_POSITION_NED is the evidence (MAVSDK's local flag
-                # follows SYS_STATUS bits some autopilots never set); home is where it arms.
-                if not self._local_position_fresh():
-                    out.append("local position (no fresh LOCAL_POSITION_NED; "
-                               "link.position_source is local)")
-            else:
-                if not h.is_global_position_ok:
-                    out.append("global position (a GPS fix; without GPS set "
-                               "link.position_source: local)")
-                if not h.is_local_position_ok:
-                    out.append("local position")
-                if cfg.require_home and (not h.is_home_position_ok or self._home is None):
-                    out.append("home position")
+            if not h.is_global_position_ok:
+                out.append("global position")
+            if not h.is_local_position_ok:
+                out.append("local position")
+            if cfg.require_home and (not h.is_home_position_ok or self._home is None):
+                out.append("home position")
             if not h.is_armable:
                 out.append("pre-arm checks (is_armable)")
             return out
 
-        if not await self._wait_for(lambda: not missing(), cfg.health_timeout_s):
+        if cfg.position_source == "local":
+            missing_now = self._without_global_position(missing)
+        else:
+            missing_now = missing
+        if not await self._wait_for(lambda: not missing_now(), cfg.health_timeout_s):
+            absent = missing_now()
+            hint = "; without GPS set link.position_source: local" if (
+                "global position" in absent) else ""
             raise VehicleTimeoutError(
                 "wait_healthy",
-                f"not healthy after {cfg.health_timeout_s:g} s; missing: {', '.join(missing())}",
+                f"not healthy after {cfg.health_timeout_s:g} s; missing: {', '.join(absent)}{hint}",
             )
+
+    def _without_global_position(self, missing: Callable[[], list[str]]) -> Callable[[], list[str]]:
+        """link.position_source local (GPS-denied): neither a global position nor a home position
+        is needed, nor MAVSDK's local-position flag (it follows SYS_STATUS bits some autopilots
+        never set); a fresh LOCAL_POSITION_NED is the evidence. The other checks stay."""
+        not_needed = ("global position", "local position", "home position")
+
+        def local_missing() -> list[str]:
+            out = [m for m in missing() if m not in not_needed]
+            if not self._local_position_fresh():
+                out.insert(0, "local position (no fresh LOCAL_POSITION_NED; "
+                              "link.position_source is local)")
+            return out
+
+        return local_missing
 
     async def read_params(self, names: tuple[str, ...]) -> dict[str, float | None]:
         param = self._param

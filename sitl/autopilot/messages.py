@@ -17,13 +17,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot.modes import Behaviour
-from sitl.autopilot.telemetry import (
-    INT16_MAX,
-    SENSORS_NO_GPS,
-    SENSORS_OK,
-    UINT16_MAX,
-    euler_to_quaternion,
-)
+from sitl.autopilot.telemetry import INT16_MAX, SENSORS_OK, UINT16_MAX, euler_to_quaternion
 from sitl.dynamics import tilt_deg
 
 
@@ -64,11 +58,10 @@ class TelemetryMessages:
         return 1800 if self.in_air else 300
 
     def _msg_sys_status(self, now_s: float) -> Any:
-        sensors = SENSORS_OK if self.config.gps else SENSORS_NO_GPS
         return self._mav.sys_status_encode(
-            sensors,
-            sensors,
-            sensors,
+            SENSORS_OK,
+            SENSORS_OK,
+            SENSORS_OK,
             250,
             self._battery_voltage_mv(),
             self._current_ca(),
@@ -211,8 +204,6 @@ class TelemetryMessages:
             | M.EKF_PRED_POS_HORIZ_REL
             | M.EKF_PRED_POS_HORIZ_ABS
         )
-        if not self.config.gps:  # no absolute (global) horizontal position without a fix
-            flags &= ~(M.EKF_POS_HORIZ_ABS | M.EKF_PRED_POS_HORIZ_ABS)
         return self._mav.ekf_status_report_encode(flags, 0.05, 0.05, 0.05, 0.05, 0.0)
 
     def _msg_system_time(self, now_s: float) -> Any:
@@ -251,16 +242,6 @@ DEFAULT_RATES_HZ = {
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
-
-# Never sent by a vehicle without GPS (AutopilotConfig.gps False), streamed or requested: no fix,
-# so no global position and no home position (PX4 sends HOME_POSITION only with a global home).
-GPS_ONLY_MESSAGES = frozenset(
-    {
-        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
-        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-        mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-    }
-)
 
 BUILDERS: dict[int, Callable[[Any, float], Any]] = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: TelemetryMessages._msg_sys_status,

@@ -22,13 +22,6 @@ SENSORS_OK = (
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 
-# A vehicle without GPS that holds position on vision / motion capture (AutopilotConfig.gps
-# False): no GPS bit; the MAVLink "computer vision position" bit instead (ArduPilot sets it when
-# visual odometry is in use; MAVSDK then reports local position OK and global position not OK).
-SENSORS_NO_GPS = (
-    SENSORS_OK & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-) | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-
 
 @dataclass(frozen=True)
 class GeoOrigin:

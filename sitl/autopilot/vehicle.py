@@ -18,13 +18,9 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot.flavour import BatteryLevel, Flavour, Refusal, TakeoffPlan
-from sitl.autopilot.messages import (
-    BUILDERS,
-    DEFAULT_RATES_HZ,
-    GPS_ONLY_MESSAGES,
-    TelemetryMessages,
-)
+from sitl.autopilot.messages import BUILDERS, DEFAULT_RATES_HZ, TelemetryMessages
 from sitl.autopilot.modes import Behaviour, Mode
+from sitl.autopilot.nogps import GPS_ONLY_MESSAGES, as_sent_without_gps
 from sitl.autopilot.protocol import MavlinkHandlers
 from sitl.autopilot.setpoints import Setpoint
 from sitl.autopilot.telemetry import (
@@ -530,6 +526,7 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
             return
         builder = BUILDERS.get(msg_id)
         if builder is not None:
-            self._send(builder(self, now_s))
+            msg = builder(self, now_s)
+            self._send(msg if self.config.gps else as_sent_without_gps(msg))
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._send(self._autopilot_version())
