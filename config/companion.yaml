@@ -83,10 +83,10 @@ link:                         # MAVSDK (in process) to the autopilot
   mode_confirm_timeout_s: 3.0 # the heartbeat must show OFFBOARD/GUIDED within this after start
   telemetry_rate_hz: 20.0     # requested rate of position and attitude
   telemetry_slow_rate_hz: 2.0 # requested rate of in-air, battery, home, health
-  require_home: true          # refuse to arm without a home position (the geofence needs it)
   position_source: global     # global: GPS (GLOBAL_POSITION_INT from HOME_POSITION); local: GPS-denied,
                               #   LOCAL_POSITION_NED (vision/mocap/flow) from where it armed; arms
                               #   without a fix or home (docs/configuration.md, GPS-denied flight)
+  require_home: true          # refuse to arm without a home position (the geofence needs it)
   audit:                      # the autopilot's own failsafes, checked before arming
     enabled: true
     px4_max_offboard_loss_s: 2.0                # COM_OF_LOSS_T must be in (0, this]
