@@ -94,14 +94,14 @@ class LinkConfig(BaseModel):
     mode_confirm_timeout_s: float = Field(3.0, gt=0.0, le=30.0)
     telemetry_rate_hz: float = Field(20.0, ge=1.0, le=100.0)
     telemetry_slow_rate_hz: float = Field(2.0, ge=0.2, le=20.0)
+    require_home: bool = True
+    audit: FailsafeAuditConfig = FailsafeAuditConfig()
     # Where north/east/altitude (envelope, geofence, target suppression) come from. global: GPS
     # (GLOBAL_POSITION_INT relative to HOME_POSITION); arming waits for a global fix and home.
     # local: the autopilot's local frame (LOCAL_POSITION_NED, vision / motion capture / flow),
     # relative to where the vehicle armed; arming waits for local position only (no fix, no
     # home needed: GPS-denied flight). One switch, so the frame and the arming check agree.
     position_source: Literal["global", "local"] = "global"
-    require_home: bool = True
-    audit: FailsafeAuditConfig = FailsafeAuditConfig()
 
     @field_validator("address")
     @classmethod
