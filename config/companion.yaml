@@ -88,6 +88,9 @@ link:                         # MAVSDK (in process) to the autopilot
   mode_confirm_timeout_s: 3.0 # the heartbeat must show OFFBOARD/GUIDED within this after start
   telemetry_rate_hz: 20.0     # requested rate of position and attitude
   telemetry_slow_rate_hz: 2.0 # requested rate of in-air, battery, home, health
+  position_source: global     # global: GPS (GLOBAL_POSITION_INT from HOME_POSITION); local: GPS-denied,
+                              #   LOCAL_POSITION_NED (vision/mocap/flow) from where it armed; arms
+                              #   without a fix or home (docs/configuration.md, GPS-denied flight)
   require_home: true          # refuse to arm without a home position (the geofence needs it)
   dry_run: false              # true: compute and log setpoints, never arm or send anything that
                               #   commands the vehicle (bench tests, props off; `run --dry-run`)
