@@ -177,7 +177,8 @@ def cpu_percent(seconds: float, signing: bool, tmp: Path) -> dict[str, Any]:
         (drain, (setup.vehicle,)),
     )]
     relay_thread = setup.relay._thread  # the benchmark reads its CPU time
-    assert relay_thread is not None and relay_thread.native_id is not None
+    if relay_thread is None or relay_thread.native_id is None:
+        raise RuntimeError("bench_relay: the relay thread is not running (start() the relay first)")
     try:
         cpu0, t0 = _thread_cpu_s(relay_thread.native_id), time.monotonic()
         for t in threads:

@@ -117,9 +117,14 @@ class SigningConfig(BaseModel):
             )
         return value
 
-    def timestamp_path(self) -> Path | None:
+    def timestamp_path(self) -> Path:
+        """Where the signing timestamps persist (``timestamp_file``, default next to the key).
+        ConfigError when ``key_file`` is not set (signing off: there are no timestamps)."""
         if self.key_file is None:
-            return None
+            raise ConfigError(
+                "link.signing.key_file is not set (signing is off), so there is no "
+                "timestamp file; allowed: set key_file to the signing key's path"
+            )
         if self.timestamp_file is not None:
             return self.timestamp_file
         return self.key_file.with_name(self.key_file.name + ".timestamp")

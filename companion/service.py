@@ -396,7 +396,7 @@ class CompanionService:
         while True:
             tel = self._link.telemetry()
             now = self._clock()
-            self._check_link_security(now)
+            self._check_link_security(now, self._link, self.loop)
             self._log_event_tel(now)
             s = self.loop.status
             self._notifier.status(
@@ -405,11 +405,10 @@ class CompanionService:
             )
             await asyncio.sleep(0.2)
 
-    def _check_link_security(self, now: float) -> None:
+    def _check_link_security(self, now: float, link: VehicleLink, loop: ControlLoop) -> None:
         """Another source claimed the autopilot's system id (the relay dropped it): stop
         commanding, hold the vehicle if it flies offboard, refuse ``start`` from now on."""
-        assert self._link is not None and self.loop is not None
-        security = getattr(self._link, "link_security", None)
+        security = getattr(link, "link_security", None)
         status = security() if security is not None else None
         if status is None or status.security_events <= self._security_seen:
             return
@@ -419,13 +418,13 @@ class CompanionService:
             log.error("security event on the autopilot link: %s; holding", event)
         self._security_event = {**event, "count": status.security_events}
         self._log_event("security_event", **self._security_event)
-        if self.loop.mode is not LoopMode.IDLE:
-            self.loop.disengage(now, "security_event")
-            zero = getattr(self._link, "zero_velocity_threadsafe", None)
+        if loop.mode is not LoopMode.IDLE:
+            loop.disengage(now, "security_event")
+            zero = getattr(link, "zero_velocity_threadsafe", None)
             if zero is not None:  # what MAVSDK re-sends until the hold: zero
                 zero()
-                self.loop.watchdog.sent(VelocityCommand.zero(), None)
-        if self._link.telemetry().flight_mode is FlightMode.OFFBOARD and (
+                loop.watchdog.sent(VelocityCommand.zero(), None)
+        if link.telemetry().flight_mode is FlightMode.OFFBOARD and (
             now - self._security_hold_s > 2.0
         ):
             self._security_hold_s = now

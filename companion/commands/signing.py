@@ -131,9 +131,7 @@ def register(app: typer.Typer) -> None:
             raise _fail(f"{config}: link.signing.key_file is not set; allowed: a key file path", 2)
         try:
             key = load_key(signing.key_file)
-            stamp_path = signing.timestamp_path()
-            assert stamp_path is not None
-            timestamp = TimestampStore(stamp_path).next()
+            timestamp = TimestampStore(signing.timestamp_path()).next()
         except KeyFileError as exc:
             raise _fail(str(exc), 2) from None
         try:

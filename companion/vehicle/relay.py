@@ -40,6 +40,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -211,7 +212,10 @@ class LinkRelay:
     @property
     def mavsdk_address(self) -> str:
         """Where MAVSDK connects: ``udpout://127.0.0.1:PORT`` (after :meth:`start`)."""
-        assert self._mavsdk_sock is not None, "start() first"
+        if self._mavsdk_sock is None:
+            raise VehicleError(
+                "relay", "mavsdk_address is known only after start() (and before close())"
+            )
         return f"udpout://127.0.0.1:{self._mavsdk_sock.getsockname()[1]}"
 
     def start(self, connect_timeout_s: float = 5.0) -> None:
@@ -219,28 +223,29 @@ class LinkRelay:
         if self._thread is not None:
             return
         try:
-            self._mavsdk_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._mavsdk_sock.bind(("127.0.0.1", 0))
-            self._mavsdk_sock.setblocking(False)
-            self._open_vehicle(connect_timeout_s)
+            mavsdk_sock = self._mavsdk_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            mavsdk_sock.bind(("127.0.0.1", 0))
+            mavsdk_sock.setblocking(False)
+            vehicle_sock = self._open_vehicle(connect_timeout_s)
         except OSError as exc:
             self._close_sockets()
             raise VehicleError("connect", f"cannot open {self._address}: {exc}") from None
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
-        self._selector = selectors.DefaultSelector()
-        self._selector.register(self._mavsdk_sock, selectors.EVENT_READ, self._on_mavsdk)
-        self._selector.register(self._wake_r, selectors.EVENT_READ, None)
-        if self._vehicle_sock is not None:
-            self._selector.register(self._vehicle_sock, selectors.EVENT_READ, self._on_vehicle)
-        self._thread = threading.Thread(target=self._run, name="link-relay", daemon=True)
+        selector = self._selector = selectors.DefaultSelector()
+        selector.register(mavsdk_sock, selectors.EVENT_READ, partial(self._on_mavsdk, mavsdk_sock))
+        selector.register(self._wake_r, selectors.EVENT_READ, None)
+        self._watch_vehicle(selector, vehicle_sock)
+        self._thread = threading.Thread(
+            target=self._run, args=(selector,), name="link-relay", daemon=True
+        )
         self._thread.start()
         log.info(
             "link relay: %s <-> MAVSDK on %s (signing %s)",
             self._address, self.mavsdk_address, "on" if self._signer else "off",
         )
 
-    def _open_vehicle(self, timeout_s: float) -> None:
+    def _open_vehicle(self, timeout_s: float) -> socket.socket:
         host, port = self._endpoint
         if self._scheme == "udpin":
             sock = socket.socket(_family(host), socket.SOCK_DGRAM)
@@ -256,6 +261,10 @@ class LinkRelay:
             self._endpoint = self._allowed = (peer[0], peer[1])
         sock.setblocking(False)
         self._vehicle_sock = sock
+        return sock
+
+    def _watch_vehicle(self, selector: selectors.BaseSelector, sock: socket.socket) -> None:
+        selector.register(sock, selectors.EVENT_READ, partial(self._on_vehicle, selector, sock))
 
     def close(self) -> None:
         if self._closed:
@@ -295,9 +304,7 @@ class LinkRelay:
 
     # --- the thread --------------------------------------------------------------------------
 
-    def _run(self) -> None:
-        selector = self._selector
-        assert selector is not None
+    def _run(self, selector: selectors.BaseSelector) -> None:
         while not self._stop.is_set():
             try:
                 ready = selector.select(timeout=_TCP_RETRY_S)
@@ -312,7 +319,7 @@ class LinkRelay:
                     self._count("relay_errors")
                     log.exception("link relay: error handling traffic")
             if self._scheme == "tcpout" and self._vehicle_sock is None:
-                self._reconnect_tcp()
+                self._reconnect_tcp(selector)
 
     def _count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -330,9 +337,7 @@ class LinkRelay:
 
     # --- vehicle side ------------------------------------------------------------------------
 
-    def _on_vehicle(self) -> None:
-        sock = self._vehicle_sock
-        assert sock is not None
+    def _on_vehicle(self, selector: selectors.BaseSelector, sock: socket.socket) -> None:
         if self._scheme == "tcpout":
             try:
                 data = sock.recv(_MAX_DATAGRAM)
@@ -341,7 +346,7 @@ class LinkRelay:
             except OSError:
                 data = b""
             if not data:
-                self._drop_tcp()
+                self._drop_tcp(selector, sock)
                 return
             whole, self._tcp_buffer = _complete_packets(self._tcp_buffer + data)
             if whole:
@@ -356,25 +361,23 @@ class LinkRelay:
                 return
             self._from_vehicle(data, (addr[0], addr[1]))
 
-    def _drop_tcp(self) -> None:
-        assert self._selector is not None and self._vehicle_sock is not None
+    def _drop_tcp(self, selector: selectors.BaseSelector, sock: socket.socket) -> None:
         with contextlib.suppress(Exception):
-            self._selector.unregister(self._vehicle_sock)
+            selector.unregister(sock)
         with contextlib.suppress(OSError):
-            self._vehicle_sock.close()
+            sock.close()
         self._vehicle_sock = None
         self._tcp_buffer = b""
         self._count("tcp_disconnects")
         self._warn("tcp", "link relay: %s closed the connection; reconnecting", self._address)
 
-    def _reconnect_tcp(self) -> None:
+    def _reconnect_tcp(self, selector: selectors.BaseSelector) -> None:
         try:
-            self._open_vehicle(_TCP_RETRY_S)
+            sock = self._open_vehicle(_TCP_RETRY_S)
         except OSError:
             self._stop.wait(_TCP_RETRY_S)
             return
-        assert self._selector is not None and self._vehicle_sock is not None
-        self._selector.register(self._vehicle_sock, selectors.EVENT_READ, self._on_vehicle)
+        self._watch_vehicle(selector, sock)
 
     def _from_vehicle(self, data: bytes, source: Address) -> None:
         self._count("datagrams_in")
@@ -486,7 +489,8 @@ class LinkRelay:
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
         ).pack(self._relay_mav)
         packet = next(iter(split_packets(heartbeat)))
-        assert packet is not None
+        if packet is None:  # our own heartbeat: pymavlink packed something we cannot frame
+            raise VehicleError("relay", "the relay's own HEARTBEAT did not frame as MAVLink 2")
         signed = self._signer.sign(packet)
         if signed is not None:
             self._send_vehicle(signed, source)
@@ -548,9 +552,7 @@ class LinkRelay:
         except OSError:
             self._count("send_errors")
 
-    def _on_mavsdk(self) -> None:
-        sock = self._mavsdk_sock
-        assert sock is not None
+    def _on_mavsdk(self, sock: socket.socket) -> None:
         while True:
             try:
                 data, addr = sock.recvfrom(_MAX_DATAGRAM)
@@ -636,11 +638,9 @@ def build_relay(
     signer = None
     signing = config.signing
     if signing.key_file is not None:
-        timestamps = signing.timestamp_path()
-        assert timestamps is not None
         signer = Signer(
             load_key(signing.key_file),
-            TimestampStore(timestamps, clock=clock),
+            TimestampStore(signing.timestamp_path(), clock=clock),
             link_id=signing.link_id,
             clock=clock,
         )

@@ -345,7 +345,11 @@ def _with_flags(raw: bytes, flags: int, msg_id: int) -> bytes:
     body = bytearray(raw)
     body[2] = flags
     extra = _crc_extra(msg_id)
-    assert extra is not None
+    if extra is None:
+        raise ValueError(
+            f"MAVLink message id {msg_id} is in no pymavlink dialect: without its CRC_EXTRA the "
+            "packet cannot be re-framed (only packets with checked=True can be signed/stripped)"
+        )
     crc = _crc(bytes(body[1:]), extra)
     return bytes(body) + struct.pack("<H", crc)
 

@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import parse_config
+from companion.errors import ConfigError, VehicleError
 from companion.vehicle.relay import LinkRelay, build_relay
 from companion.vehicle.signing import (
     Signer,
@@ -256,6 +257,20 @@ def test_build_relay_from_config(tmp_path: Path) -> None:
     with pytest.raises(Exception, match="group or others"):
         build_relay(cfg)
 
+
+
+def test_misuse_is_a_clear_error_not_an_assert() -> None:
+    """Holds under ``python -O`` too: typed errors, not asserts."""
+    relay = LinkRelay(f"udpin://127.0.0.1:{_free_port()}")
+    with pytest.raises(VehicleError, match=r"mavsdk_address is known only after start\(\)"):
+        _ = relay.mavsdk_address
+    relay.start()
+    try:
+        assert relay.mavsdk_address.startswith("udpout://127.0.0.1:")
+    finally:
+        relay.close()
+    with pytest.raises(ConfigError, match="link.signing.key_file is not set"):
+        parse_config({}).link.signing.timestamp_path()
 
 def test_tcpout_link_frames_a_byte_stream(peers: dict[str, Peer]) -> None:
     """ArduPilot's SITL serves MAVLink on TCP (5760): packets arrive split and glued together."""

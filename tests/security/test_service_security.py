@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -49,7 +50,7 @@ async def _feed(link: FakeLink, camera: FakeCamera) -> None:
         await asyncio.sleep(1 / 30)
 
 
-async def _until(predicate, timeout_s: float = 5.0) -> None:  # noqa: ANN001
+async def _until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
     async with asyncio.timeout(timeout_s):
         while not predicate():
             await asyncio.sleep(0.01)

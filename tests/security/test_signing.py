@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.vehicle.signing import (
     RESERVE_UNITS,
     KeyFileError,
+    Packet,
     Signer,
     TimestampStore,
     Verdict,
@@ -34,7 +35,7 @@ def _heartbeat(mav: mavlink.MAVLink) -> bytes:
     return mav.heartbeat_encode(2, 3, 81, 4, 3).pack(mav)
 
 
-def _packet(raw: bytes):  # noqa: ANN202
+def _packet(raw: bytes) -> Packet:
     (packet,) = list(split_packets(raw))
     assert packet is not None
     return packet

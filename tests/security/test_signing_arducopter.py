@@ -177,7 +177,8 @@ async def test_signed_link_flies_arducopter_and_unsigned_senders_are_ignored(
             finally:
                 await link.close()
         # The timestamp outlives the run, ahead of everything sent.
-        assert int(Path(f"{key_file}.timestamp").read_text()) > mavlink_timestamp_now()
+        stamp = await asyncio.to_thread(Path(f"{key_file}.timestamp").read_text)
+        assert int(stamp) > mavlink_timestamp_now()
     finally:
         usb.close()
         sender.sock.close()
