@@ -66,6 +66,9 @@ def register(app: typer.Typer) -> None:
                         "commit_kind": r.commit_kind or None,
                         "separation_at_commit_deg": _num(r.separation_at_commit_deg),
                         "both_in_view_at_commit": r.both_in_view_at_commit,
+                        "commit_target": r.commit_target,
+                        "commitments": r.commitments,
+                        "reversals": r.reversals,
                     }
                     for r in results
                 ]

@@ -244,3 +244,22 @@ def test_hard_case_commitments_hold_and_name_the_target_reached(name: str) -> No
         assert sum(1 for x in lags if x > 10.0) <= 2
     else:
         assert s["nearer_chosen_rate"] >= 0.9
+
+
+def test_disk_coverage_fast_path_matches_brute_force_sampling() -> None:
+    """Disks that do not overlap in azimuth take the vectorised path; it must equal the
+    covered fraction of each pixel sampled at 200 points (to the sampling error)."""
+    rng = np.random.default_rng(5)
+    edges = pinhole_column_edges_rad(64, 110.0)
+    for _ in range(30):
+        disks = np.c_[rng.uniform(2.0, 9.0, 3), rng.uniform(-4.0, 4.0, 3), rng.uniform(0.1, 0.6, 3)]
+        yaw = float(rng.uniform(-30.0, 30.0))
+        cov = disk_coverage(np.zeros(2), yaw, disks, edges)
+        frac = (np.arange(200) + 0.5) / 200
+        az = edges[:-1, None] + frac[None, :] * np.diff(edges)[:, None]  # (64, 200)
+        rel = np.arctan2(disks[:, 1], disks[:, 0]) - math.radians(yaw)
+        half = np.arcsin(disks[:, 2] / np.hypot(disks[:, 0], disks[:, 1]))
+        inside = np.abs(az[None] - rel[:, None, None]) <= half[:, None, None]  # (3, 64, 200)
+        if (inside.sum(axis=0) > 1).any():
+            continue  # overlapping in azimuth: occlusion, the general path
+        np.testing.assert_allclose(cov, inside.mean(axis=2), atol=0.011)
