@@ -64,8 +64,13 @@ class FailsafeAuditConfig(BaseModel):
     ``COM_OBL_RC_ACT`` (action on offboard loss) one of ``px4_allowed_offboard_loss_actions``;
     ``COM_RC_OVERRIDE`` bit 1 (sticks override offboard) set when ``px4_require_stick_override``.
     ArduPilot: ``GUID_TIMEOUT`` (s) at most ``ardupilot_max_guided_timeout_s``; when
-    ``ardupilot_require_fence``, ``FENCE_ENABLE`` = 1 and ``FENCE_RADIUS`` at least the service's
-    geofence radius (the autopilot's fence is the outer backstop of ours).
+    ``ardupilot_require_fence``, ``FENCE_ENABLE`` = 1, ``FENCE_TYPE`` with the circle bit (2),
+    ``FENCE_ACTION`` not 0 (report only) and ``FENCE_RADIUS`` at least the service's geofence
+    radius (the autopilot's fence is the outer backstop of ours); ``FS_GCS_ENABLE`` one of
+    ``ardupilot_allowed_gcs_failsafe``.
+    Both: the altitude the autopilot's own return climbs to (PX4 ``RTL_RETURN_ALT`` m, ArduPilot
+    ``RTL_ALT`` cm) at most ``max_return_altitude_m`` (default: ``safety.altitude_ceiling_m``).
+    PX4's ``COM_OBL_RC_ACT`` 0-2 need RC: without it the offboard-loss failsafe is Return.
     """
 
     model_config = _FROZEN
@@ -76,6 +81,10 @@ class FailsafeAuditConfig(BaseModel):
     px4_require_stick_override: bool = False
     ardupilot_max_guided_timeout_s: float = Field(3.0, gt=0.0, le=10.0)
     ardupilot_require_fence: bool = False
+    ardupilot_allowed_gcs_failsafe: tuple[int, ...] = (0, 1, 3, 4, 5, 6, 7)
+    #: At most ``safety.altitude_ceiling_m`` (checked when the service config is loaded; the
+    #: default is the ceiling's default). None: not audited (only for standalone audits).
+    max_return_altitude_m: float | None = Field(30.0, gt=0.0, le=1000.0)
 
 
 class LinkConfig(BaseModel):
@@ -316,6 +325,15 @@ class ServiceConfig(BaseModel):
             raise ValueError(
                 f"link.takeoff_altitude_m ({self.link.takeoff_altitude_m}) must be below "
                 f"safety.altitude_ceiling_m ({self.safety.altitude_ceiling_m})"
+            )
+        # The autopilot's own return (failsafe or `companion return`) must stay under our ceiling.
+        max_return_m = self.link.audit.max_return_altitude_m
+        ceiling_m = self.safety.altitude_ceiling_m
+        if max_return_m is None or max_return_m > ceiling_m:
+            raise ValueError(
+                f"link.audit.max_return_altitude_m ({max_return_m}) must be a number of metres "
+                f"at most safety.altitude_ceiling_m ({ceiling_m}): the altitude the autopilot's "
+                "own return climbs to is audited against it"
             )
         return self
 

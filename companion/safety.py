@@ -364,8 +364,19 @@ class ModeGuard:
 # Failsafe parameter audit
 # --------------------------------------------------------------------------------------------
 
-PX4_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_OVERRIDE")
-ARDUPILOT_PARAMS = ("GUID_TIMEOUT", "FENCE_ENABLE", "FENCE_RADIUS")
+PX4_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_OVERRIDE", "RTL_RETURN_ALT")
+ARDUPILOT_PARAMS = (
+    "GUID_TIMEOUT",
+    "FENCE_ENABLE",
+    "FENCE_RADIUS",
+    "FENCE_TYPE",
+    "FENCE_ACTION",
+    "FS_GCS_ENABLE",
+    "RTL_ALT",
+)
+#: COM_OBL_RC_ACT values that need RC (Position, Altitude, Stabilized): with no RC, PX4's
+#: failsafe falls back to Return (seen on PX4 SIH: RTL, climbing to RTL_RETURN_ALT).
+_PX4_OBL_NEEDS_RC = {0: "Position", 1: "Altitude", 2: "Stabilized"}
 
 
 def audit_params(autopilot: Autopilot) -> tuple[str, ...]:
@@ -409,6 +420,22 @@ def audit_failsafes(
                 f"{list(cfg.px4_allowed_offboard_loss_actions)} "
                 "(link.audit.px4_allowed_offboard_loss_actions)"
             )
+        return_alt = need("RTL_RETURN_ALT")
+        ceiling = cfg.max_return_altitude_m
+        if return_alt is not None and ceiling is not None and return_alt > ceiling:
+            why = "the return (`companion return`, battery failsafe"
+            if action is not None and int(action) in _PX4_OBL_NEEDS_RC:
+                why += (
+                    f", and the offboard-loss failsafe: COM_OBL_RC_ACT = {int(action)} "
+                    f"({_PX4_OBL_NEEDS_RC[int(action)]}) is Return when no RC is connected"
+                )
+            elif action is not None and int(action) == 3:
+                why += ", and the offboard-loss failsafe (COM_OBL_RC_ACT = 3)"
+            problems.append(
+                f"RTL_RETURN_ALT = {return_alt:g} m: {why}) climbs there, above the service's "
+                f"ceiling ({ceiling:g} m, link.audit.max_return_altitude_m / "
+                f"safety.altitude_ceiling_m); allowed: <= {ceiling:g}"
+            )
         override = need("COM_RC_OVERRIDE")
         if override is not None and cfg.px4_require_stick_override and not int(override) & 2:
             problems.append(
@@ -423,12 +450,41 @@ def audit_failsafes(
                 f"{cfg.ardupilot_max_guided_timeout_s:g} "
                 "(link.audit.ardupilot_max_guided_timeout_s)"
             )
+        rtl_alt_cm = need("RTL_ALT")
+        ceiling = cfg.max_return_altitude_m
+        if rtl_alt_cm is not None and ceiling is not None and rtl_alt_cm / 100.0 > ceiling:
+            problems.append(
+                f"RTL_ALT = {rtl_alt_cm:g} cm: the return (`companion return`, fence, battery and "
+                f"ground-station failsafes) climbs to {rtl_alt_cm / 100.0:g} m, above the "
+                f"service's ceiling ({ceiling:g} m, link.audit.max_return_altitude_m / "
+                f"safety.altitude_ceiling_m); allowed: <= {ceiling * 100.0:g} cm"
+            )
+        gcs = need("FS_GCS_ENABLE")
+        if gcs is not None and int(gcs) not in cfg.ardupilot_allowed_gcs_failsafe:
+            problems.append(
+                f"FS_GCS_ENABLE = {int(gcs)}; allowed: {list(cfg.ardupilot_allowed_gcs_failsafe)}"
+                " (link.audit.ardupilot_allowed_gcs_failsafe)"
+            )
         if cfg.ardupilot_require_fence:
             enable = need("FENCE_ENABLE")
             radius = need("FENCE_RADIUS")
+            fence_type = need("FENCE_TYPE")
+            fence_action = need("FENCE_ACTION")
             if enable is not None and int(enable) != 1:
                 problems.append(
                     f"FENCE_ENABLE = {int(enable)}; must be 1 (link.audit.ardupilot_require_fence)"
+                )
+            if fence_type is not None and not int(fence_type) & 2:
+                problems.append(
+                    f"FENCE_TYPE = {int(fence_type)}: the circle fence (bit 1, value 2) is off, so "
+                    "FENCE_RADIUS is not enforced; allowed: a value with bit 1 set, e.g. 7 "
+                    "(link.audit.ardupilot_require_fence)"
+                )
+            if fence_action is not None and int(fence_action) == 0:
+                problems.append(
+                    "FENCE_ACTION = 0: a breach is only reported, the vehicle keeps flying; "
+                    "allowed: 1 (RTL or land), 2 (land) or another action that stops it "
+                    "(link.audit.ardupilot_require_fence)"
                 )
             if radius is not None and radius < geofence_radius_m:
                 problems.append(

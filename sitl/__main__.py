@@ -41,6 +41,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--arming-delay", type=float, default=0.0, help="refuse arming for S s after start"
     )
+    p.add_argument(
+        "--follow",
+        metavar="listen:PORT|send:PORT",
+        help="pose the world, camera and truth from real firmware's MAVLink on a second link "
+        "(ArduCopter --serial1 udpclient to PORT: listen:PORT; PX4's GCS port: send:PORT) "
+        "instead of simulating the vehicle",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -59,6 +66,7 @@ def options_from_args(args: argparse.Namespace) -> SitlOptions:
         seed=args.seed,
         camera=not args.no_camera,
         arming_delay_s=args.arming_delay,
+        follow=args.follow,
     )
 
 

@@ -65,6 +65,9 @@ class SitlOptions:
     seed: int | None = None  # None: the scenario's
     camera: bool = True
     arming_delay_s: float = 0.0  # arming refused for this long after start
+    # Follow an external vehicle (real firmware) instead of simulating one: "listen:PORT" or
+    # "send:PORT" (sitl.external); the MAVLink port options are then unused.
+    follow: str | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.arming_delay_s) and self.arming_delay_s >= 0):
@@ -232,6 +235,8 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
             velocity_noise_m_s=v.velocity_noise_m_s,
             battery_capacity_s=v.battery_capacity_s,
             arming_delay_s=options.arming_delay_s,
+            # PX4 SITL: MAV_SYS_ID = instance + 1; ArduCopter keeps MAV_SYSID 1 whatever -I is.
+            system_id=options.instance + 1 if flavour.name == "px4" else 1,
         )
         box: list[MavlinkEndpoint] = []
         autopilot = SimulatedAutopilot(
@@ -241,6 +246,7 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
             options.port("bind_port"),
             options.port("mavlink_port"),
             on_message=lambda msg: autopilot.handle(msg, clock()),
+            system_id=config.system_id,
         )
         box.append(endpoint)
         try:
@@ -448,6 +454,14 @@ async def _truth_loop(sitl: Sitl, world: Any, truth: TruthWriter, clock: Any) ->
 
 def describe(info: dict[str, Any]) -> list[str]:
     """Human-readable lines for a ready-info mapping (the CLIs print them)."""
+    if info.get("follow"):
+        return [
+            f"SITL world following real {info['autopilot']} firmware on {info['follow']}, "
+            f"scenario {info['scenario']}",
+            f"  camera:  {info['camera_url'] or 'off'}",
+            f"  control: tcp://127.0.0.1:{info['control_port']}  (camera faults only)",
+            f"  truth:   {info['truth_path']}",
+        ]
     return [
         f"SITL {info['autopilot']} vehicle, scenario {info['scenario']}",
         f"  MAVSDK:  {info['mavlink_url']}   (vehicle listens on UDP {info['bind_port']})",
@@ -480,7 +494,13 @@ async def run_until_stopped(
             loop.add_signal_handler(sig, on_signal, sig.name)
             installed.append(sig)
     try:
-        async with run_sitl(options) as sitl:
+        if options.follow:
+            from sitl.external import run_follow
+
+            runner: Any = run_follow(options)
+        else:
+            runner = run_sitl(options)
+        async with runner as sitl:
             on_ready(sitl.ready_info())
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(duration_s):

@@ -205,5 +205,18 @@ class FakeLink:
 
 def _default_params(autopilot: Autopilot) -> dict[str, float]:
     if autopilot is Autopilot.ARDUPILOT:
-        return {"GUID_TIMEOUT": 3.0, "FENCE_ENABLE": 0.0, "FENCE_RADIUS": 300.0}
-    return {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "COM_RC_OVERRIDE": 1.0}
+        return {
+            "GUID_TIMEOUT": 3.0,
+            "FENCE_ENABLE": 0.0,
+            "FENCE_RADIUS": 300.0,
+            "FENCE_TYPE": 7.0,
+            "FENCE_ACTION": 1.0,
+            "FS_GCS_ENABLE": 0.0,
+            "RTL_ALT": 1500.0,
+        }
+    return {
+        "COM_OF_LOSS_T": 1.0,
+        "COM_OBL_RC_ACT": 0.0,
+        "COM_RC_OVERRIDE": 1.0,
+        "RTL_RETURN_ALT": 30.0,
+    }

@@ -5,9 +5,18 @@ What it does, per AUTOPILOT_NOTES.md: connect with a deadline (``first_autopilot
 request telemetry rates (ArduPilot sends little until asked); watch telemetry through MAVSDK's
 subscriptions into one newest :class:`TelemetrySnapshot` (each part time-stamped on arrival);
 judge the flight mode from the heartbeat (``subscribe_flight_mode``), never from
-``offboard.is_active()`` (which flickers); read failsafe parameters; arm (ArduPilot: GUIDED
-first, and arming retried while the EKF settles); take off and wait until airborne; stream body
-velocity + yaw rate; start offboard (PX4 OFFBOARD, ArduPilot GUIDED); hold; land; return.
+``offboard.is_active()`` (which flickers); read failsafe parameters; arm (first out of a mode the
+autopilot cannot arm in: PX4 OFFBOARD -> HOLD, ArduCopter anything -> GUIDED, never BRAKE;
+arming retried while the EKF settles; returns once the heartbeat shows armed); take off and wait
+until airborne; send body velocity + yaw rate; start offboard (PX4 OFFBOARD, ArduPilot GUIDED);
+hold; land; return.
+
+MAVSDK is created as a COMPANION_COMPUTER (not a ground station, whose heartbeat would stand in
+for the operator's). Setpoints, mode changes and arming go through ``mavlink_direct``
+(:mod:`companion.vehicle.mavlink_wire`): each ``set_velocity_body`` is exactly one
+SET_POSITION_TARGET_LOCAL_NED on the wire, so the stream is the service's keep-alive at the
+configured rate, with no second re-send timer of MAVSDK's (that made ~26/s at 20 Hz, and kept
+going while our event loop hung).
 
 Every call has a deadline and maps failures to the typed errors: ``VehicleTimeoutError`` (missed
 deadline or the autopilot's TIMEOUT), ``VehicleLinkLostError`` (no system / connection error),
@@ -28,11 +37,10 @@ from typing import Any, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.autopilot import Autopilot as MavAutopilot
-from mavsdk.plugins.offboard import Offboard, OffboardError
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 
 from companion.config import LinkConfig
 from companion.errors import (
@@ -43,6 +51,17 @@ from companion.errors import (
 )
 from companion.types import VelocityCommand
 from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
+from companion.vehicle.mavlink_wire import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    SHOWN_AS,
+    TargetMode,
+    ack_result,
+    command_long,
+    mode_before_arming,
+    set_mode_params,
+    velocity_body_setpoint,
+)
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +71,9 @@ EARTH_RADIUS_M = 6_378_137.0
 _LINK_LOST_RESULTS = {"NO_SYSTEM", "CONNECTION_ERROR"}
 _TIMEOUT_RESULTS = {"TIMEOUT"}
 _ARM_RETRY_RESULTS = {"COMMAND_DENIED", "BUSY", "TIMEOUT", "FAILED", "TEMPORARILY_REJECTED"}
+#: How long arm() waits for the heartbeat to show armed after the autopilot accepted arming (both
+#: firmwares send their heartbeat at a fixed 1 Hz, without an extra one on arming).
+ARMED_CONFIRM_S = 3.0
 
 
 def _result_name(exc: BaseException) -> str | None:
@@ -112,13 +134,13 @@ class MavsdkLink:
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._action: ActionAsync | None = None
-        # One Offboard plugin instance at a time for everything: MAVSDK keeps the last setpoint per
-        # instance, so start() must go through the instance that set it. Its calls are the native
-        # blocking ones (start/stop wait for the ack: run in a thread; set_velocity_body does
-        # not block). stop_setpoints() replaces the instance; the lock keeps the watchdog
-        # thread's zero off an instance being destroyed.
-        self._offboard: Offboard | None = None
-        self._offboard_lock = threading.Lock()
+        # mavlink_direct (native, not the asyncio wrapper): one message per call, usable from the
+        # setpoint watchdog's thread too; the lock keeps that thread off an instance being
+        # destroyed by close().
+        self._direct: MavlinkDirect | None = None
+        self._direct_lock = threading.Lock()
+        self._target_system = 1
+        self._t0 = time.monotonic()
         self._telemetry: TelemetryAsync | None = None
         self._param: ParamAsync | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -152,6 +174,59 @@ class MavsdkLink:
             return VehicleLinkLostError(operation, message, name)
         return VehicleRejectedError(operation, message, name)
 
+    def _connected_parts(self, operation: str) -> tuple[ActionAsync, MavlinkDirect]:
+        action, direct = self._action, self._direct
+        if action is None or direct is None or self._closed:
+            raise VehicleLinkLostError(operation, "not connected (call connect() first)")
+        return action, direct
+
+    async def _command(self, operation: str, command: int, params: tuple[float, ...]) -> None:
+        """Send a COMMAND_LONG and wait for its COMMAND_ACK (MAVSDK retransmits meanwhile);
+        raise the typed error unless it is ACCEPTED."""
+        _action, direct = self._connected_parts(operation)
+        message = MavlinkMessage(
+            "COMMAND_LONG", 0, 0, self._target_system, 1,
+            command_long(self._target_system, command, params),
+        )
+        ack = await self._call(
+            operation,
+            lambda: asyncio.to_thread(direct.send_command, message),
+            self._cfg.command_timeout_s,
+        )
+        result = ack_result(ack.fields_json)
+        if result == "SUCCESS":
+            return
+        if result == "NO_ACK":
+            raise VehicleTimeoutError(operation, "no COMMAND_ACK from the autopilot", "TIMEOUT")
+        detail = self._last_text()
+        raise VehicleRejectedError(
+            operation,
+            f"the autopilot answered {result}" + (f"; it said: {detail!r}" if detail else ""),
+            result,
+        )
+
+    def _last_text(self) -> str:
+        return self._texts[-1] if self._texts else ""
+
+    async def _set_mode(self, operation: str, mode: TargetMode, *, confirm: bool) -> None:
+        """Select ``mode`` (DO_SET_MODE); with ``confirm``, return once the heartbeat shows it."""
+        autopilot = self._tel.autopilot
+        try:
+            params = set_mode_params(autopilot, mode, self._tel.armed)
+        except ValueError as exc:
+            raise VehicleRejectedError(operation, str(exc)) from None
+        await self._command(operation, MAV_CMD_DO_SET_MODE, params)
+        if not confirm:
+            return
+        shown = SHOWN_AS[mode]
+        timeout_s = self._cfg.mode_confirm_timeout_s
+        if not await self._wait_for(lambda: self._tel.flight_mode is shown, timeout_s):
+            raise VehicleTimeoutError(
+                operation,
+                f"the autopilot accepted {mode.value} but its heartbeat did not show "
+                f"{shown.value} within {timeout_s:g} s (mode: {self._tel.flight_mode.value})",
+            )
+
     def _update(self, **fields: Any) -> None:
         self._tel = replace(self._tel, **fields)
         self._changed.set()
@@ -179,7 +254,7 @@ class MavsdkLink:
         cfg = self._cfg
         if self._mavsdk is not None:
             return
-        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(config)
         try:
             await self._mavsdk.add_any_connection(cfg.address)
@@ -194,8 +269,9 @@ class MavsdkLink:
                 f"no autopilot heartbeat on {cfg.address} within {cfg.connect_timeout_s:g} s",
             )
         self._system = system
+        self._target_system = int(system._system.get_system_id())
         self._action = ActionAsync(system)
-        self._offboard = Offboard(system._system)
+        self._direct = MavlinkDirect(system._system)
         self._telemetry = TelemetryAsync(system)
         self._param = ParamAsync(system)
         now = self._clock()
@@ -209,7 +285,8 @@ class MavsdkLink:
 
     async def _request_rates(self) -> None:
         tel = self._telemetry
-        assert tel is not None
+        if tel is None:
+            raise VehicleLinkLostError("telemetry rates", "not connected")
         fast, slow = self._cfg.telemetry_rate_hz, self._cfg.telemetry_slow_rate_hz
         for name, rate in (
             ("position", fast),
@@ -229,7 +306,8 @@ class MavsdkLink:
 
     def _start_watchers(self) -> None:
         tel, system = self._telemetry, self._system
-        assert tel is not None
+        if tel is None or system is None:
+            raise VehicleLinkLostError("telemetry", "not connected")
         clock = self._clock
 
         def on_connected(ok: bool) -> None:
@@ -310,8 +388,15 @@ class MavsdkLink:
                 out.append("local position")
             if cfg.require_home and (not h.is_home_position_ok or self._home is None):
                 out.append("home position")
-            if not h.is_armable:
-                out.append("pre-arm checks (is_armable)")
+            # A vehicle disarmed in a mode it cannot arm in (PX4 after a landing flown from
+            # OFFBOARD) reports not armable; arm() selects an armable mode first.
+            tel = self._tel
+            in_armable_mode = mode_before_arming(tel.autopilot, tel.flight_mode) is None
+            if not h.is_armable and (in_armable_mode or tel.armed):
+                out.append(
+                    "pre-arm checks (is_armable; the autopilot's status texts say which: "
+                    f"{self._last_text()!r})"
+                )
             return out
 
         if not await self._wait_for(lambda: not missing(), cfg.health_timeout_s):
@@ -322,7 +407,8 @@ class MavsdkLink:
 
     async def read_params(self, names: tuple[str, ...]) -> dict[str, float | None]:
         param = self._param
-        assert param is not None
+        if param is None or self._closed:
+            raise VehicleLinkLostError("read_params", "not connected (call connect() first)")
         out: dict[str, float | None] = {}
         timeout_s = self._cfg.command_timeout_s
         for name in names:
@@ -340,27 +426,75 @@ class MavsdkLink:
             out[name] = value
         return out
 
+    async def write_param(self, name: str, value: float) -> None:
+        """Set one autopilot parameter (float, or int when the autopilot says it is one)."""
+        param = self._param
+        if param is None or self._closed:
+            raise VehicleLinkLostError("write_param", "not connected (call connect() first)")
+        timeout_s = self._cfg.command_timeout_s
+        try:
+            await self._call(
+                f"param {name}", lambda: param.set_param_float(name, float(value)), timeout_s
+            )
+        except VehicleRejectedError as exc:
+            if exc.result not in ("WRONG_TYPE", "TYPE_MISMATCH"):
+                raise
+            await self._call(
+                f"param {name}", lambda: param.set_param_int(name, int(round(value))), timeout_s
+            )
+
     # --- commands ------------------------------------------------------------------------------
 
     async def arm(self) -> None:
-        action = self._action
-        assert action is not None
+        """Arm, and return once the heartbeat shows armed.
+
+        First leaves a mode the autopilot cannot arm in (PX4: OFFBOARD, RTL, LAND... -> HOLD;
+        ArduCopter: anything but GUIDED -> GUIDED, never BRAKE). Refusals are retried until
+        ``arm_timeout_s`` (ArduCopter accepts arming some seconds after its pre-arm bit turns
+        healthy); the last refusal names the autopilot's own words (its newest status text).
+        """
+        self._connected_parts("arm")
         cfg = self._cfg
+        if self._tel.armed:
+            return
         deadline = time.monotonic() + cfg.arm_timeout_s
         while True:
             try:
-                await self._call("arm", action.arm, cfg.command_timeout_s)
-                return
+                await self._select_armable_mode()
+                await self._command("arm", MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+                break
             except (VehicleRejectedError, VehicleTimeoutError) as exc:
-                # ArduPilot accepts arming some seconds after its pre-arm bit turns healthy.
                 if exc.result not in _ARM_RETRY_RESULTS or time.monotonic() + 2.0 > deadline:
-                    raise
+                    raise VehicleRejectedError(
+                        "arm",
+                        f"the autopilot refused arming for {cfg.arm_timeout_s:g} s "
+                        f"(link.arm_timeout_s); last answer: {exc}. Check its pre-arm messages "
+                        "(status texts: `companion status`, or a ground station) and that it is "
+                        "on the ground in a mode it arms in",
+                        exc.result,
+                    ) from None
                 log.info("arming refused (%s); retrying", exc.result)
                 await asyncio.sleep(2.0)
+        confirm_s = max(ARMED_CONFIRM_S, min(deadline - time.monotonic(), cfg.command_timeout_s))
+        if not await self._wait_for(lambda: self._tel.armed, confirm_s):
+            raise VehicleTimeoutError(
+                "arm",
+                f"the autopilot accepted arming but its heartbeat did not show armed within "
+                f"{confirm_s:g} s (mode {self._tel.flight_mode.value}; "
+                f"last status text: {self._last_text()!r})",
+            )
+
+    async def _select_armable_mode(self) -> None:
+        mode = mode_before_arming(self._tel.autopilot, self._tel.flight_mode)
+        if mode is not None:
+            log.info(
+                "selecting %s before arming (the vehicle is in %s)",
+                mode.value, self._tel.flight_mode.value,
+            )
+            await self._set_mode("arm: select mode", mode, confirm=True)
 
     async def takeoff(self, altitude_m: float) -> None:
-        action = self._action
-        assert action is not None
+        action, _direct = self._connected_parts("takeoff")
         cfg = self._cfg
         await self._call(
             "set_takeoff_altitude",
@@ -379,79 +513,57 @@ class MavsdkLink:
                 f"(altitude {self._tel.relative_altitude_m:.1f} m, in_air {self._tel.in_air})",
             )
 
-    async def set_velocity_body(self, command: VelocityCommand) -> None:
-        # The native call only stores and sends one message: no thread hop needed.
-        offboard = self._offboard
-        if offboard is None or self._closed:
-            raise VehicleLinkLostError("set_velocity_body", "not connected")
-        try:
-            offboard.set_velocity_body(
-                VelocityBodyYawspeed(
-                    float(command.forward_m_s),
-                    float(command.right_m_s),
-                    float(command.down_m_s),
-                    float(command.yawspeed_deg_s),
+    def _send_setpoint(self, operation: str, command: VelocityCommand) -> None:
+        """Put exactly one SET_POSITION_TARGET_LOCAL_NED on the wire (no re-send timer)."""
+        with self._direct_lock:
+            direct = self._direct
+            if direct is None or self._closed:
+                raise VehicleLinkLostError(operation, "not connected")
+            try:
+                fields = velocity_body_setpoint(
+                    self._target_system, command, int((time.monotonic() - self._t0) * 1000)
                 )
+            except ValueError as exc:
+                raise VehicleRejectedError(operation, str(exc), "INVALID_SETPOINT") from None
+            message = MavlinkMessage(
+                "SET_POSITION_TARGET_LOCAL_NED", 0, 0, self._target_system, 1, fields
             )
-        except OffboardError as exc:
-            raise self._typed("set_velocity_body", exc) from None
+            try:
+                direct.send_message(message)
+            except MavsdkError as exc:
+                raise self._typed(operation, exc) from None
+
+    async def set_velocity_body(self, command: VelocityCommand) -> None:
+        # One native send of one message: no thread hop needed.
+        self._send_setpoint("set_velocity_body", command)
 
     def zero_velocity_threadsafe(self) -> None:
-        # Called from the setpoint watchdog's thread while the event loop may be stuck: the
-        # native call only stores the setpoint (MAVSDK's C++ side locks) and sends one message.
-        with self._offboard_lock:
-            offboard = self._offboard
-            if offboard is None or self._closed:
-                return
-            offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+        # Called from the setpoint watchdog's thread while the event loop may be stuck. Nothing
+        # re-sends our setpoints any more, but ArduCopter keeps the last velocity for
+        # GUID_TIMEOUT (3 s) and PX4 for COM_OF_LOSS_T: one zero makes that harmless.
+        with contextlib.suppress(VehicleError):
+            self._send_setpoint("zero_velocity", VelocityCommand.zero())
 
     async def stop_setpoints(self) -> None:
-        # MAVSDK has no call that ends the re-sending without a mode change (offboard.stop()
-        # selects HOLD / BRAKE). Destroying the plugin instance removes its re-send timer; the
-        # fresh instance has no setpoint (checked in SITL: tests/service/test_mavsdk_link_sitl.py
-        # and tests/e2e/test_faults.py, the truth's setpoint counter). MAVSDK's timer thread runs
-        # a re-send outside its own lock, so the instance is destroyed right after a setpoint
-        # call, which waits for a running re-send (the setpoint's lock) and puts the next one a
-        # full period (50 ms) away: the one word sent to the vehicle is a zero setpoint.
-        system = self._system
-        with self._offboard_lock:
-            offboard = self._offboard
-            if offboard is None or system is None or self._closed:
-                return
-            fresh = Offboard(system._system)
-            with contextlib.suppress(OffboardError):
-                offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
-            offboard.destroy()
-            self._offboard = fresh
+        # The stream is ours alone (one message per set_velocity_body call): when the service
+        # stops calling, nothing more goes out. Nothing to end, nothing sent.
+        return
 
     async def start_offboard(self) -> None:
-        offboard = self._offboard
-        assert offboard is not None
-        await self._call(
-            "offboard.start", lambda: asyncio.to_thread(offboard.start), self._cfg.command_timeout_s
-        )
+        """PX4 OFFBOARD / ArduCopter GUIDED (DO_SET_MODE; PX4 denies it without a setpoint
+        stream: ``COMMAND_DENIED``). The service confirms the mode from the heartbeat."""
+        await self._set_mode("offboard.start", TargetMode.OFFBOARD, confirm=False)
 
     async def hold(self) -> None:
-        offboard, action = self._offboard, self._action
-        assert offboard is not None and action is not None
-        try:
-            # PX4: HOLD; ArduCopter: BRAKE.
-            await self._call(
-                "offboard.stop",
-                lambda: asyncio.to_thread(offboard.stop),
-                self._cfg.command_timeout_s,
-            )
-        except VehicleRejectedError:
-            await self._call("hold", action.hold, self._cfg.command_timeout_s)
+        """PX4 HOLD (AUTO.LOITER), ArduCopter BRAKE (what MAVSDK's ``offboard.stop()`` selects)."""
+        await self._set_mode("hold", TargetMode.HOLD, confirm=False)
 
     async def land(self) -> None:
-        action = self._action
-        assert action is not None
+        action, _direct = self._connected_parts("land")
         await self._call("land", action.land, self._cfg.command_timeout_s)
 
     async def return_to_launch(self) -> None:
-        action = self._action
-        assert action is not None
+        action, _direct = self._connected_parts("return_to_launch")
         await self._call("return_to_launch", action.return_to_launch, self._cfg.command_timeout_s)
 
     async def close(self) -> None:
@@ -463,7 +575,10 @@ class MavsdkLink:
         for task in list(self._tasks):
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-        self._offboard = None
+        with self._direct_lock:
+            direct, self._direct = self._direct, None
+        if direct is not None:
+            direct.destroy()
         mavsdk, self._mavsdk = self._mavsdk, None
         if mavsdk is not None:
             mavsdk.destroy()

@@ -52,12 +52,15 @@ ARDUCOPTER_PARAMS = (
         "GUIDED velocity/acceleration targets lapse after this (s); the vehicle stops",
     ),
     int_param("FENCE_ENABLE", 0, "circular/altitude fence on (1) or off (0)", _I8),
+    int_param(
+        "FENCE_TYPE", 7, "fence types (bits): 1 max altitude, 2 circle, 4 polygon, 8 min alt", _I8
+    ),
     float_param("FENCE_RADIUS", 300.0, "circular fence radius around home (m)"),
     float_param("FENCE_ALT_MAX", 100.0, "fence maximum altitude above home (m)"),
     int_param("FENCE_ACTION", 1, "fence breach action: 0 report, 1 RTL or land, 2 land", _I8),
     int_param(
         "BATT_FS_LOW_ACT",
-        2,
+        0,
         "low-battery action: 0 none, 1 land, 2 RTL, 3 SmartRTL/RTL, 4 SmartRTL/land",
         _I8,
     ),
@@ -67,19 +70,29 @@ ARDUCOPTER_PARAMS = (
     int_param("BATT_CRT_MAH", 230, "critical-battery failsafe below this remaining capacity (mAh)"),
     int_param("DISARM_DELAY", 10, "auto-disarm delay on the ground (s)", _I8),
     int_param("LAND_SPEED", 50, "final landing descent speed (cm/s)", _I16),
-    int_param("RTL_ALT", 1500, "return altitude (cm)", _I16),
+    int_param("RTL_ALT", 1500, "return altitude (cm)"),
+    int_param(
+        "FS_GCS_ENABLE",
+        0,
+        "ground-station (heartbeat) loss failsafe: 0 off, 1 RTL, 3 SmartRTL/RTL, 4 SmartRTL/land,"
+        " 5 land",
+        _I8,
+    ),
     int_param(
         "WP_YAW_BEHAVIOR",
         2,
         "yaw in GUIDED velocity control without yaw: 0 hold, else face travel",
         _I8,
     ),
-    int_param("SYSID_THISMAV", 1, "MAVLink system id (read only here)", _I16),
+    int_param("MAV_SYSID", 1, "MAVLink system id (read only here)", _I16),
     *(
         int_param(name, 0, "stream rate of this group (Hz); 0 = off until requested", _I16)
         for name in STREAM_GROUPS
     ),
 )
+
+
+_GUIDED_FLAG_MODES = frozenset({"GUIDED", "LOITER", "RTL", "LAND", "POSHOLD", "BRAKE"})
 
 
 class ArduCopter:
@@ -101,7 +114,7 @@ class ArduCopter:
 
     def arm_refusal(self, mode: Mode) -> Refusal | None:
         if mode.name in ("LAND", "BRAKE", "RTL"):
-            return Refusal(mavlink.MAV_RESULT_FAILED, "Arm: Mode not armable")
+            return Refusal(mavlink.MAV_RESULT_FAILED, f"Arm: {mode.name} mode not armable")
         return None
 
     def offboard_refusal(self, setpoint_age_s: float | None, params: ParamStore) -> Refusal | None:
@@ -169,3 +182,37 @@ class ArduCopter:
 
     def pilot_mode(self) -> Mode:
         return self.modes.by_name("LOITER")
+
+    def base_mode(self, mode: Mode) -> int:
+        # Custom mode, stabilize and manual input always (89 seen on the real SITL in GUIDED
+        # and LAND); guided in the modes that fly themselves.
+        base = (
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
+        if mode.name in _GUIDED_FLAG_MODES:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        return base
+
+    def system_status(self, armed: bool, in_air: bool, failsafe: bool) -> int:
+        # Seen on the real SITL: STANDBY (3) disarmed and also armed on the ground, ACTIVE (4)
+        # flying; CRITICAL (5) while a failsafe is active.
+        if failsafe and armed:
+            return mavlink.MAV_STATE_CRITICAL
+        return mavlink.MAV_STATE_ACTIVE if armed and in_air else mavlink.MAV_STATE_STANDBY
+
+    def mode_text(self, mode: Mode, source: str, reason: str) -> str:
+        # ArduCopter does not announce commanded mode changes; failsafes are announced.
+        if source != "failsafe":
+            return ""
+        return {"fence": "Fence Breach", "battery": "Battery failsafe"}.get(reason, reason)
+
+    def arm_text(self, armed: bool, reason: str) -> str:
+        return "Arming motors" if armed else "Disarming motors"
+
+    def mode_after_disarm(self, mode: Mode, before_auto: Mode | None, reason: str) -> Mode | None:
+        return None  # it stays in LAND after a landing (and cannot be armed there)
+
+    def setpoint_timeout_disarms(self, params: ParamStore) -> str | None:
+        return None

@@ -93,3 +93,28 @@ class Flavour(Protocol):
         ...
 
     def pilot_mode(self) -> Mode: ...
+
+    def base_mode(self, mode: Mode) -> int:
+        """HEARTBEAT.base_mode flags in ``mode``, without the armed bit (as the firmware sets
+        them: PX4 29 in its auto modes, ArduCopter 89 in GUIDED/LAND/...)."""
+        ...
+
+    def system_status(self, armed: bool, in_air: bool, failsafe: bool) -> int:
+        """HEARTBEAT.system_status (MAV_STATE)."""
+        ...
+
+    def mode_text(self, mode: Mode, source: str, reason: str) -> str:
+        """The STATUSTEXT the firmware sends on this mode change ("" for none)."""
+        ...
+
+    def arm_text(self, armed: bool, reason: str) -> str:
+        """The STATUSTEXT on arming/disarming ("" for none)."""
+        ...
+
+    def mode_after_disarm(self, mode: Mode, before_auto: Mode | None, reason: str) -> Mode | None:
+        """The mode the firmware selects when it disarms (after a landing), or None: stay."""
+        ...
+
+    def setpoint_timeout_disarms(self, params: ParamStore) -> str | None:
+        """When stale setpoints make the firmware cut the motors: the action's name, else None."""
+        ...

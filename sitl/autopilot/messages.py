@@ -17,7 +17,13 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot.modes import Behaviour
-from sitl.autopilot.telemetry import INT16_MAX, SENSORS_OK, UINT16_MAX, euler_to_quaternion
+from sitl.autopilot.telemetry import (
+    INT16_MAX,
+    PREARM_CHECK,
+    SENSORS_OK,
+    UINT16_MAX,
+    euler_to_quaternion,
+)
 from sitl.dynamics import tilt_deg
 
 
@@ -30,6 +36,10 @@ class TelemetryMessages:
     armed: bool
     config: Any
     home_ned_m: Any
+
+    def _prearm_blocked(self) -> bool:
+        """True while the pre-arm checks would fail in the current mode (SYS_STATUS bit)."""
+        return False
     flavour: Any
     _battery_frac: float
     _rtl_landing: bool
@@ -58,10 +68,13 @@ class TelemetryMessages:
         return 1800 if self.in_air else 300
 
     def _msg_sys_status(self, now_s: float) -> Any:
+        healthy = SENSORS_OK
+        if not self.armed and self._prearm_blocked():
+            healthy &= ~PREARM_CHECK  # e.g. PX4 disarmed in OFFBOARD: pre-arm checks fail
         return self._mav.sys_status_encode(
             SENSORS_OK,
             SENSORS_OK,
-            SENSORS_OK,
+            healthy,
             250,
             self._battery_voltage_mv(),
             self._current_ca(),

@@ -10,18 +10,35 @@ from sitl.autopilot.flavour import BatteryLevel, Refusal, TakeoffPlan
 from sitl.autopilot.modes import PX4_MODES, Mode, ModeTable, px4_custom_mode
 from sitl.autopilot.params import ParamEncoding, ParamStore, float_param, int_param
 
-# COM_OBL_RC_ACT values (offboard loss action) -> PX4 mode. 6 (terminate) and 7 (disarm) are
-# flown as LAND here: the SITL never drops a vehicle out of the sky.
+# COM_OBL_RC_ACT values (offboard loss action) -> PX4 mode, as PX4 maps them with no RC (the
+# SITL has none, as PX4 SIH): 0 Position, 1 Altitude and 2 Stabilized need sticks, so PX4's
+# failsafe falls back to Return (seen on the real PX4 SIH: RTL, climbing to RTL_RETURN_ALT).
+# 6 (Terminate) and 7 (Disarm) cut the motors: see _OBL_CUT.
 _OBL_ACTIONS = {
-    0: "POSCTL",
-    1: "ALTCTL",
-    2: "MANUAL",
+    0: "RTL",
+    1: "RTL",
+    2: "RTL",
     3: "RTL",
     4: "LAND",
     5: "HOLD",
-    6: "LAND",
-    7: "LAND",
 }
+_OBL_CUT = {6: "TERMINATE", 7: "DISARM"}
+
+# HEARTBEAT.base_mode flags PX4 sets per mode (custom mode always; auto/guided/stabilize in its
+# auto modes: 29 seen on PX4 SIH in HOLD; OFFBOARD: custom + stabilize, 17 seen).
+_F = mavlink
+_BASE_AUTO = (
+    _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    | _F.MAV_MODE_FLAG_AUTO_ENABLED
+    | _F.MAV_MODE_FLAG_GUIDED_ENABLED
+    | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+_BASE_OFFBOARD = _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
+_BASE_MANUAL = (
+    _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    | _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
 
 PX4_PARAMS = (
     float_param(
@@ -32,12 +49,13 @@ PX4_PARAMS = (
     int_param(
         "COM_OBL_RC_ACT",
         0,
-        "offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold",
+        "offboard-loss action: 0 Position, 1 Altitude, 2 Stabilized (all three: Return without "
+        "RC), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm",
     ),
     int_param(
         "COM_RC_OVERRIDE",
-        0,
-        "stick override of auto/offboard (bit 0 auto, bit 1 offboard); no sticks in the SITL",
+        1,
+        "stick override (bit 0 auto modes, bit 1 offboard); PX4's default 1; no sticks here",
     ),
     int_param(
         "COM_LOW_BAT_ACT",
@@ -53,9 +71,7 @@ PX4_PARAMS = (
     ),
     float_param("MIS_TAKEOFF_ALT", 2.5, "takeoff altitude above the takeoff point (m)"),
     float_param("MPC_LAND_SPEED", 0.7, "landing descent speed (m/s)"),
-    float_param(
-        "RTL_RETURN_ALT", 10.0, "return altitude above home (m; SITL default, small arenas)"
-    ),
+    float_param("RTL_RETURN_ALT", 30.0, "return altitude above home (m; PX4's default)"),
     int_param("MAV_SYS_ID", 1, "MAVLink system id (read only here)"),
 )
 
@@ -81,7 +97,9 @@ class Px4:
         return self.modes.by_custom_mode(px4_custom_mode(main, sub))
 
     def arm_refusal(self, mode: Mode) -> Refusal | None:
-        if mode.name in ("RTL", "LAND"):
+        # Disarmed in OFFBOARD (after a landing flown from OFFBOARD), PX4's pre-arm checks fail
+        # until the mode is changed: arming is denied.
+        if mode.name in ("RTL", "LAND", "OFFBOARD"):
             return Refusal(mavlink.MAV_RESULT_DENIED, f"Arming denied: not in {mode.name}")
         return None
 
@@ -112,7 +130,13 @@ class Px4:
         return params.get("COM_OF_LOSS_T")
 
     def setpoint_timeout_mode(self, params: ParamStore) -> Mode | None:
-        return self.modes.by_name(_OBL_ACTIONS.get(params.get_int("COM_OBL_RC_ACT"), "POSCTL"))
+        action = params.get_int("COM_OBL_RC_ACT")
+        if action in _OBL_CUT:
+            return None
+        return self.modes.by_name(_OBL_ACTIONS.get(action, "RTL"))
+
+    def setpoint_timeout_disarms(self, params: ParamStore) -> str | None:
+        return _OBL_CUT.get(params.get_int("COM_OBL_RC_ACT"))
 
     def battery_level(
         self, remaining_frac: float, capacity_mah: float, params: ParamStore
@@ -172,3 +196,33 @@ class Px4:
 
     def pilot_mode(self) -> Mode:
         return self.modes.by_name("POSCTL")
+
+    def base_mode(self, mode: Mode) -> int:
+        if mode.name == "OFFBOARD":
+            return _BASE_OFFBOARD
+        if mode.name in ("MANUAL", "ALTCTL", "POSCTL", "STABILIZED"):
+            return _BASE_MANUAL
+        return _BASE_AUTO
+
+    def system_status(self, armed: bool, in_air: bool, failsafe: bool) -> int:
+        if failsafe:
+            return mavlink.MAV_STATE_CRITICAL
+        return mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+
+    def mode_text(self, mode: Mode, source: str, reason: str) -> str:
+        # PX4 reports arming and mode changes through its events protocol, not STATUSTEXT
+        # (MAVSDK saw none from PX4 SIH over a whole flight); failsafes do get one.
+        return f"Failsafe activated: {reason}" if source == "failsafe" else ""
+
+    def arm_text(self, armed: bool, reason: str) -> str:
+        return ""
+
+    def mode_after_disarm(self, mode: Mode, before_auto: Mode | None, reason: str) -> Mode | None:
+        # After an auto landing PX4 goes back to the mode the land/return left: OFFBOARD when it
+        # was flown from OFFBOARD (seen on PX4 SIH: disarmed in OFFBOARD, base_mode 17), else
+        # Hold (AUTO.LOITER).
+        if reason != "landed" or mode.name not in ("LAND", "RTL"):
+            return None
+        if before_auto is not None and before_auto.name == "OFFBOARD":
+            return before_auto
+        return self.modes.by_name("HOLD")

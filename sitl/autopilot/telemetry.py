@@ -12,6 +12,7 @@ UINT16_MAX = 65535
 INT16_MAX = 32767
 MAX_STREAM_RATE_HZ = 100.0  # the fastest any message is streamed
 
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 # Sensors reported present, enabled and healthy: gyro, accel, mag, baro, GPS, pre-arm check.
 SENSORS_OK = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO

@@ -45,6 +45,10 @@ YAW_GAIN_PER_S = 2.0  # heading-hold P gain (deg/s per deg)
 HOLD_MAX_SPEED_M_S = 5.0
 RTL_SPEED_M_S = 5.0
 TAKEOFF_CLIMB_M_S = 1.5
+#: ArduCopter, after GUID_TIMEOUT: the velocity demand ramps down to zero over this long; with
+#: the velocity response's lag the vehicle stops about 1.3 s after the timeout, as the real SITL
+#: did (from 0.95 m/s), then holds where it stopped.
+GUIDED_BRAKE_S = 1.0
 MAX_CATCH_UP_STEPS = 50
 
 
@@ -79,6 +83,9 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         self.flavour = flavour
         self.config = config
         self.params = flavour.make_params()
+        sysid_param = "MAV_SYS_ID" if flavour.name == "px4" else "MAV_SYSID"
+        if sysid_param in self.params:
+            self.params.set(sysid_param, config.system_id)
         self._rng = rng
         self._send = send
         self._events = events
@@ -110,6 +117,9 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         self._fence_breached = False
         self._rtl_landing = False
         self._falling = False
+        self.failsafe_active = False  # a failsafe chose the current mode (until a command)
+        self._mode_before_auto: Mode | None = None  # the mode a land/return/failsafe left
+        self._brake: tuple[float, np.ndarray] | None = None  # ArduCopter: (start t, velocity)
         self._streams = StreamScheduler(flavour.default_stream_rates_hz(), DEFAULT_RATES_HZ)
         self._next_heartbeat_s = 0.0
 
@@ -133,6 +143,9 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
 
     def pose(self) -> Pose:
         return pose_of(self.state)
+
+    def _prearm_blocked(self) -> bool:
+        return self.flavour.name == "px4" and self.mode.behaviour is Behaviour.OFFBOARD
 
     # ------------------------------------------------------------------ time
 
@@ -226,6 +239,15 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
 
     def _track_target(self, t: float) -> Demand:
         target = self._target
+        if target is None and self._brake is not None:
+            t0, v0 = self._brake
+            fraction = 1.0 - (t - t0) / GUIDED_BRAKE_S
+            if fraction > 0.0:
+                v = v0 * fraction
+                v[2] = HOLD_GAIN_PER_S * (self._hold_ned_m[2] - self.state.position_ned_m[2])
+                return Demand(v, 0.0)
+            self._brake = None
+            self._capture_hold()
         if target is None:
             return Demand(self._toward(self._hold_ned_m), self._yaw_hold_rate(self._hold_yaw_deg))
         if target.position_ned_m is not None:
@@ -289,7 +311,16 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         previous = self.mode
         self._capture_hold()
         self._target = None
+        self._brake = None
         self._rtl_landing = False
+        self.failsafe_active = source == "failsafe"
+        if mode.behaviour in (Behaviour.LAND, Behaviour.RTL) and previous.behaviour not in (
+            Behaviour.LAND,
+            Behaviour.RTL,
+        ):
+            self._mode_before_auto = previous
+        elif mode.behaviour not in (Behaviour.LAND, Behaviour.RTL):
+            self._mode_before_auto = None
         if mode.behaviour is not Behaviour.TAKEOFF:
             self._takeoff_target_down_m = None
         self.mode = mode
@@ -302,8 +333,11 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         severity = (
             mavlink.MAV_SEVERITY_WARNING if source == "failsafe" else mavlink.MAV_SEVERITY_INFO
         )
-        self.statustext(severity, f"Mode {mode.name}" + (f": {reason}" if reason else ""))
-        self._send_heartbeat()
+        text = self.flavour.mode_text(mode, source, reason)
+        if text:
+            self.statustext(severity, text)
+        # No extra HEARTBEAT: both firmwares send it at a fixed rate only (1 Hz), so a client
+        # sees a mode change, or arming, up to a second late.
 
     def _arm(self, t: float) -> Refusal | None:
         if self.armed:
@@ -319,9 +353,13 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         self._took_off = False
         self._ground_since_s = t if self.state.on_ground else None
         self._capture_hold()
-        self._event("armed", {})
-        self.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
-        self._send_heartbeat()
+        if self.state.on_ground:
+            # Both firmwares set home where they arm (HOME_POSITION follows).
+            self.home_ned_m = self.state.position_ned_m.copy()
+        self._event("armed", {"home_ned_m": [round(float(x), 3) for x in self.home_ned_m]})
+        text = self.flavour.arm_text(True, "command")
+        if text:
+            self.statustext(mavlink.MAV_SEVERITY_INFO, text)
         return None
 
     def _disarm(self, t: float, reason: str, force: bool = False) -> Refusal | None:
@@ -332,8 +370,12 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         self.armed = False
         self._falling = self.in_air
         self._event("disarmed", {"reason": reason})
-        self.statustext(mavlink.MAV_SEVERITY_INFO, f"Disarmed ({reason})")
-        self._send_heartbeat()
+        text = self.flavour.arm_text(False, reason)
+        if text:
+            self.statustext(mavlink.MAV_SEVERITY_INFO, text)
+        after = self.flavour.mode_after_disarm(self.mode, self._mode_before_auto, reason)
+        if after is not None and after is not self.mode:
+            self._set_mode(after, t, "autopilot", "disarmed")
         return None
 
     def _check_auto_disarm(self, t: float) -> None:
@@ -360,7 +402,11 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Failsafe {kind}: stopping")
 
     def _check_setpoints(self, t: float) -> None:
-        if self.mode.behaviour is not Behaviour.OFFBOARD or self._last_setpoint is None:
+        if (
+            not self.armed
+            or self.mode.behaviour is not Behaviour.OFFBOARD
+            or self._last_setpoint is None
+        ):
             return
         timeout = self.flavour.setpoint_timeout_s(self.params)
         age = t - self._last_setpoint.t_s
@@ -368,16 +414,28 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
             return
         fs_mode = self.flavour.setpoint_timeout_mode(self.params)
         detail = {"last_setpoint_t_s": self._last_setpoint.t_s, "timeout_s": timeout}
-        if fs_mode is not None:
+        cut = self.flavour.setpoint_timeout_disarms(self.params)
+        if cut is not None:
+            # PX4 COM_OBL_RC_ACT 6 (Terminate) / 7 (Disarm): the motors stop, it falls.
+            self._event(
+                "failsafe", {"kind": self.flavour.setpoint_failsafe_kind, "action": cut, **detail}
+            )
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe activated: {cut}")
+            self.failsafe_active = True
+            self._last_setpoint = None
+            self._disarm(t, cut.lower(), force=True)
+        elif fs_mode is not None:
             self._failsafe(t, self.flavour.setpoint_failsafe_kind, fs_mode, detail)
         elif (
             not self._setpoint_lapsed
             and self._target is not None
             and self._target.velocity_ned_m_s is not None
         ):
-            # ArduCopter: the velocity target lapses; stop and hold, stay in GUIDED.
+            # ArduCopter: the velocity target lapses; it brakes to a stop over about 1.3 s and
+            # holds there, staying in GUIDED.
             self._setpoint_lapsed = True
             self._capture_hold()
+            self._brake = (t, np.array(self.state.velocity_ned_m_s, dtype=float))
             self._target = None
             self._failsafe(t, self.flavour.setpoint_failsafe_kind, None, detail)
 
@@ -482,6 +540,7 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
 
     def _accept_target(self, sp: Setpoint) -> None:
         self._target = sp
+        self._brake = None
         self._setpoint_lapsed = False
 
     # ------------------------------------------------------------------ outgoing messages
@@ -493,10 +552,10 @@ class SimulatedAutopilot(MavlinkHandlers, TelemetryMessages):
         self._events(name, {"t_s": round(self._sim_t_s, 4), **fields})
 
     def _send_heartbeat(self) -> None:
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base = self.flavour.base_mode(self.mode)
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        status = self.flavour.system_status(self.armed, self.in_air, self.failsafe_active)
         self._send(
             self._mav.heartbeat_encode(
                 mavlink.MAV_TYPE_QUADROTOR,

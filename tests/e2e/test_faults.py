@@ -43,7 +43,9 @@ def _modes_after(truth: Truth, wall_s: float) -> list[dict]:
 
 
 async def _land(flight: Flight) -> None:
-    assert await flight.land(), flight.failure
+    # 60 s: after PX4's offboard-loss Return (climbing toward RTL_RETURN_ALT, 30 m as on the
+    # real PX4) the descent at MPC_LAND_SPEED takes longer than from the mission's 2.5 m.
+    assert await flight.land(timeout_s=60.0), flight.failure
 
 
 # stall: no frames at all; stuck: the last image keeps arriving at the frame rate with new
@@ -106,7 +108,8 @@ async def test_corrupted_frames_mission_still_completes(fly):
 # after which the velocity target lapses and the vehicle stops and holds, staying in GUIDED
 # (so the link must stay down longer than 3 s).
 LINK_LOSS = {
-    "px4": (2.0, "offboard_loss", "POSCTL"),
+    # COM_OBL_RC_ACT 0 (Position) needs RC: without it PX4 returns (seen on PX4 SIH).
+    "px4": (2.0, "offboard_loss", "RTL"),
     "ardupilot": (4.0, "guided_timeout", "stop_and_hold"),
 }
 # The failsafe fires within 0.3 s of its timeout after the last setpoint (issue 3: PX4 1.0-1.3 s,
@@ -170,7 +173,10 @@ async def test_link_loss_failsafe_takes_over_and_the_service_does_not_fight(fly,
         "after the link came back"
     )
     settled = truth.states_between(t_back + 1.0)
-    assert settled and max(speed_m_s(s) for s in settled) < 0.2
+    if autopilot == "ardupilot":  # stopped and holding in GUIDED
+        assert settled and max(speed_m_s(s) for s in settled) < 0.2
+    else:  # PX4 flies its own return (RTL), as the real one does without RC
+        assert settled and {s["mode"] for s in settled} == {"RTL"}
     assert flight.status()["loop"]["mode"] == "idle"
     await _land(flight)
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.config import FailsafeAuditConfig, FreshnessConfig, SafetyConfig
+from companion.config import FailsafeAuditConfig, FreshnessConfig, SafetyConfig, ServiceConfig
 from companion.errors import SafetyError
 from companion.safety import (
     Escalation,
@@ -306,7 +306,8 @@ AUDIT = FailsafeAuditConfig()
 
 
 def test_px4_defaults_pass_the_audit() -> None:
-    params = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "COM_RC_OVERRIDE": 1.0}
+    params = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "COM_RC_OVERRIDE": 1.0,
+              "RTL_RETURN_ALT": 30.0}
     assert audit_failsafes(Autopilot.PX4, params, AUDIT, 50.0) == []
 
 
@@ -324,17 +325,20 @@ def test_px4_audit_names_each_bad_parameter_and_the_allowed_values() -> None:
 
 def test_px4_stick_override_bit_required_when_configured() -> None:
     strict = AUDIT.model_copy(update={"px4_require_stick_override": True})
-    params = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "COM_RC_OVERRIDE": 1.0}
+    params = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "COM_RC_OVERRIDE": 1.0,
+              "RTL_RETURN_ALT": 30.0}
     assert any("bit 1" in p for p in audit_failsafes(Autopilot.PX4, params, strict, 50.0))
     params["COM_RC_OVERRIDE"] = 3.0
     assert audit_failsafes(Autopilot.PX4, params, strict, 50.0) == []
 
 
 def test_ardupilot_guided_timeout_and_fence() -> None:
-    ok = {"GUID_TIMEOUT": 3.0, "FENCE_ENABLE": 1.0, "FENCE_RADIUS": 100.0}
+    ok = {"GUID_TIMEOUT": 3.0, "FENCE_ENABLE": 1.0, "FENCE_RADIUS": 100.0, "FENCE_TYPE": 7.0,
+          "FENCE_ACTION": 1.0, "FS_GCS_ENABLE": 0.0, "RTL_ALT": 1500.0}
     fence = AUDIT.model_copy(update={"ardupilot_require_fence": True})
     assert audit_failsafes(Autopilot.ARDUPILOT, ok, fence, 50.0) == []
-    bad = {"GUID_TIMEOUT": 10.0, "FENCE_ENABLE": 0.0, "FENCE_RADIUS": 30.0}
+    bad = {"GUID_TIMEOUT": 10.0, "FENCE_ENABLE": 0.0, "FENCE_RADIUS": 30.0, "FENCE_TYPE": 7.0,
+           "FENCE_ACTION": 1.0, "FS_GCS_ENABLE": 0.0, "RTL_ALT": 1500.0}
     text = "\n".join(audit_failsafes(Autopilot.ARDUPILOT, bad, fence, 50.0))
     assert "GUID_TIMEOUT = 10 s" in text
     assert "FENCE_ENABLE = 0" in text
@@ -377,7 +381,45 @@ def test_a_non_finite_failsafe_parameter_fails_the_audit_cleanly(bad: float) -> 
     params = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": bad, "COM_RC_OVERRIDE": bad}
     with pytest.raises(SafetyError, match="COM_OBL_RC_ACT = .*not a finite number"):
         check_failsafes(Autopilot.PX4, params, AUDIT, 50.0)
-    ardu = {"GUID_TIMEOUT": bad, "FENCE_ENABLE": bad, "FENCE_RADIUS": bad}
+    ardu = {"GUID_TIMEOUT": bad, "FENCE_ENABLE": bad, "FENCE_RADIUS": bad, "FENCE_TYPE": bad,
+            "FENCE_ACTION": bad, "FS_GCS_ENABLE": bad, "RTL_ALT": bad}
     fence = AUDIT.model_copy(update={"ardupilot_require_fence": True})
     problems = audit_failsafes(Autopilot.ARDUPILOT, ardu, fence, 50.0)
-    assert len(problems) == 3 and all("not a finite number" in p for p in problems)
+    assert len(problems) == 7 and all("not a finite number" in p for p in problems)
+
+
+# --- what decides the real firmware's failsafe (issue 12) ---
+
+CEILING_AUDIT = AUDIT.model_copy(update={"max_return_altitude_m": 30.0})
+PX4_OK = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "COM_RC_OVERRIDE": 1.0,
+          "RTL_RETURN_ALT": 30.0}
+ARDU_OK = {"GUID_TIMEOUT": 3.0, "FENCE_ENABLE": 1.0, "FENCE_RADIUS": 100.0, "FENCE_TYPE": 7.0,
+           "FENCE_ACTION": 1.0, "FS_GCS_ENABLE": 0.0, "RTL_ALT": 1500.0}
+
+
+def test_px4_return_altitude_above_the_ceiling_fails_the_audit_naming_the_loss_action() -> None:
+    assert audit_failsafes(Autopilot.PX4, PX4_OK, CEILING_AUDIT, 50.0) == []
+    (problem,) = audit_failsafes(
+        Autopilot.PX4, {**PX4_OK, "RTL_RETURN_ALT": 60.0}, CEILING_AUDIT, 50.0
+    )
+    assert "RTL_RETURN_ALT = 60 m" in problem and "allowed: <= 30" in problem
+    assert "COM_OBL_RC_ACT = 0 (Position) is Return when no RC is connected" in problem
+
+
+def test_the_service_config_audits_the_return_altitude_against_its_ceiling() -> None:
+    cfg = ServiceConfig()
+    assert cfg.link.audit.max_return_altitude_m == cfg.safety.altitude_ceiling_m
+    with pytest.raises(ValueError, match="max_return_altitude_m"):
+        ServiceConfig.model_validate({"safety": {"altitude_ceiling_m": 20.0}})
+
+
+def test_ardupilot_fence_type_action_gcs_failsafe_and_rtl_alt() -> None:
+    fence = CEILING_AUDIT.model_copy(update={"ardupilot_require_fence": True})
+    assert audit_failsafes(Autopilot.ARDUPILOT, ARDU_OK, fence, 50.0) == []
+    bad = {**ARDU_OK, "FENCE_TYPE": 5.0, "FENCE_ACTION": 0.0, "FS_GCS_ENABLE": 2.0,
+           "RTL_ALT": 4000.0}
+    text = "\n".join(audit_failsafes(Autopilot.ARDUPILOT, bad, fence, 50.0))
+    assert "FENCE_TYPE = 5: the circle fence (bit 1, value 2) is off" in text
+    assert "FENCE_ACTION = 0: a breach is only reported" in text
+    assert "FS_GCS_ENABLE = 2; allowed: [0, 1, 3, 4, 5, 6, 7]" in text
+    assert "RTL_ALT = 4000 cm" in text and "allowed: <= 3000 cm" in text

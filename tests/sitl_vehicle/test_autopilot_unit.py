@@ -97,6 +97,9 @@ def test_px4_heartbeat_carries_custom_mode_and_armed_bit():
     assert hb.custom_mode == 0x03040000 and hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    # As the real PX4: no extra heartbeat on arming; the next one (fixed 1 Hz) shows it.
+    assert not [m for m in h.sent if m.get_type() == "HEARTBEAT"]
+    h.run(1.0)
     hb = [m for m in h.sent if m.get_type() == "HEARTBEAT"][-1]
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
@@ -116,7 +119,8 @@ def test_px4_stale_setpoints_deny_offboard():
     assert h.set_mode_px4(6) == M.MAV_RESULT_DENIED
 
 
-@pytest.mark.parametrize(("action", "mode"), [(0, "POSCTL"), (4, "LAND"), (5, "HOLD"), (3, "RTL")])
+# 0 (Position) needs RC: without it PX4 falls back to Return (seen on PX4 SIH).
+@pytest.mark.parametrize(("action", "mode"), [(0, "RTL"), (4, "LAND"), (5, "HOLD"), (3, "RTL")])
 def test_px4_offboard_loss_after_com_of_loss_t(action, mode):
     h = Harness("px4")
     h.ap.params.set("COM_OBL_RC_ACT", action)
@@ -339,6 +343,7 @@ def test_fence_breach_triggers_rtl():
 
 def test_rtl_returns_home_and_lands():
     h = Harness("px4")
+    h.ap.params.set("RTL_RETURN_ALT", 10.0)  # a short climb (PX4's default is 30 m)
     h.fly_px4()
     h.stream(0.5)
     h.set_mode_px4(6)
@@ -479,7 +484,8 @@ def test_px4_streams_every_telemetry_message_at_its_rate_unasked():
     assert hb.system_status == M.MAV_STATE_STANDBY
     h.sent.clear()
     h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert [m.text for m in h.sent if m.get_type() == "STATUSTEXT"] == ["Armed"]
+    # The real PX4 reports arming through its events protocol, no STATUSTEXT.
+    assert [m.text for m in h.sent if m.get_type() == "STATUSTEXT"] == []
 
 
 def test_ardupilot_streams_each_group_at_the_requested_rate():
@@ -554,7 +560,13 @@ def test_px4_modes_by_main_and_sub_mode_on_the_wire():
         if name == "OFFBOARD":
             h.stream(0.3)
         assert h.set_mode_px4(main, sub) == M.MAV_RESULT_ACCEPTED, name
-        hb = _last_heartbeat(h)  # a mode change is announced by a heartbeat at once
+        # The next fixed-rate (1 Hz) heartbeat shows it (OFFBOARD: with the stream going on).
+        if name == "OFFBOARD":
+            h.sent.clear()
+            h.stream(1.0)
+            hb = _last_heartbeat(h)
+        else:
+            hb = _last_heartbeat_after(h, 1.0)
         assert (hb.custom_mode, h.ap.mode.name) == (wire, name)
         assert hb.autopilot == M.MAV_AUTOPILOT_PX4
         assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -567,7 +579,7 @@ def test_arducopter_mode_numbers_on_the_wire():
     h.fly_ap()
     for name, number in ARDUCOPTER_WIRE_MODES:
         assert h.set_mode_ap(number) == M.MAV_RESULT_ACCEPTED, name
-        hb = _last_heartbeat(h)
+        hb = _last_heartbeat_after(h, 1.0)
         assert (hb.custom_mode, h.ap.mode.name) == (number, name)
     assert h.set_mode_ap(3) == M.MAV_RESULT_DENIED  # AUTO: not simulated, refused
 

@@ -72,8 +72,9 @@ async def test_setpoint_loss_failsafe_timing_from_truth(tmp_path, flavour, timeo
             await c.start_offboard()
             await c.velocity_body(1.0)
             await asyncio.sleep(1.0)
-        # MAVSDK destroyed: no more setpoints.
-        await asyncio.sleep(timeout_s + 1.0)
+        # MAVSDK destroyed: no more setpoints. (ArduCopter then brakes over about 1.3 s, as the
+        # real one: judge its speed after that.)
+        await asyncio.sleep(timeout_s + (1.0 if flavour == "px4" else 1.8))
         records = read_truth(sitl.truth_path)
         mode_now = sitl.autopilot.mode.name
         speed_now = float(np.linalg.norm(sitl.autopilot.state.velocity_ned_m_s))
@@ -87,7 +88,8 @@ async def test_setpoint_loss_failsafe_timing_from_truth(tmp_path, flavour, timeo
     latency = fs["t_s"] - last_setpoint
     assert timeout_s <= latency <= timeout_s + 0.3, latency
     if flavour == "px4":
-        assert fs["kind"] == "offboard_loss" and mode_now == "POSCTL"
+        # COM_OBL_RC_ACT 0 (Position) needs RC: without it PX4 returns (seen on PX4 SIH).
+        assert fs["kind"] == "offboard_loss" and mode_now == "RTL"
     else:
         assert fs["kind"] == "guided_timeout" and mode_now == "GUIDED" and speed_now < 0.2
 
@@ -119,12 +121,12 @@ async def test_pilot_mode_switch_is_reported_through_the_heartbeat(tmp_path, fla
         (
             "px4",
             {"COM_OF_LOSS_T": 1.0, "MIS_TAKEOFF_ALT": 2.5},
-            {"COM_OBL_RC_ACT": 0, "COM_RC_OVERRIDE": 0},
+            {"COM_OBL_RC_ACT": 0, "COM_RC_OVERRIDE": 1},  # PX4's real defaults
         ),
         (
             "ardupilot",
             {"GUID_TIMEOUT": 3.0, "FENCE_RADIUS": 300.0},
-            {"FENCE_ENABLE": 0, "BATT_FS_LOW_ACT": 2},
+            {"FENCE_ENABLE": 0, "BATT_FS_LOW_ACT": 0},  # ArduCopter's real defaults
         ),
     ],
 )

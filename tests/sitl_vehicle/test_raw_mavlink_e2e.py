@@ -64,8 +64,9 @@ async def test_link_loss_drops_both_directions_for_its_duration(tmp_path):
 
     assert during == [] and sent_during == 0  # nothing out
     assert count_in_during >= 20  # the setpoints (and the command) were dropped on the way in
-    # The vehicle lost its setpoints with the link: PX4 failed safe to Position mode.
-    assert hb.custom_mode == PX4_POSCTL
+    # The vehicle lost its setpoints with the link: PX4 failed safe; COM_OBL_RC_ACT 0 (Position)
+    # needs RC, without it PX4 returns (seen on PX4 SIH).
+    assert hb.custom_mode == PX4_RTL
     (fs,) = events(records, "failsafe")
     assert fs["kind"] == "offboard_loss"
     begin, end = events(records, "fault_begin")[0], events(records, "fault_end")[0]
