@@ -46,6 +46,16 @@ def register(app: typer.Typer) -> None:
             Path | None,
             typer.Option(help="Service config to start from (default: config/companion.yaml)."),
         ] = None,
+        firmware: Annotated[
+            str | None,
+            typer.Option(
+                help="Fly real firmware instead of the simulated autopilot: PX4 SITL (the "
+                "px4-sih folder) or ArduCopter SITL (the arducopter folder), or a folder holding "
+                "both, or 'auto' ($COMPANION_PX4_SIH / $COMPANION_ARDUCOPTER, else "
+                "../shared/firmware). Needs --autopilot. The SITL world, camera and truth then "
+                "follow the firmware's own telemetry.",
+            ),
+        ] = None,
     ) -> None:
         """Fly a SITL mission: start the simulated vehicle and camera, the service against them,
         arm, take off, decide and fly to a target, land, and summarise (from ground truth).
@@ -59,6 +69,15 @@ def register(app: typer.Typer) -> None:
         if autopilot not in (None, "px4", "ardupilot"):
             typer.echo(f"error: --autopilot {autopilot!r}; allowed: px4, ardupilot", err=True)
             raise typer.Exit(2)
+        firmware_path: Path | None = None
+        if firmware is not None:
+            from companion.missions.firmware import resolve_firmware_option
+
+            try:
+                firmware_path = resolve_firmware_option(autopilot, firmware)
+            except ValueError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from None
         try:
             spec = MissionSpec(
                 scenario=scenario,
@@ -68,6 +87,7 @@ def register(app: typer.Typer) -> None:
                 timeout_s=timeout_s,
                 config_path=config,
                 faults=tuple(FaultAt.parse(f) for f in fault or ()),
+                firmware=firmware_path,
             )
         except ValueError as exc:
             typer.echo(f"error: {exc}", err=True)

@@ -33,6 +33,11 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[
             bool, typer.Option("--json", help="The last stdout line is the summary as JSON.")
         ] = False,
+        firmware: Annotated[
+            str | None,
+            typer.Option(help="Fly real firmware (as `companion demo --firmware`; needs "
+                         "--autopilot): each run boots its own instance."),
+        ] = None,
     ) -> None:
         """Fly SCENARIO RUNS times (each run its own SITL and service on free ports) and report
         which target was chosen how often and where the decisions happened."""
@@ -58,6 +63,7 @@ def register(app: typer.Typer) -> None:
                     autopilot=autopilot,
                     timeout_s=timeout_s,
                     on_done=on_done,
+                    firmware=firmware,
                 )
             ),
             runs,

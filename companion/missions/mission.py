@@ -154,6 +154,13 @@ class MissionSpec(BaseModel):
     overrides: dict[str, Any] = Field(default_factory=dict)
     faults: tuple[FaultAt, ...] = ()
     sitl_ready_timeout_s: float = Field(60.0, gt=0.0, le=600.0)
+    #: Fly real firmware instead of the SITL's persona: the ``px4-sih`` or ``arducopter``
+    #: folder (companion.missions.firmware); the SITL then only poses its world, camera and
+    #: truth from the firmware's telemetry (``python -m sitl --follow``). Needs ``autopilot``.
+    firmware: Path | None = None
+    #: The simulated ArduCopter refuses arming this long after start (the real one needs ~41 s
+    #: for its EKF): the service's arm retries are exercised on every ArduCopter mission.
+    ardupilot_arming_delay_s: float = Field(5.0, ge=0.0, le=120.0)
 
     @property
     def profile(self) -> ScenarioProfile:
@@ -192,13 +199,18 @@ def _event_key(event: Any) -> tuple[float, str]:
 class Flight:
     """A running SITL + service pair (see the module docstring)."""
 
-    def __init__(self, spec: MissionSpec, *, observer: StatusObserver | None = None) -> None:
+    def __init__(
+        self, spec: MissionSpec, *, observer: StatusObserver | None = None, firmware: Any = None
+    ) -> None:
+        """``firmware``: an already running FirmwareProcess to fly (instead of starting the one
+        ``spec.firmware`` names); it is left running."""
         self.spec = spec
         self.observer = observer
         self.out_dir = Path(spec.out_dir)
         self.truth_path = self.out_dir / "truth.jsonl"
         self.ports: SitlPorts | None = None
         self.sitl: SitlProcess | None = None
+        self.firmware: Any = firmware  # a FirmwareProcess when flying real firmware
         self.svc: Any = None
         self.tail = TruthTail(self.truth_path)
         self.samples: list[tuple[float, dict[str, Any]]] = []  # (wall time, service status)
@@ -229,6 +241,15 @@ class Flight:
         from companion.service import run_service
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        extra_args: tuple[str, ...] = ()
+        mavlink_url: str | None = None
+        if self.firmware is not None or self.spec.firmware is not None:
+            fw = self.firmware or await self._start_firmware()
+            assert fw.ports is not None
+            extra_args = ("--follow", f"{fw.ports.second_mode}:{fw.ports.second_port}")
+            mavlink_url = fw.mavlink_url
+        elif self.spec.autopilot == "ardupilot" and self.spec.ardupilot_arming_delay_s > 0:
+            extra_args = ("--arming-delay", f"{self.spec.ardupilot_arming_delay_s:g}")
         last: Exception | None = None
         for _attempt in range(3):
             self.ports = free_ports()
@@ -238,6 +259,7 @@ class Flight:
                 autopilot=self.spec.autopilot,
                 seed=self.spec.seed,
                 log_path=self.out_dir / "sitl.log",
+                extra_args=extra_args,
             )
             sitl = SitlProcess(request, self.ports, ready_timeout_s=self.spec.sitl_ready_timeout_s)
             try:
@@ -254,7 +276,7 @@ class Flight:
             raise MissionError(f"the SITL could not bind its ports three times: {last}")
         ready = self.sitl.ready
         config = build_service_config(
-            mavlink_url=ready.mavlink_url,
+            mavlink_url=mavlink_url or ready.mavlink_url,
             camera_url=ready.camera_url,
             log_dir=self.out_dir / "logs",
             base_path=self.spec.config_path,
@@ -263,6 +285,22 @@ class Flight:
         self.config = config
         self.svc = await self._stack.enter_async_context(run_service(config))
         self.log_path = self.svc.log_path
+
+    async def _start_firmware(self) -> Any:
+        from companion.missions.firmware import FirmwareProcess, FirmwareRequest
+
+        if self.spec.autopilot is None:
+            raise MissionError("--firmware needs --autopilot px4 or --autopilot ardupilot")
+        fw = FirmwareProcess(
+            FirmwareRequest(
+                self.spec.autopilot, Path(self.spec.firmware or "."),
+                workdir=self.out_dir / "firmware",
+            )
+        )
+        self._stack.push_async_callback(fw.close)  # stopped after the SITL and the service
+        await fw.start()
+        self.firmware = fw
+        return fw
 
     async def close(self) -> None:
         """Service first (zero velocity, hold, flush), then the SITL; idempotent."""
@@ -457,9 +495,11 @@ async def run_mission(
     *,
     observer: StatusObserver | None = None,
     make_report: bool = True,
+    firmware: Any = None,
 ) -> MissionSummary:
-    """Fly one mission end to end and return its summary (failures land in ``failure``)."""
-    flight = Flight(spec, observer=observer)
+    """Fly one mission end to end and return its summary (failures land in ``failure``).
+    ``firmware``: a running FirmwareProcess to fly (see :class:`Flight`)."""
+    flight = Flight(spec, observer=observer, firmware=firmware)
     try:
         async with flight:
             await fly_mission(flight)

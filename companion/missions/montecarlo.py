@@ -34,6 +34,7 @@ def demo_command(
     *,
     autopilot: str | None = None,
     timeout_s: float | None = None,
+    firmware: str | None = None,
 ) -> list[str]:
     argv = [
         sys.executable, "-m", "companion", "demo", "--headless", "--json",
@@ -43,6 +44,8 @@ def demo_command(
         argv += ["--autopilot", autopilot]
     if timeout_s is not None:
         argv += ["--timeout-s", str(timeout_s)]
+    if firmware is not None:
+        argv += ["--firmware", firmware]  # each run boots its own firmware instance
     return argv
 
 
@@ -54,12 +57,16 @@ async def run_one(
     autopilot: str | None = None,
     timeout_s: float | None = None,
     hard_timeout_s: float = 600.0,
+    firmware: str | None = None,
 ) -> dict[str, Any]:
     """One run; its JSON summary (or a failure record with ``success: false``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     with (out_dir / "demo.stderr.log").open("wb") as err:
         proc = await asyncio.create_subprocess_exec(
-            *demo_command(scenario, seed, out_dir, autopilot=autopilot, timeout_s=timeout_s),
+            *demo_command(
+                scenario, seed, out_dir, autopilot=autopilot, timeout_s=timeout_s,
+                firmware=firmware,
+            ),
             cwd=str(REPO_ROOT),
             env=child_env(),
             stdin=asyncio.subprocess.DEVNULL,
@@ -99,6 +106,7 @@ async def run_many(
     autopilot: str | None = None,
     timeout_s: float | None = None,
     on_done: RunDone | None = None,
+    firmware: str | None = None,
 ) -> list[dict[str, Any]]:
     """All runs, at most ``jobs`` at once, results in seed order."""
     gate = asyncio.Semaphore(max(1, jobs))
@@ -107,7 +115,8 @@ async def run_many(
     async def one(index: int, seed: int) -> None:
         async with gate:
             result = await run_one(
-                scenario, seed, out_dir / f"run-{seed}", autopilot=autopilot, timeout_s=timeout_s
+                scenario, seed, out_dir / f"run-{seed}", autopilot=autopilot, timeout_s=timeout_s,
+                firmware=firmware,
             )
         results[index] = result
         if on_done is not None:
