@@ -37,12 +37,13 @@ import re
 import shutil
 import signal
 import socket
+import sys
 import tempfile
 import time
-from collections.abc import AsyncIterator, Mapping
+from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import BinaryIO, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -171,6 +172,7 @@ class FirmwareProcess:
         self._log: Path | None = None
         self._drain: asyncio.Task[None] | None = None
         self._lock_fd: int | None = None
+        self._lines: asyncio.Queue[bytes] = asyncio.Queue()
         self.system_id = 1
 
     @property
@@ -315,27 +317,27 @@ class FirmwareProcess:
                 stdout=asyncio.subprocess.PIPE,
                 stderr=asyncio.subprocess.STDOUT,
                 start_new_session=True,
+                preexec_fn=_die_with_parent,
             )
         except OSError as exc:
             log.close()
             raise MissionError(f"cannot start {argv[0]}: {exc}") from None
-        self._lines: asyncio.Queue[bytes] = asyncio.Queue()
         self._drain = asyncio.create_task(self._drain_output(log), name="firmware-output")
 
-    async def _drain_output(self, log: object) -> None:
-        assert self._proc is not None and self._proc.stdout is not None
-        out = log
+    async def _drain_output(self, out: BinaryIO) -> None:
+        proc = self._proc
+        if proc is None or proc.stdout is None:
+            return
         try:
-            while raw := await self._proc.stdout.readline():
-                out.write(raw)  # type: ignore[attr-defined]
-                out.flush()  # type: ignore[attr-defined]
+            while raw := await proc.stdout.readline():
+                out.write(raw)
+                out.flush()
                 self._lines.put_nowait(raw)
         finally:
-            out.close()  # type: ignore[attr-defined]
+            out.close()
             self._lines.put_nowait(b"")
 
-    async def _wait_for_output(self, done: object, what: str) -> None:
-        check = done  # a callable on one output line
+    async def _wait_for_output(self, check: Callable[[bytes], bool], what: str) -> None:
         try:
             async with asyncio.timeout(self.request.ready_timeout_s):
                 while True:
@@ -346,7 +348,7 @@ class FirmwareProcess:
                             f"(code {self._proc.returncode if self._proc else None}); "
                             f"its output: {self._log}"
                         )
-                    if check(line):  # type: ignore[operator]
+                    if check(line):
                         return
         except TimeoutError:
             raise MissionError(
@@ -399,6 +401,14 @@ async def firmware_process(request: FirmwareRequest) -> AsyncIterator[FirmwarePr
 
 
 # --- helpers ---------------------------------------------------------------------------------
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when we die, even by SIGKILL (Linux)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
 
 
 def _param_text(value: float) -> str:

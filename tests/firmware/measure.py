@@ -42,7 +42,7 @@ async def rounds(fw: Any, n: int, tmp: Path) -> dict[str, int]:
             t0 = time.monotonic()
             try:
                 await svc.arm()
-                await svc.takeoff(2.0)
+                await svc.takeoff(3.0)
                 ok["arm_takeoff_ok"] += 1
                 if i > 0:
                     ok["rearm_after_landing_ok"] += 1
