@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from companion.config_file import read_config_file
 from companion.errors import ConfigError
 from companion.sections import (
     CameraConfig,
@@ -33,7 +34,7 @@ from companion.sections import (
     default_camera,
     default_evidence,
 )
-from yamlbounds import YamlLimits, YamlLoadError, load_yaml_file, shorten
+from yamlbounds import shorten
 
 __all__ = [
     "BehaviourConfig",
@@ -56,8 +57,6 @@ __all__ = [
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 
-#: Bounds of a configuration file (see :mod:`yamlbounds`).
-CONFIG_LIMITS = YamlLimits()
 #: An error message is cut to this length; at most :data:`MAX_ERROR_LINES` problems are listed.
 MAX_ERROR_CHARS = 4000
 MAX_ERROR_LINES = 20
@@ -620,16 +619,4 @@ def load_config(
     validation errors; an override is named as such).
     """
     return parse_config(*_with_overrides(read_config_file(path), str(path), link, dry_run))
-
-
-def read_config_file(path: str | Path) -> Any:
-    """The parsed YAML of a configuration file, within :data:`CONFIG_LIMITS`; ConfigError
-    naming the file (and the line) for every problem. Every loader of a config file uses this."""
-    path = Path(path)
-    try:
-        return load_yaml_file(path, CONFIG_LIMITS)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except YamlLoadError as exc:
-        raise ConfigError(str(exc)) from None
 

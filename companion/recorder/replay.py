@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from companion.config_file import read_config_file
 from companion.errors import ConfigError, LogReadError
 from companion.imaging import fit_size
 from companion.recorder import channels
@@ -107,8 +108,6 @@ def load_run_sections(log: str | Path, config_file: str | Path | None
     ``config_file`` (YAML, the service's config file) when given, else from the log's
     ``/meta/config`` message. Raises ConfigError naming the file and the missing section."""
     if config_file is not None:
-        from companion.config import read_config_file
-
         path = Path(config_file)
         data = read_config_file(path)  # bounded, ConfigError for every problem
         source = str(path)
