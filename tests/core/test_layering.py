@@ -8,6 +8,7 @@ module-level import anywhere on that path shows up, however indirect.
 from __future__ import annotations
 
 import ast
+import functools
 import json
 import subprocess
 import sys
@@ -78,9 +79,18 @@ def test_service_run_path_loads_no_research_module_nor_plotting_nor_root_finder(
     )
 
 
+@functools.cache
+def _trees() -> dict[Path, ast.Module]:
+    """Every module of ``companion``, parsed once for all the tests here."""
+    return {
+        path: ast.parse(path.read_text(), filename=str(path))
+        for path in sorted((ROOT / "companion").rglob("*.py"))
+    }
+
+
 def _imports(path: Path) -> list[tuple[int, str, bool]]:
     """(line, imported module, at module level) for every import in ``path``."""
-    tree = ast.parse(path.read_text(), filename=str(path))
+    tree = _trees()[path]
     top = {id(node) for node in tree.body}
     found = []
     for node in ast.walk(tree):
@@ -98,7 +108,7 @@ def test_product_code_does_not_import_research() -> None:
     """Research may import the product, never the other way round: only the research CLI commands
     (``companion bench``, ``sim``, ``bifurcation``) import it, inside the command functions."""
     bad = []
-    for path in sorted((ROOT / "companion").rglob("*.py")):
+    for path in _trees():
         rel = path.relative_to(ROOT).as_posix()
         if rel.startswith("companion/research/"):
             continue
@@ -121,15 +131,14 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+@functools.cache
 def _import_graph() -> dict[str, set[str]]:
     """File -> files it imports (at any depth, lazy imports included), within ``companion``."""
-    paths = sorted((ROOT / "companion").rglob("*.py"))
-    modules = {_module_name(p) for p in paths}
+    modules = {_module_name(p) for p in _trees()}
     graph: dict[str, set[str]] = {}
-    for path in paths:
+    for path, tree in _trees().items():
         me = _module_name(path)
         graph[me] = set()
-        tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
@@ -222,13 +231,10 @@ def test_one_protocol_per_seam() -> None:
 
     assert sections.CameraSource is CameraSource
     assert sections.EvidenceStage is EvidenceStage
-    counts = {
-        name: sum(
-            1
-            for path in (ROOT / "companion").rglob("*.py")
-            for node in ast.walk(ast.parse(path.read_text()))
-            if isinstance(node, ast.ClassDef) and node.name == name
-        )
-        for name in ("CameraSource", "EvidenceStage")
-    }
-    assert counts == {"CameraSource": 1, "EvidenceStage": 1}
+    defined = [
+        node.name
+        for tree in _trees().values()
+        for node in tree.body
+        if isinstance(node, ast.ClassDef) and node.name in ("CameraSource", "EvidenceStage")
+    ]
+    assert sorted(defined) == ["CameraSource", "EvidenceStage"]  # each defined once
