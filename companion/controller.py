@@ -153,14 +153,15 @@ class ControllerConfig(BaseModel):
     dt: float = Field(0.25, gt=0.0, le=1.0, description="Euler step (model time units), (0, 1].")
     substeps: int = Field(3, ge=1, le=100, description="Neural sub-steps per frame, 1..100.")
     noise_sigma: float = Field(
-        1e-5,
+        1e-4,
         ge=0.0,
         le=1.0,
         description="Std of Gaussian noise added to the state after every sub-step (state "
-        "units; the state sums to 1). The default 1e-5 breaks an exactly symmetric tie (the "
-        "model alone would pick the same side every time) while staying far below the "
-        "background activity 1/k (1/2304 = 4.3e-4 on the default grid), so it does not "
-        "decide before the bifurcation. 0 = none. 0..1.",
+        "units; the state sums to 1). The default 1e-4 breaks ties: without noise an exactly "
+        "symmetric scene picks the same side every time, and with 1e-5 the SITL's JPEG "
+        "artefacts (one or two pixels more on one side) still decided 25 of 28 flights; 1e-4 "
+        "is below a quarter of the background activity 1/k on the default grid (1/2304 = "
+        "4.3e-4). 0 = none. 0..1.",
     )
     noise_seed: int | None = Field(
         None, description="Seed of the noise generator (None: OS); reset(seed) reseeds."

@@ -52,7 +52,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   kappa: 2.0                  # virtual widening of the rays' angles (1 = the paper's geometry)
   dt: 0.25                    # Euler step, model time units
   substeps: 3                 # neural sub-steps per frame
-  noise_sigma: 1.0e-5         # state noise per sub-step: breaks exact ties (0 = none)
+  noise_sigma: 1.0e-4         # state noise per sub-step: breaks exact ties (0 = none)
   noise_seed: null            # null: seeded by the OS
   threshold_mode: background  # background (adaptive) | centre (the paper's literal rule)
   evidence_floor: 0.02        # population evidence at or below this is background

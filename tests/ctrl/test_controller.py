@@ -66,7 +66,8 @@ def test_centred_target_no_deadlock_with_background_threshold() -> None:
     """The literal centre-pixel rule selects nothing for a centred target (v = 0, fact 6);
     the adaptive background threshold flies straight at it at the set speed."""
     e = blob(W // 2, H // 2)
-    ours = run(NeuralController.from_config(ControllerConfig(speed_m_s=2.0)), e)
+    # noise-free: the shipped state noise (1e-4) jitters the direction by about half a degree
+    ours = run(NeuralController.from_config(ControllerConfig(speed_m_s=2.0, noise_sigma=0.0)), e)
     assert ours.command.forward_m_s > 0.9 * 2.0
     assert abs(ours.command.right_m_s) < 0.05 and abs(ours.command.yawspeed_deg_s) < 1.0
     assert ours.phase == DecisionPhase.COMMITTED
@@ -116,7 +117,8 @@ def test_mount_pitch_rotates_the_command() -> None:
 
 
 def test_two_targets_slow_down_while_undecided() -> None:
-    cfg = ControllerConfig(undecided_speed_factor=0.5)
+    # noise-free: the shipped state noise (1e-4) tilts the undecided heading by about a degree
+    cfg = ControllerConfig(undecided_speed_factor=0.5, noise_sigma=0.0)
     e = np.maximum(blob(W // 2 - 40, H // 2), blob(W // 2 + 40, H // 2))
     out = run(NeuralController.from_config(cfg), e)
     assert out.phase == DecisionPhase.UNDECIDED

@@ -16,7 +16,7 @@ from companion.types import Frame
 
 W, H = 256, 144
 EVIDENCE = {"kind": "hsv", "hue_ranges_deg": [[90, 150]]}
-CONTROLLER = {"hfov_deg": 90.0}
+CONTROLLER = {"hfov_deg": 90.0, "noise_seed": 7}  # seeded state noise: replay reproduces it
 N_STEPS = 60
 DT_S = 0.1
 T0_S = 5000.0
