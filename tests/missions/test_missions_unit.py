@@ -120,3 +120,21 @@ def test_aggregate_counts_the_split_and_the_geometry():
     assert out["decision_separation_deg"]["mean"] == pytest.approx(65.0)
     assert out["decision_distance_m"]["mean"] == pytest.approx(7.0)
     assert out["failures"] == {"3": "timeout"}
+
+
+def test_reversals_are_counted_in_the_mission_summary_and_the_monte_carlo():
+    """Issue 11: a change of mind after the commitment (the loop's ``reversal`` event) is
+    counted per mission (after the mission start) and over a Monte-Carlo batch."""
+    from companion.missions.summary import summarise
+
+    truth = Truth([_state(0.0, 0.0, 0.0), _state(1.0, 0.0, 0.0)])
+    events = [(99.0, "reversal"), (100.5, "committed"), (101.0, "reversal"), (102.0, "reversal")]
+    s = summarise(
+        spec_scenario="sym2", autopilot="px4", seed=1, truth=truth, targets_to_reach=1,
+        mission_start_wall_s=100.2, mission_end_wall_s=None, loop_events=events, samples=[],
+        latency_ms={}, log_path=None, truth_path=Path("truth.jsonl"),
+    )  # fmt: skip
+    assert s.reversals == 2  # the one before the mission started does not count
+    assert s.as_json()["reversals"] == 2
+    out = aggregate("sym2", [{"seed": 1, "reversals": 2}, {"seed": 2, "reversals": 0}, {"seed": 3}])
+    assert out["reversals"] == 2 and out["runs_with_reversal"] == 1
