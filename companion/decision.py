@@ -311,6 +311,7 @@ class DecisionDetector:
             )
             if stale:
                 self._onset = None
+                self._chosen = None  # nothing in view for memory_s: the next choice is new
         elif (
             self._onset is None
             and self._armed

@@ -171,3 +171,16 @@ def test_an_exactly_symmetric_scene_splits_over_seeds() -> None:
     s0 = summarise(quiet, run_batch(quiet, 10, seed=1))
     assert 10 in s0["reached_counts"]  # type: ignore[operator]
     assert math.isclose(float(s["reach_rate"]), 1.0)  # type: ignore[arg-type]
+
+
+def test_after_a_long_dropout_the_next_choice_is_a_commitment_not_a_reversal() -> None:
+    det = DecisionDetector()
+    t = _to_indecision(det)
+    t += 0.1
+    det.update(t, -0.5, 2, None, 1.0, two(0.95, 0.05))
+    for _ in range(15):  # 1.5 s with nothing in view (memory_s is 1 s)
+        t += 0.1
+        assert det.update(t, -0.5, 0, None, 1.0, None) == []
+    t += 0.1
+    (ev,) = det.update(t, -0.5, 1, None, 1.0, (Option(30.0, 0.0, 1.0),))
+    assert isinstance(ev, Commitment) and ev.kind == "vision" and ev.option_azimuth_deg == 30.0
