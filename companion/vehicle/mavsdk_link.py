@@ -465,10 +465,10 @@ class MavsdkLink:
                 break
             except (VehicleRejectedError, VehicleTimeoutError) as exc:
                 if exc.result not in _ARM_RETRY_RESULTS or time.monotonic() + 2.0 > deadline:
-                    raise VehicleRejectedError(
+                    raise type(exc)(
                         "arm",
-                        f"the autopilot refused arming for {cfg.arm_timeout_s:g} s "
-                        f"(link.arm_timeout_s); last answer: {exc}. Check its pre-arm messages "
+                        f"the autopilot did not arm (retried up to link.arm_timeout_s = "
+                        f"{cfg.arm_timeout_s:g} s); last answer: {exc}. Check its pre-arm messages "
                         "(status texts: `companion status`, or a ground station) and that it is "
                         "on the ground in a mode it arms in",
                         exc.result,
