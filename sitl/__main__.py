@@ -36,6 +36,11 @@ def parser() -> argparse.ArgumentParser:
         "--control-port", type=int, help="TCP port of the fault/control endpoint (0: any)"
     )
     p.add_argument("--truth", type=Path, help="ground-truth JSON-lines file")
+    p.add_argument(
+        "--signing-key", type=Path, metavar="FILE",
+        help="MAVLink 2 signing key (64 hex digits, as `companion signing keygen` writes): sign "
+        "everything sent, drop whatever is not signed with it",
+    )
     p.add_argument("--seed", type=int, help="default: the scenario's")
     p.add_argument("--no-camera", action="store_true", help="vehicle only, no renderer/stream")
     p.add_argument(
@@ -56,6 +61,7 @@ def options_from_args(args: argparse.Namespace) -> SitlOptions:
         camera_port=args.camera_port,
         control_port=args.control_port,
         truth_path=args.truth,
+        signing_key=args.signing_key,
         seed=args.seed,
         camera=not args.no_camera,
         arming_delay_s=args.arming_delay,

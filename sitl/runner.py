@@ -33,6 +33,7 @@ from sitl.autopilot.link import LOOPBACK, MavlinkEndpoint
 from sitl.autopilot.px4 import Px4
 from sitl.autopilot.vehicle import AutopilotConfig, SimulatedAutopilot
 from sitl.faults import ALL_FAULTS, Fault, FaultError, FaultInjector
+from sitl.signing import SigningKeyError, load_signing_key
 from sitl.truth import TruthWriter
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,7 @@ class SitlOptions:
     camera_port: int | None = None
     control_port: int | None = None
     truth_path: Path | None = None  # default out/sitl/truth-<instance>.jsonl
+    signing_key: Path | None = None  # MAVLink 2 signing key file (sitl.signing); None: unsigned
     seed: int | None = None  # None: the scenario's
     camera: bool = True
     arming_delay_s: float = 0.0  # arming refused for this long after start
@@ -156,6 +158,7 @@ class Sitl:
             "camera_url": self.camera_url,
             "control_port": self.control_port,
             "truth_path": str(self.truth_path),
+            "signing": self.options.signing_key is not None,
         }
 
     def status(self) -> dict[str, Any]:
@@ -243,6 +246,11 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
             on_message=lambda msg: autopilot.handle(msg, clock()),
         )
         box.append(endpoint)
+        if options.signing_key is not None:
+            try:
+                endpoint.enable_signing(load_signing_key(options.signing_key))
+            except SigningKeyError as exc:
+                raise SitlError(str(exc)) from None
         try:
             await endpoint.start()
         except OSError as exc:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -66,6 +67,14 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         self._transport = transport  # type: ignore[assignment]
         self.bind_port = transport.get_extra_info("sockname")[1]
 
+    def enable_signing(self, key: bytes, link_id: int = 0) -> None:
+        """MAVLink 2 signing (pymavlink's): every message sent is signed with ``key``; a received
+        message that is unsigned or wrongly signed is dropped (counted in ``bad_in``)."""
+        signing = self._codec.signing
+        signing.secret_key, signing.sign_outgoing, signing.link_id = key, True, link_id
+        # 10 us units since 2015-01-01, as mavutil.setup_signing and the autopilots start.
+        signing.timestamp = max(0, int((time.time() - 1_420_070_400) * 100_000))
+
     def close(self) -> None:
         if self._transport is not None:
             self._transport.close()
@@ -79,6 +88,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
             return
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
+        parser.signing = self._codec.signing  # one signing state: key, replay streams
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises assorted errors on hostile input
