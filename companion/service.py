@@ -415,7 +415,8 @@ class CompanionService:
         self._security_seen = status.security_events
         event = status.last_event.as_dict() if status.last_event is not None else {}
         if self._security_event is None:
-            log.error("security event on the autopilot link: %s; holding", event)
+            log.error("security event on the autopilot link: %s: %s. %s", event.get("kind"),
+                      event.get("detail"), event.get("advice"))
         self._security_event = {**event, "count": status.security_events}
         self._log_event("security_event", **self._security_event)
         if loop.mode is not LoopMode.IDLE:
@@ -519,8 +520,9 @@ class CompanionService:
             if self._security_event is not None:
                 raise SafetyError(
                     "start: refused after a security event on the autopilot link "
-                    f"({self._security_event.get('detail', '?')}); land or return, and find "
-                    "the sender before flying again (restart the service to clear)"
+                    f"({self._security_event.get('detail', '?')}); land or return. "
+                    + str(self._security_event.get("advice") or "Find the sender before flying "
+                          "again (restart the service to clear)")
                 )
             if loop.mode is LoopMode.ACTIVE and loop.guard.may_command:
                 return {"mode": "active", "note": "already started"}

@@ -129,6 +129,8 @@ def status_table(status: dict[str, Any]) -> Any:
                      f"{'on' if security.get('signing') else 'off'})"))
         rows.append(("security", f"[red]{event.get('kind')} from {event.get('source')}[/]"
                      if event else "no events"))
+        if event and event.get("advice"):
+            rows.append(("what to do", str(event["advice"])))
     for key, value in rows:
         table.add_row(key, value)
     return table

@@ -109,12 +109,17 @@ class SecurityEvent:
     """Something on the link that only an attacker (or a misconfiguration) produces."""
 
     t_s: float  # wall clock
-    kind: str  # "spoofed_autopilot"
+    #: "spoofed_autopilot": another source sends as the autopilot while it is still heard;
+    #: "autopilot_new_source": an autopilot heartbeat from a new source after the locked one fell
+    #: silent (without signing: a restarted autopilot on a new port, or someone in its place).
+    kind: str
     source: str  # HOST:PORT of the sender
-    detail: str
+    detail: str  # what happened
+    advice: str = ""  # what the operator can do
 
     def as_dict(self) -> dict[str, Any]:
-        return {"t_s": self.t_s, "kind": self.kind, "source": self.source, "detail": self.detail}
+        return {"t_s": self.t_s, "kind": self.kind, "source": self.source, "detail": self.detail,
+                "advice": self.advice}
 
 
 @dataclass(frozen=True, slots=True)
@@ -505,24 +510,49 @@ class LinkRelay:
                 _show(source), "nothing yet" if self._locked is None else _show(self._locked),
             )
             return
-        names = sorted({_msg_name(p.msg_id) for p in claims})
-        event = SecurityEvent(
-            t_s=self._clock(),
-            kind="spoofed_autopilot",
-            source=_show(source),
-            detail=f"claims system {self._sysid} ({', '.join(names)}); the autopilot is at "
-            f"{_show(self._locked) if self._locked else '?'}",
-        )
+        event = self._security_event(claims, source)
         with self._lock:
             self.events.append(event)
             self._event_count += 1
-        self._warn(f"spoof {source}", "SECURITY: %s sends as the autopilot: %s", event.source,
-                   event.detail)
+        self._warn(f"spoof {source}", "SECURITY: %s: %s. %s", event.kind, event.detail,
+                   event.advice)
         if self._on_event is not None:
             try:
                 self._on_event(event)
             except Exception:
                 log.exception("link relay: security event handler failed")
+
+    def _security_event(self, claims: list[Packet], source: Address) -> SecurityEvent:
+        """What happened and what to do, for the operator (``status``, the log, start refusal)."""
+        names = ", ".join(sorted({_msg_name(p.msg_id) for p in claims}))
+        sender, locked = _show(source), _show(self._locked) if self._locked else "?"
+        silent_s = time.monotonic() - self._locked_heard_s
+        heartbeat = any(self._is_autopilot_heartbeat(p) for p in claims)
+        if heartbeat and self._signer is None and silent_s >= self._relock_after_s:
+            return SecurityEvent(
+                t_s=self._clock(),
+                kind="autopilot_new_source",
+                source=sender,
+                detail=f"an autopilot HEARTBEAT for system {self._sysid} now comes from {sender}, "
+                f"while {locked}, the autopilot until now, has been silent for {silent_s:.0f} s: "
+                "either the autopilot restarted and sends from a new UDP port, or someone took "
+                "its place. Without signing the two cannot be told apart, so the service ignores "
+                f"{sender}, holds the vehicle and refuses start",
+                advice="if it is your autopilot (it just rebooted): restart the service, which "
+                "then locks onto the first autopilot it hears; or set link.allowed_source to the "
+                "autopilot's address if it sends from a fixed port; or enable link.signing, with "
+                "which a restarted autopilot is followed by itself. If it is not: find the sender "
+                f"at {sender}",
+            )
+        return SecurityEvent(
+            t_s=self._clock(),
+            kind="spoofed_autopilot",
+            source=sender,
+            detail=f"{sender} claims system {self._sysid} ({names}); the autopilot is "
+            f"at {locked}",
+            advice=f"find the sender at {sender}: the service ignores it, holds the vehicle if it "
+            "flew offboard and refuses start until restarted",
+        )
 
     def _send_vehicle(self, data: bytes, dest: Address) -> None:
         sock = self._vehicle_sock

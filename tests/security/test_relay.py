@@ -354,6 +354,42 @@ def test_with_signing_a_rebooted_autopilot_on_a_new_port_is_followed(tmp_path: P
             p.close()
 
 
+def test_without_signing_a_rebooted_autopilot_is_held_and_the_event_says_what_to_do() -> None:
+    """Safe default kept: a new source is never believed without signing. The event tells a
+    spoofer next to a live autopilot apart from an autopilot that fell silent and came back."""
+    import time
+
+    vehicle_port = _free_port()
+    first, moved, mavsdk = Peer(1), Peer(1), Peer(245, 190)
+    relay = LinkRelay(f"udpin://127.0.0.1:{vehicle_port}", relock_after_s=0.3)
+    try:
+        _start(relay, mavsdk)
+        first.send(first.heartbeat(), vehicle_port)
+        assert _types(mavsdk.received()) == ["HEARTBEAT"]
+        moved.send(moved.heartbeat(), vehicle_port)  # the autopilot is still heard: a spoofer
+        assert mavsdk.received() == []
+        spoof = relay.status().last_event
+        assert spoof is not None and spoof.kind == "spoofed_autopilot"
+        assert f"find the sender at 127.0.0.1:{moved.address[1]}" in spoof.advice
+        time.sleep(0.4)
+        moved.send(moved.heartbeat(), vehicle_port)  # the autopilot fell silent: rebooted?
+        assert mavsdk.received() == []  # still not believed
+        status = relay.status()
+        assert status.locked_source == f"127.0.0.1:{first.address[1]}"
+        event = status.last_event
+        assert event is not None and event.kind == "autopilot_new_source"
+        assert f"now comes from 127.0.0.1:{moved.address[1]}" in event.detail
+        assert f"127.0.0.1:{first.address[1]}, the autopilot until now, has been silent" in (
+            event.detail)
+        assert "restarted" in event.detail
+        assert "restart the service" in event.advice and "link.allowed_source" in event.advice
+        assert "link.signing" in event.advice
+        assert event.as_dict()["advice"] == event.advice
+    finally:
+        relay.close()
+        for p in (first, moved, mavsdk):
+            p.close()
+
 def test_a_flood_from_many_ports_is_dropped_and_logs_stay_bounded(
     peers: dict[str, Peer], caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable
+from typing import Any
 
 import pytest
 
@@ -83,3 +84,40 @@ async def test_security_event_holds_and_refuses_start() -> None:
             assert link.telemetry().flight_mode is FlightMode.LAND
     finally:
         feeding.cancel()
+
+
+async def test_the_refusal_and_status_tell_the_operator_what_to_do() -> None:
+    """An autopilot that restarted onto a new port (no signing): held as before, and the start
+    refusal, ``status`` and the status table carry the relay's advice."""
+    from companion.commands.service import status_table
+
+    advice = "if it is your autopilot (it just rebooted): restart the service"
+    link, camera = GuardedLink(), FakeCamera()
+    feeding = asyncio.create_task(_feed(link, camera))
+    try:
+        async with run_service(service_config(), link=link, camera=camera,
+                               evidence=FakeEvidence(), controller=FakeController(),
+                               recorder=ListRecorder()) as svc:
+            await svc.arm()
+            await svc.takeoff(5.0)
+            await _until(lambda: svc.loop.status.frame_seq is not None)  # type: ignore[union-attr]
+            await svc.start()
+            link.events.append(SecurityEvent(
+                time.time(), "autopilot_new_source", "127.0.0.1:5151",
+                "an autopilot HEARTBEAT for system 1 now comes from 127.0.0.1:5151", advice))
+            await _until(lambda: link.telemetry().flight_mode is FlightMode.HOLD)
+            event = svc.status()["link_security"]["event"]
+            assert event["kind"] == "autopilot_new_source" and event["advice"] == advice
+            with pytest.raises(SafetyError, match="now comes from 127.0.0.1:5151") as refused:
+                await svc.start()
+            assert advice in str(refused.value)
+            rows = {row[0]: row[1] for row in _rows(status_table(svc.status()))}
+            assert rows["what to do"] == advice
+            await svc.land()
+    finally:
+        feeding.cancel()
+
+
+def _rows(table: Any) -> list[tuple[str, str]]:
+    columns = [list(c.cells) for c in table.columns]
+    return [(str(k), str(v)) for k, v in zip(columns[0], columns[1], strict=True)]
