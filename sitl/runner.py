@@ -33,6 +33,7 @@ from sitl.autopilot.link import LOOPBACK, MavlinkEndpoint
 from sitl.autopilot.px4 import Px4
 from sitl.autopilot.vehicle import AutopilotConfig, SimulatedAutopilot
 from sitl.faults import ALL_FAULTS, Fault, FaultError, FaultInjector
+from sitl.signing import SigningKeyError, load_signing_key
 from sitl.truth import TruthWriter
 
 log = logging.getLogger(__name__)
@@ -63,6 +64,7 @@ class SitlOptions:
     control_port: int | None = None
     rtp_port: int | None = None  # also send the camera as H.264 RTP to UDP 127.0.0.1:N (RTCP N+1)
     truth_path: Path | None = None  # default out/sitl/truth-<instance>.jsonl
+    signing_key: Path | None = None  # MAVLink 2 signing key file (sitl.signing); None: unsigned
     seed: int | None = None  # None: the scenario's
     camera: bool = True
     arming_delay_s: float = 0.0  # arming refused for this long after start
@@ -162,6 +164,7 @@ class Sitl:
             "camera_url": self.camera_url,
             "control_port": self.control_port,
             "truth_path": str(self.truth_path),
+            "signing": self.options.signing_key is not None,
         }
 
     def status(self) -> dict[str, Any]:
@@ -255,6 +258,11 @@ async def run_sitl(options: SitlOptions, *, scenario: Any = None) -> AsyncIterat
             system_id=config.system_id,
         )
         box.append(endpoint)
+        if options.signing_key is not None:
+            try:
+                endpoint.enable_signing(load_signing_key(options.signing_key))
+            except SigningKeyError as exc:
+                raise SitlError(str(exc)) from None
         try:
             await endpoint.start()
         except OSError as exc:
