@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import enum
+import dataclasses
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -29,25 +29,35 @@ import numpy as np
 from companion.behaviour import Behaviour, BehaviourEvent, BehaviourState, MissionRequest
 from companion.config import ServiceConfig
 from companion.errors import EvidenceError, InputError, VehicleError
+from companion.flight import (
+    Action,
+    Escalation,
+    Flight,
+    FlightState,
+    GuardState,
+    LoopEvent,
+    LoopMode,
+    ModeChange,
+)
 from companion.recorder import channels
 from companion.recorder.channels import control_step_message
-from companion.safety import (
-    Escalation,
-    FreshnessMonitor,
-    GuardState,
-    LimitReason,
-    ModeGuard,
-    ModeWatch,
-    SafetyEnvelope,
-)
+from companion.safety import LimitReason, SafetyEnvelope
 from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
-from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
+from companion.vehicle.base import TelemetrySnapshot, VehicleLink
+
+__all__ = [
+    "Action",
+    "ControlLoop",
+    "LoopEvent",
+    "LoopMode",
+    "LoopStatus",
+    "NullRecorder",
+    "Recorder",
+    "SetpointWatchdog",
+]
 
 log = logging.getLogger(__name__)
-
-#: While escalated to hold but the heartbeat still shows offboard, ask for hold again this often.
-HOLD_RETRY_S = 2.0
 
 #: The setpoint watchdog lets the loop this many setpoint periods past the freshness deadline to
 #: send its own zero before it zeroes the setpoint itself.
@@ -55,11 +65,14 @@ WATCHDOG_GRACE_PERIODS = 2.0
 
 
 class Recorder(Protocol):
-    def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None: ...
+    """What the service and the loop need of a flight recorder; ``FlightRecorder`` is one (its
+    methods answer whether the record was queued: callers here ignore the answer)."""
+
+    def log(self, channel: str, t_s: float, message: Mapping[str, Any]) -> object: ...
 
     def log_array(
         self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
-    ) -> None: ...
+    ) -> object: ...
 
     def log_image(
         self,
@@ -69,47 +82,35 @@ class Recorder(Protocol):
         *,
         seq: int | None = None,
         t_capture_s: float | None = None,
-    ) -> None: ...
+    ) -> object: ...
+
+    def close(self) -> None: ...
 
 
 class NullRecorder:
     """A recorder that records nothing."""
 
-    def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None:
+    def log(self, channel: str, t_s: float, message: Mapping[str, Any]) -> None:
         pass
 
-    def log_array(self, channel: str, t_s: float, array: np.ndarray, **_: Any) -> None:
+    def log_array(
+        self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
+    ) -> None:
         pass
 
-    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray, **_: Any) -> None:
+    def log_image(
+        self,
+        channel: str,
+        t_s: float,
+        image_bgr: np.ndarray,
+        *,
+        seq: int | None = None,
+        t_capture_s: float | None = None,
+    ) -> None:
         pass
 
-
-class LoopMode(enum.Enum):
-    """Whether the loop commands the vehicle."""
-
-    IDLE = "idle"  # not commanding (on the ground, stopped, overridden, escalated)
-    PRESTREAM = "prestream"  # streaming zero setpoints before the switch to offboard
-    ACTIVE = "active"  # commanding
-
-
-class Action(enum.Enum):
-    """Slow actions the loop asks the service to perform."""
-
-    HOLD = "hold"
-    LAND = "land"
-    RETURN = "return"
-
-
-@dataclass(frozen=True, slots=True)
-class LoopEvent:
-    """Something that happened: ``name`` (e.g. ``committed``, ``target_reached``,
-    ``pilot_override``, ``escalate_hold``, ``corrupt_frame``), wall time, and details.
-    Decision and target events carry ``position_ned_m`` (from telemetry, relative to home)."""
-
-    t_s: float
-    name: str
-    fields: dict[str, Any]
+    def close(self) -> None:
+        pass
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +120,7 @@ class LoopStatus:
     t_s: float = 0.0
     mode: LoopMode = LoopMode.IDLE
     guard: GuardState = GuardState.IDLE
+    state: FlightState = FlightState.DISCONNECTED
     escalation: Escalation = Escalation.FRESH
     stale_reason: str | None = None
     behaviour: BehaviourState = BehaviourState.SEEKING
@@ -139,6 +141,10 @@ class LoopStatus:
     targets_reached: int = 0
     overrun_ticks: int = 0
     last_event: str | None = None
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
@@ -239,7 +245,11 @@ class SetpointWatchdog:
 
 
 class ControlLoop:
-    """One owner of the setpoint stream (see the module docstring)."""
+    """The per-frame pipeline and the one setpoint stream (see the module docstring).
+
+    Whether it may command, and every escalation, is the flight state machine's
+    (:class:`~companion.flight.Flight`): the loop asks it each tick and streams what it allows.
+    """
 
     def __init__(
         self,
@@ -249,7 +259,8 @@ class ControlLoop:
         evidence: EvidenceStage,
         controller: Controller,
         latest_frame: Callable[[], Frame | None],
-        request_action: Callable[[Action], None],
+        request_action: Callable[[Action], None] | None = None,
+        flight: Flight | None = None,
         recorder: Recorder | None = None,
         on_tick: Callable[[bool], None] | None = None,
         clock: Callable[[], float] = time.time,
@@ -259,15 +270,16 @@ class ControlLoop:
         self._evidence = evidence
         self._controller = controller
         self._latest_frame = latest_frame
-        self._request_action = request_action
         self._recorder: Recorder = recorder if recorder is not None else NullRecorder()
+        if flight is None:
+            if request_action is None:
+                raise TypeError("ControlLoop needs a flight state machine or request_action")
+            flight = Flight(config, request_action=request_action, recorder=self._recorder)
+        #: The flight state machine this loop streams for (the service owns it).
+        self.flight = flight
         self._on_tick = on_tick
         self._clock = clock
         self.envelope = SafetyEnvelope(config.safety, config.freshness.telemetry_deadline_s)
-        self.freshness = FreshnessMonitor(config.freshness)
-        self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
-        #: Whether the flight mode is known (the service's action runner asks it too).
-        self.mode_watch = ModeWatch(config.freshness.telemetry_deadline_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         period_s = 1.0 / config.loop.setpoint_rate_hz
         #: Zeroes the setpoint from its own thread if this loop hangs (the service starts it).
@@ -278,7 +290,6 @@ class ControlLoop:
             clock=clock,
         )
         self._watchdog_fired = 0
-        self.mode = LoopMode.IDLE
         #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
         self.prestream_since_s: float | None = None
         self._last_seq: int | None = None
@@ -290,19 +301,16 @@ class ControlLoop:
         self._processed = 0
         self._sent = 0
         self._overruns = 0
-        self._last_event: str | None = None
         self._latencies_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
-        self._escalated_to = Escalation.FRESH
-        self._hold_requested_s = -math.inf
-        #: Whether the escalation's hold was performed: None pending, False skipped or failed.
-        #: A HOLD seen after a skipped hold is someone else's (a failsafe's, a pilot's LOITER).
-        self._hold_ours: bool | None = None
         self.status = LoopStatus()
-        self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
-        self.event_added = asyncio.Event()
+
+    @property
+    def events(self) -> collections.deque[LoopEvent]:
+        """The recent events (the flight state machine's log)."""
+        return self.flight.events
 
     # --- commands from the service ---------------------------------------------------------
 
@@ -311,74 +319,37 @@ class ControlLoop:
         self._controller.reset()
         self._evidence.reset()
         self.behaviour.reset(now_s)
-        self.freshness.reset()
-        self._escalated_to = Escalation.FRESH
         self._good_capture_s = None
         self._desired = VelocityCommand.zero()
-        self.mode = LoopMode.PRESTREAM
         self.prestream_since_s = None
-        self._event(now_s, "prestream")
-
-    def engage(self, now_s: float) -> None:
-        """Offboard was requested: command once the heartbeat confirms the mode."""
-        self.guard.request(now_s)
-        self.mode = LoopMode.ACTIVE
-        self._event(now_s, "offboard_requested")
-
-    def disengage(self, now_s: float, why: str) -> None:
-        """Stop commanding at once (the caller then leaves offboard or lets the pilot have it)."""
-        self.guard.release()
-        self.mode = LoopMode.IDLE
-        self._event(now_s, why)
-
-    def action_outcome(self, action: Action, *, performed: bool) -> None:
-        """The service's word on an action this loop asked for: performed, or skipped/failed."""
-        if action is Action.HOLD:
-            self._hold_ours = performed
-
-    def cancel_escalation(self, now_s: float, why: str = "escalation_cancelled") -> None:
-        """Forget a pending hold -> land/return escalation (an operator or the pilot acted)."""
-        pending = self._escalated_to, self.freshness.stage
-        if any(stage is not Escalation.FRESH for stage in pending):
-            self._event(now_s, why)
-        self._escalated_to = Escalation.FRESH
-        self.freshness.reset()
+        self.flight.begin_prestream(now_s)
 
     # --- the tick ------------------------------------------------------------------------------
 
     def _event(self, now_s: float, name: str, **fields: Any) -> None:
-        self._last_event = name
-        self.events.append(LoopEvent(now_s, name, fields))
-        self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
-        self.event_added.set()
-        self.event_added.clear()
+        self.flight.emit(now_s, name, **fields)
 
     async def tick(self, now_s: float | None = None) -> None:
         t0 = time.perf_counter()
         now = self._clock() if now_s is None else now_s
         tel = self._link.telemetry()
+        flight = self.flight
         # Watched in every mode: a telemetry gap seen while idle still counts when it matters.
-        mode_known = self.mode_watch.known(tel, now)
+        mode_known = flight.watch(tel, now)
         healthy = True
-        was_active = self.mode is LoopMode.ACTIVE
+        was_active = flight.mode is LoopMode.ACTIVE
         zeroed = False  # a zero setpoint went out in this tick
         if self.watchdog.fired != self._watchdog_fired:
             self._watchdog_fired = self.watchdog.fired
             self._event(now, "setpoint_watchdog_zeroed", count=self._watchdog_fired)
 
         # 1. Pilot always wins: judged from the heartbeat's flight mode.
-        if self.mode is LoopMode.ACTIVE:
-            state = self.guard.observe(tel.flight_mode, now)
-            if state is GuardState.OVERRIDDEN:
-                self.mode = LoopMode.IDLE
-                self._event(now, "pilot_override", mode=tel.flight_mode.value)
-                # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
-                healthy = zeroed = await self._send(VelocityCommand.zero())
-            elif state is GuardState.FAILED:
-                self.mode = LoopMode.IDLE
-                self._event(now, "offboard_not_confirmed", mode=tel.flight_mode.value)
-                healthy = zeroed = await self._send(VelocityCommand.zero())
-                self._request_action(Action.HOLD)
+        change = flight.observe_mode(tel, now)
+        if change is not ModeChange.NONE:
+            # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
+            healthy = zeroed = await self._send(VelocityCommand.zero())
+            if change is ModeChange.NOT_CONFIRMED:
+                flight.request(Action.HOLD)
 
         # 2. The newest frame, if it is new.
         self._process_frame(tel, now)
@@ -386,17 +357,17 @@ class ControlLoop:
         # 3. The setpoint.
         command = VelocityCommand.zero()
         limits: frozenset[LimitReason] = frozenset()
-        stage = self.freshness.stage
-        if self.mode is LoopMode.PRESTREAM:
+        stage = flight.freshness.stage
+        if flight.mode is LoopMode.PRESTREAM:
             sent = await self._send(command)
             if sent and self.prestream_since_s is None:
                 self.prestream_since_s = now
             healthy = sent and healthy
-        elif self.mode is LoopMode.ACTIVE:
+        elif flight.mode is LoopMode.ACTIVE:
             # Commanding needs fresh telemetry and a known mode ("judged from the heartbeat").
             telemetry_age_s = tel.position_age_s(now) if mode_known else math.inf
-            stage = self.freshness.update(now, self._good_capture_s, telemetry_age_s)
-            if stage is Escalation.FRESH and self.guard.may_command:
+            stage = flight.freshness_update(now, self._good_capture_s, telemetry_age_s)
+            if flight.may_command(stage):
                 limited = self.envelope.limit(self._desired, tel, now)
                 command, limits = limited.command, limited.reasons
             # Zero (or the command) goes out in this tick even when escalating: with
@@ -407,52 +378,14 @@ class ControlLoop:
             if sent and self._good_capture_s is not None:
                 self._e2e_s.append(self._clock() - self._good_capture_s)
             if stage >= Escalation.HOLD:
-                self._escalate(stage, now)
-        elif self._escalated_to is Escalation.HOLD:
-            # Escalated earlier (hold): keep the clock running toward land / return, unless the
-            # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
-            # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
-            # (Any HOLD reading will do: before the escalation the vehicle was in OFFBOARD.)
-            someone_elses_hold = tel.flight_mode is FlightMode.HOLD and self._hold_ours is False
-            if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD) or someone_elses_hold:
-                self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
-                stage = self.freshness.stage
-            else:
-                stage = self.freshness.update(now, None, math.inf)
-                if stage > self._escalated_to:
-                    self._escalate(stage, now)
-                elif (
-                    tel.flight_mode is FlightMode.OFFBOARD
-                    and mode_known
-                    and now - self._hold_requested_s >= HOLD_RETRY_S
-                ):
-                    # Still in offboard with nobody streaming (the hold was lost or skipped
-                    # while the link was down): ask again.
-                    self._hold_requested_s = now
-                    self._hold_ours = None
-                    self._event(now, "escalate_hold_retry")
-                    self._request_action(Action.HOLD)
-        elif (
-            # Escalated to land / return: if that was skipped (link down at the time) and the
-            # link is back with the vehicle still ours (OFFBOARD, or the HOLD we asked for), ask
-            # again. Any other mode (landing, returning, the pilot's) is left alone.
-            self._escalated_to in (Escalation.LAND, Escalation.RETURN)
-            and (
-                tel.flight_mode is FlightMode.OFFBOARD
-                or (tel.flight_mode is FlightMode.HOLD and self._hold_ours is not False)
-            )
-            and mode_known
-            and now - self._hold_requested_s >= HOLD_RETRY_S
-        ):
-            action = Action.LAND if self._escalated_to is Escalation.LAND else Action.RETURN
-            self._hold_requested_s = now
-            self._event(now, f"escalate_{action.value}_retry")
-            self._request_action(action)
+                flight.escalate(stage, now)
+        else:
+            stage = flight.idle_tick(tel, now, mode_known)
 
         # 4. The loop stopped commanding in this tick (mission end, escalation, override): the
         #    last setpoint it sent must be zero, since MAVSDK keeps re-sending it on its own thread
         #    until the hold / land the service asked for takes effect (or forever, if skipped).
-        if was_active and self.mode is not LoopMode.ACTIVE and not zeroed:
+        if was_active and flight.mode is not LoopMode.ACTIVE and not zeroed:
             healthy = await self._send(VelocityCommand.zero()) and healthy
 
         latency_s = time.perf_counter() - t0
@@ -462,25 +395,6 @@ class ControlLoop:
             self._on_tick(healthy)
         self.changed.set()
         self.changed.clear()
-
-    def _escalate(self, stage: Escalation, now: float) -> None:
-        if stage <= self._escalated_to:
-            return
-        self._escalated_to = stage
-        self._hold_requested_s = now
-        if stage is Escalation.HOLD:
-            self._hold_ours = None
-        reason = self.freshness.reason.value if self.freshness.reason else None
-        if self.mode is LoopMode.ACTIVE:
-            self.guard.release()
-            self.mode = LoopMode.IDLE
-        action = {
-            Escalation.HOLD: Action.HOLD,
-            Escalation.LAND: Action.LAND,
-            Escalation.RETURN: Action.RETURN,
-        }[stage]
-        self._event(now, f"escalate_{action.value}", reason=reason)
-        self._request_action(action)
 
     async def _send(self, command: VelocityCommand) -> bool:
         try:
@@ -541,10 +455,8 @@ class ControlLoop:
                 targets_reached=self.behaviour.targets_reached,
                 position_ned_m=where,
             )
-        if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
-            self.guard.release()
-            self.mode = LoopMode.IDLE
-            self._request_action(
+        if decision.request is not MissionRequest.NONE:
+            self.flight.mission_end(
                 Action.HOLD if decision.request is MissionRequest.HOLD else Action.LAND
             )
         step = control_step_message(frame.seq, dt_s, output)
@@ -568,13 +480,15 @@ class ControlLoop:
         latency_s: float,
     ) -> None:
         out = self._output
+        flight = self.flight
         frame_age = now - self._good_capture_s if self._good_capture_s is not None else math.inf
         self.status = LoopStatus(
             t_s=now,
-            mode=self.mode,
-            guard=self.guard.state,
+            mode=flight.mode,
+            guard=flight.guard.state,
+            state=flight.state_now,
             escalation=stage,
-            stale_reason=self.freshness.reason.value if self.freshness.reason else None,
+            stale_reason=flight.freshness.reason.value if flight.freshness.reason else None,
             behaviour=self.behaviour.state,
             frame_seq=self._last_seq,
             frame_age_s=frame_age,
@@ -592,9 +506,9 @@ class ControlLoop:
             setpoints_sent=self._sent,
             targets_reached=self.behaviour.targets_reached,
             overrun_ticks=self._overruns,
-            last_event=self._last_event,
+            last_event=flight.last_event,
         )
-        if self.mode is not LoopMode.IDLE:
+        if flight.mode is not LoopMode.IDLE:
             reason = stage.name.lower()
             if limits:
                 reason += ":" + ",".join(self.status.limits)
@@ -618,6 +532,36 @@ class ControlLoop:
                     "capture_to_setpoint_s": self._e2e_s[-1] if self._e2e_s else None,
                 },
             )
+
+    def status_json(self) -> dict[str, Any]:
+        """The loop's part of the service's ``status`` (JSON-friendly)."""
+        s = self.status
+        return {
+            "mode": s.mode.value,
+            "guard": s.guard.value,
+            "state": s.state.value,
+            "escalation": s.escalation.name.lower(),
+            "stale_reason": s.stale_reason,
+            "behaviour": s.behaviour.value,
+            "frame_seq": s.frame_seq,
+            "frame_age_s": _finite(s.frame_age_s),
+            "telemetry_age_s": _finite(s.telemetry_age_s),
+            "loop_latency_ms": s.loop_latency_s * 1e3,
+            "capture_to_setpoint_ms": _finite(s.capture_to_setpoint_s * 1e3),
+            "phase": s.phase.value,
+            "eigenvalue": _finite(s.eigenvalue_real),
+            "direction_body": list(s.direction_body) if s.direction_body else None,
+            "target_share": s.target_share,
+            "command": dataclasses.asdict(s.command),
+            "limits": list(s.limits),
+            "corrupt_frames": s.corrupt_frames,
+            "frames_processed": s.frames_processed,
+            "setpoints_sent": s.setpoints_sent,
+            "targets_reached": s.targets_reached,
+            "overrun_ticks": s.overrun_ticks,
+            "last_event": s.last_event,
+            "latency_ms": self.latency_stats_ms(),
+        }
 
     # --- latency statistics and the scheduler -------------------------------------------------
 

@@ -3,14 +3,12 @@
 - :class:`SafetyEnvelope` limits every setpoint from the newest telemetry: horizontal speed,
   vertical speed and yaw rate; altitude floor and ceiling (height above home); geofence radius
   from home; stale or missing telemetry gives zero velocity.
-- :class:`FreshnessMonitor` owns the end-to-end freshness deadline (frame capture to setpoint):
-  stale means zero velocity at once, then hold, then land or return.
-- :class:`ModeGuard` is the pilot-always-wins rule: once the heartbeat shows the vehicle left
-  OFFBOARD/GUIDED, the service stops commanding until a new explicit start.
+- :func:`age_within` is the one notion of "fresh" for time stamps (clock steps included).
 - :func:`audit_failsafes` checks the autopilot's own failsafe parameters before arming.
 
-All functions are pure or small state machines driven by explicit times (seconds), so tests
-drive them with a fake clock.
+The freshness deadline with its escalation, the pilot-always-wins guard and the flight-mode watch
+are the flight state machine's (:mod:`companion.flight`). All functions are pure and take
+explicit times (seconds), so tests drive them with a fake clock.
 """
 
 from __future__ import annotations
@@ -19,87 +17,14 @@ import enum
 import math
 from dataclasses import dataclass
 
-from companion.config import (
-    EscalationAction,
-    FailsafeAuditConfig,
-    FreshnessConfig,
-    SafetyConfig,
-)
+from companion.config import FailsafeAuditConfig, SafetyConfig
 from companion.errors import SafetyError
 from companion.types import VelocityCommand
-from companion.vehicle.base import Autopilot, FlightMode, TelemetrySnapshot
+from companion.vehicle.base import Autopilot, TelemetrySnapshot
 
 #: Time constant (s) of the braking bands near the altitude limits and the geofence: the allowed
 #: speed toward a limit is the remaining distance divided by this.
 BRAKING_TIME_S = 1.0
-
-
-#: MAVLink heartbeats (which carry the flight mode) come at 1 Hz: MAVSDK's flight-mode stream is
-#: up to one period old in normal flight (measured against the SITL: max 1.0 s, median 0.55 s).
-HEARTBEAT_PERIOD_S = 1.0
-
-
-def mode_is_fresh(tel: TelemetrySnapshot, now_s: float, telemetry_deadline_s: float) -> bool:
-    """Whether the heartbeat's flight mode in ``tel`` is recent enough to act on: at most
-    ``telemetry_deadline_s`` plus two heartbeat periods old (one lost heartbeat on a radio link is
-    normal), and not from the future."""
-    return age_within(now_s - tel.t_mode_s, telemetry_deadline_s + 2.0 * HEARTBEAT_PERIOD_S)
-
-
-class ModeWatch:
-    """The one notion of "the flight mode is known", for commanding and for mode commands alike.
-
-    The heartbeat's flight mode may be acted on when the link is up, positions are fresh (within
-    ``telemetry_deadline_s``), the mode itself is fresh (:func:`mode_is_fresh`), and the heartbeat
-    that carried it arrived after the last telemetry gap. Positions (20 Hz) come back from a link
-    loss before the next heartbeat (1 Hz): until that heartbeat, the mode held dates from before
-    the loss, when the pilot or the autopilot's failsafe may have changed it.
-
-    After the service ended the setpoint stream itself (:meth:`stream_ended`), the autopilot's
-    stream-loss failsafe may still switch modes up to its timeout later: until then a heartbeat
-    showing OFFBOARD/GUIDED may be one the failsafe is about to overrule, so only heartbeats from
-    after that count.
-
-    :meth:`known` both answers and watches: call it every control tick (in every loop mode), so
-    that a gap is seen even while nobody needs the answer. Times are wall-clock seconds.
-    """
-
-    def __init__(self, telemetry_deadline_s: float) -> None:
-        self._deadline_s = telemetry_deadline_s
-        self._gap_s = -math.inf  # the last time telemetry was seen stale or the link down
-        self._settle_s = 0.0
-        self._settled_s = -math.inf  # heartbeats count from here after a stream the service ended
-
-    def stream_ended(self, now_s: float, failsafe_timeout_s: float) -> None:
-        """The service ended the setpoint stream; the autopilot reacts within the timeout."""
-        self._settle_s = failsafe_timeout_s + FAILSAFE_MARGIN_S
-        self._settled_s = now_s + self._settle_s
-
-    def known(self, tel: TelemetrySnapshot, now_s: float) -> bool:
-        # A clock stepped back (NTP at boot) must not leave these in the future: no heartbeat
-        # could ever be newer. (A heartbeat stamped before the step fails mode_is_fresh.)
-        self._gap_s = min(self._gap_s, now_s)
-        self._settled_s = min(self._settled_s, now_s + self._settle_s)
-        if not tel.connected or not age_within(tel.position_age_s(now_s), self._deadline_s):
-            self._gap_s = now_s
-            return False
-        after_s = max(self._gap_s, self._settled_s)
-        return tel.t_mode_s >= after_s and mode_is_fresh(tel, now_s, self._deadline_s)
-
-
-#: The autopilot checks its stream-loss timeout at its own rate, and the heartbeat reporting the
-#: switch takes time to arrive: a mode counts only this long past the timeout.
-FAILSAFE_MARGIN_S = 0.5
-
-
-def stream_loss_timeout_s(autopilot: Autopilot, audit: FailsafeAuditConfig) -> float:
-    """The longest time the autopilot may take to act on a setpoint stream that stopped: the
-    bound the failsafe audit enforces (PX4 ``COM_OF_LOSS_T``, ArduCopter ``GUID_TIMEOUT``)."""
-    if autopilot is Autopilot.PX4:
-        return audit.px4_max_offboard_loss_s
-    if autopilot is Autopilot.ARDUPILOT:
-        return audit.ardupilot_max_guided_timeout_s
-    return max(audit.px4_max_offboard_loss_s, audit.ardupilot_max_guided_timeout_s)
 
 
 def age_within(age_s: float, deadline_s: float) -> bool:
@@ -219,145 +144,6 @@ class SafetyEnvelope:
             yaw_rate = math.copysign(cfg.max_yaw_rate_deg_s, yaw_rate)
             reasons.add(LimitReason.YAW_RATE)
         return Limited(VelocityCommand(forward, right, down, yaw_rate), frozenset(reasons))
-
-
-# --------------------------------------------------------------------------------------------
-# Freshness deadline and escalation
-# --------------------------------------------------------------------------------------------
-
-
-class Escalation(enum.IntEnum):
-    """Escalation stages, in order; a higher stage never goes back without a reset."""
-
-    FRESH = 0
-    ZERO_VELOCITY = 1
-    HOLD = 2
-    LAND = 3
-    RETURN = 4
-
-
-class StaleReason(enum.Enum):
-    """Why a setpoint was not fresh."""
-
-    NO_FRAME = "no_frame"
-    FRAME_STALE = "frame_stale"
-    TELEMETRY_STALE = "telemetry_stale"
-
-
-class FreshnessMonitor:
-    """The end-to-end freshness deadline with its escalation.
-
-    ``update(now_s, frame_capture_s, telemetry_age_s)``: the setpoint about to be sent is fresh when
-    its frame was captured at most ``deadline_s`` ago and the telemetry is at most
-    ``telemetry_deadline_s`` old. While stale: ``ZERO_VELOCITY`` at once, ``HOLD`` after
-    ``hold_after_s``, then ``LAND``/``RETURN`` ``escalate_after_s`` later. ZERO_VELOCITY recovers
-    by itself when freshness returns; HOLD and beyond are latched until :meth:`reset` (a new
-    explicit start).
-    """
-
-    def __init__(self, cfg: FreshnessConfig) -> None:
-        self._cfg = cfg
-        self._stale_since_s: float | None = None
-        self._stage = Escalation.FRESH
-        self.reason: StaleReason | None = None
-
-    @property
-    def stage(self) -> Escalation:
-        return self._stage
-
-    def reset(self) -> None:
-        self._stale_since_s = None
-        self._stage = Escalation.FRESH
-        self.reason = None
-
-    def update(
-        self, now_s: float, frame_capture_s: float | None, telemetry_age_s: float
-    ) -> Escalation:
-        cfg = self._cfg
-        reason: StaleReason | None = None
-        if frame_capture_s is None:
-            reason = StaleReason.NO_FRAME
-        elif not age_within(now_s - frame_capture_s, cfg.deadline_s):
-            reason = StaleReason.FRAME_STALE
-        elif not age_within(telemetry_age_s, cfg.telemetry_deadline_s):
-            reason = StaleReason.TELEMETRY_STALE
-        if reason is None and self._stage <= Escalation.ZERO_VELOCITY:
-            self._stale_since_s = None
-            self._stage = Escalation.FRESH
-            self.reason = None
-            return self._stage
-        if reason is not None:
-            self.reason = reason
-            if self._stale_since_s is None:
-                self._stale_since_s = now_s
-        if self._stale_since_s is None:  # latched stage, fresh again: keep the stage
-            return self._stage
-        stale_for_s = now_s - self._stale_since_s
-        stage = Escalation.ZERO_VELOCITY
-        if stale_for_s >= cfg.hold_after_s:
-            stage = Escalation.HOLD
-        if stale_for_s >= cfg.hold_after_s + cfg.escalate_after_s:
-            stage = (
-                Escalation.LAND if cfg.escalate_to is EscalationAction.LAND else Escalation.RETURN
-            )
-        self._stage = max(self._stage, stage)
-        return self._stage
-
-
-# --------------------------------------------------------------------------------------------
-# Pilot always wins
-# --------------------------------------------------------------------------------------------
-
-
-class GuardState(enum.Enum):
-    IDLE = "idle"  # not commanding
-    AWAITING_MODE = "awaiting_mode"  # offboard requested, heartbeat not yet OFFBOARD
-    ENGAGED = "engaged"  # heartbeat shows OFFBOARD/GUIDED: we may command
-    OVERRIDDEN = "overridden"  # the vehicle left OFFBOARD/GUIDED: we stopped; needs a new start
-    FAILED = "failed"  # the mode never became OFFBOARD/GUIDED within the deadline
-
-
-class ModeGuard:
-    """Judges from the heartbeat's flight mode whether the service may command.
-
-    :meth:`request` when the service asks for offboard; :meth:`observe` on every tick. Once
-    ENGAGED, any other mode makes it OVERRIDDEN, which only :meth:`request` (a new explicit start)
-    leaves. :meth:`release` when the service itself leaves offboard (stop, hold, land).
-    """
-
-    def __init__(self, confirm_timeout_s: float) -> None:
-        self._confirm_timeout_s = confirm_timeout_s
-        self._state = GuardState.IDLE
-        self._requested_s = 0.0
-        self.override_mode: FlightMode | None = None
-
-    @property
-    def state(self) -> GuardState:
-        return self._state
-
-    def request(self, now_s: float) -> None:
-        self._state = GuardState.AWAITING_MODE
-        self._requested_s = now_s
-        self.override_mode = None
-
-    def release(self) -> None:
-        if self._state in (GuardState.AWAITING_MODE, GuardState.ENGAGED):
-            self._state = GuardState.IDLE
-
-    def observe(self, mode: FlightMode, now_s: float) -> GuardState:
-        if self._state is GuardState.AWAITING_MODE:
-            if mode is FlightMode.OFFBOARD:
-                self._state = GuardState.ENGAGED
-            elif now_s - self._requested_s > self._confirm_timeout_s:
-                self._state = GuardState.FAILED
-        elif self._state is GuardState.ENGAGED and mode is not FlightMode.OFFBOARD:
-            self._state = GuardState.OVERRIDDEN
-            self.override_mode = mode
-        return self._state
-
-    @property
-    def may_command(self) -> bool:
-        return self._state is GuardState.ENGAGED
 
 
 # --------------------------------------------------------------------------------------------

@@ -47,31 +47,28 @@ from companion.errors import (
     VehicleRejectedError,
     VehicleTimeoutError,
 )
-from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
-from companion.recorder import channels
-from companion.recorder.channels import telemetry_message
-from companion.safety import (
+from companion.flight import (
+    Action,
+    Command,
+    Flight,
     GuardState,
-    age_within,
-    audit_params,
-    check_failsafes,
+    LoopEvent,
+    LoopMode,
+    Verdict,
     stream_loss_timeout_s,
 )
+from companion.loop import ControlLoop, NullRecorder, Recorder
+from companion.recorder import channels
+from companion.recorder.channels import telemetry_message
+from companion.safety import age_within, audit_params, check_failsafes
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
 from companion.types import Frame, VelocityCommand
-from companion.vehicle.base import FlightMode, VehicleLink
+from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
 
 log = logging.getLogger(__name__)
 
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-#: The service's own slow actions (escalation, mission end) only act on a vehicle it controls.
-_ACTION_ALLOWED_FROM = {
-    Action.HOLD: frozenset({FlightMode.OFFBOARD}),
-    Action.LAND: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
-    Action.RETURN: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
-}
 
 
 class Phase(enum.Enum):
@@ -86,8 +83,23 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Running:
+    """The parts a running service flies with (built in startup)."""
+
+    link: VehicleLink
+    camera: CameraSource
+    flight: Flight
+    loop: ControlLoop
+
+
 class CompanionService:
-    """The service; components are built from ``config`` unless injected (tests inject fakes)."""
+    """The service; components are built from ``config`` unless injected (tests inject fakes).
+
+    It wires the parts and owns their lifetimes; what may be done when is the flight state
+    machine's (:class:`companion.flight.Flight`, ``self.flight``), which every operator command
+    and every automatic action asks first.
+    """
 
     def __init__(
         self,
@@ -114,20 +126,20 @@ class CompanionService:
         )
         self._clock = clock
         self.phase = Phase.CREATED
+        self.flight: Flight | None = None
         self.loop: ControlLoop | None = None
+        self._run: _Running | None = None
         self.log_path: Path | None = None
         self._server: ControlServer | None = None
         self._frame: Frame | None = None
-        # Slow actions the loop asks for, each tagged with the operator epoch it was asked in.
+        # Slow actions the flight asks for, each tagged with the operator epoch it was asked in.
         self._actions: asyncio.Queue[tuple[Action, int]] = asyncio.Queue(maxsize=64)
-        #: Bumped by every operator command (arm, takeoff, start, stop, land, return): an action
-        #: the loop asked for before the operator acted is stale and is never performed.
-        self._epoch = 0
         self._command_lock = asyncio.Lock()
         self._exit = asyncio.Event()
         self._started = asyncio.Event()
         self._owns_recorder = False
         self._camera_error: str | None = None
+        self.security_reason: str | None = None
         self.exit_signal: int | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -183,13 +195,14 @@ class CompanionService:
             self._link = open_link(cfg.link)
         if self._camera is None:
             self._camera = sections.build_camera(cfg.camera)
+        self.flight = Flight(cfg, request_action=self._request_action, recorder=self._recorder)
         self.loop = ControlLoop(
             cfg,
             link=self._link,
             evidence=self._evidence,
             controller=self._controller,
             latest_frame=lambda: self._frame,
-            request_action=self._request_action,
+            flight=self.flight,
             recorder=self._recorder,
             on_tick=self._on_tick,
             clock=self._clock,
@@ -205,6 +218,7 @@ class CompanionService:
                         "watchdog is off (only systemd's watchdog guards a hung loop)")
         self.loop.watchdog.start()
         await self._camera.open()
+        self._run = _Running(self._link, self._camera, self.flight, self.loop)
         self.phase = Phase.RUNNING
         self._started.set()
         self._notifier.ready("connected; idle")
@@ -226,13 +240,13 @@ class CompanionService:
         return recorder
 
     async def main_loop(self) -> None:
-        assert self.loop is not None
+        run = self._running("main_loop")
         async with asyncio.TaskGroup() as group:
             tasks = [
-                group.create_task(self.loop.run(), name="control-loop"),
-                group.create_task(self._camera_task(), name="camera"),
-                group.create_task(self._action_task(), name="actions"),
-                group.create_task(self._health_task(), name="health"),
+                group.create_task(run.loop.run(), name="control-loop"),
+                group.create_task(self._camera_task(run.camera), name="camera"),
+                group.create_task(self._action_task(run), name="actions"),
+                group.create_task(self._health_task(run), name="health"),
             ]
             exit_wait = group.create_task(self._exit.wait(), name="exit")
             await exit_wait
@@ -247,25 +261,24 @@ class CompanionService:
         """
         if self.phase in (Phase.STOPPING, Phase.STOPPED):
             return
-        was_running = self.phase is Phase.RUNNING
+        run = self._run if self.phase is Phase.RUNNING else None
         self.phase = Phase.STOPPING
         self._notifier.stopping()
         timeout_s = self.config.link.command_timeout_s
-        loop, link = self.loop, self._link
         try:
-            if was_running and loop is not None and link is not None:
-                commanding = loop.mode is not LoopMode.IDLE
-                loop.disengage(self._clock(), "shutdown")
+            if run is not None:
+                commanding = run.flight.mode is not LoopMode.IDLE
+                run.flight.disengage(self._clock(), "shutdown")
                 if commanding:
                     with contextlib.suppress(VehicleError, TimeoutError):
                         async with asyncio.timeout(timeout_s):
-                            await self._send_zero(link)
+                            await self._send_zero(run)
                     with contextlib.suppress(VehicleError, TimeoutError):
                         async with asyncio.timeout(timeout_s):
-                            await link.hold()
+                            await run.link.hold()
                     self._log_event("shutdown_hold")
         finally:
-            await self._close_all(link)
+            await self._close_all(self._link)
 
     async def _close_all(self, link: VehicleLink | None) -> None:
         try:
@@ -280,7 +293,7 @@ class CompanionService:
                 self.loop.watchdog.stop()
             if self._recorder is not None and self._owns_recorder:
                 with contextlib.suppress(Exception):
-                    self._recorder.close()  # type: ignore[attr-defined]
+                    self._recorder.close()
             try:
                 if link is not None:
                     with contextlib.suppress(VehicleError, TimeoutError):
@@ -293,14 +306,11 @@ class CompanionService:
     # --- tasks -------------------------------------------------------------------------------
 
     def _request_action(self, action: Action) -> None:
+        epoch = self.flight.epoch if self.flight is not None else 0
         try:
-            self._actions.put_nowait((action, self._epoch))
+            self._actions.put_nowait((action, epoch))
         except asyncio.QueueFull:  # the runner is stuck on the link: a repeat adds nothing
             self._log_event(f"action_{action.value}_dropped", why="action queue full")
-
-    def _operator_acts(self) -> None:
-        """An operator command arrived: actions the loop asked for before it are stale."""
-        self._epoch += 1
 
     def _on_tick(self, healthy: bool) -> None:
         if healthy:
@@ -310,12 +320,11 @@ class CompanionService:
         if self._recorder is not None:
             self._recorder.log(channels.DECISION, self._clock(), {"event": name, **fields})
 
-    async def _camera_task(self) -> None:
-        assert self._camera is not None
+    async def _camera_task(self, camera: CameraSource) -> None:
         backoff_s = 0.2
         while True:
             try:
-                self._frame = await self._camera.recv()
+                self._frame = await camera.recv()
                 self._camera_error = None
                 backoff_s = 0.2
             except EndOfStream:
@@ -330,81 +339,67 @@ class CompanionService:
                 await asyncio.sleep(backoff_s)
                 backoff_s = min(backoff_s * 2.0, 5.0)
 
-    async def _action_task(self) -> None:
-        assert self._link is not None and self.loop is not None
+    async def _action_task(self, run: _Running) -> None:
+        """Performs the slow actions the flight state machine asks for, when it still allows."""
+        link, flight = run.link, run.flight
+        operations = {
+            Action.HOLD: link.hold,
+            Action.LAND: link.land,
+            Action.RETURN: link.return_to_launch,
+            Action.SECURITY_HOLD: lambda: self._zero_and_hold(run),
+        }
         while True:
             action, epoch = await self._actions.get()
             # Judged under the command lock: an operator command running now (start, stop, land)
             # finishes first, and an action asked for before it is dropped, never performed late.
             async with self._command_lock:
-                if epoch != self._epoch:
-                    self._log_event(f"action_{action.value}_skipped", why="operator acted since")
-                    continue
-                tel = self._link.telemetry()
-                allowed = _ACTION_ALLOWED_FROM[action]
-                skip = None
-                if not self.loop.mode_watch.known(tel, self._clock()):
-                    # Link down, or back without a heartbeat since: the autopilot's own failsafe
-                    # acts, and a command sent now (or retransmitted by MAVSDK once the link is
-                    # back) could override it.
-                    skip = "link down or flight mode not known since the telemetry gap"
-                elif tel.flight_mode not in allowed:
-                    # Someone else (pilot, ground station, failsafe) flies now: they win.
-                    skip = f"vehicle in {tel.flight_mode.value}"
-                if skip is not None:
+                verdict = flight.judge_action(action, epoch, link.telemetry(), self._clock())
+                if not verdict.allowed:
                     # Not commanding any more: end what MAVSDK keeps re-sending, without a
                     # mode command, so nothing of ours reaches the vehicle (now or on return).
-                    if self.loop.mode is LoopMode.IDLE:
-                        await self._end_stream()
-                    self._log_event(f"action_{action.value}_skipped", why=skip)
-                    self.loop.action_outcome(action, performed=False)
+                    # (Not for a stale action: the operator's command decided the stream.)
+                    if epoch == flight.epoch and flight.mode is LoopMode.IDLE:
+                        await self._end_stream(run)
+                    self._log_event(f"action_{action.value}_skipped", why=verdict.reason)
+                    flight.action_outcome(action, performed=False)
                     continue
-                operation = {
-                    Action.HOLD: self._link.hold,
-                    Action.LAND: self._link.land,
-                    Action.RETURN: self._link.return_to_launch,
-                }[action]
+                flight.asked(_ASKS.get(action))
                 try:
                     async with asyncio.timeout(self.config.link.command_timeout_s):
-                        await operation()
+                        await operations[action]()
                     self._log_event(f"action_{action.value}_done")
-                    self.loop.action_outcome(action, performed=True)
+                    flight.action_outcome(action, performed=True)
                 except (VehicleError, TimeoutError) as exc:
                     self._log_event(f"action_{action.value}_failed", error=str(exc))
                     log.error("%s failed: %s", action.value, exc)
-                    self.loop.action_outcome(action, performed=False)
+                    flight.action_outcome(action, performed=False)
 
-    async def _end_stream(self) -> None:
+    async def _end_stream(self, run: _Running) -> None:
         """End the setpoint stream locally (``stop_setpoints``); never ends the action runner."""
-        assert self._link is not None and self.loop is not None
-        self.loop.watchdog.disarm()  # (else its zero would start a new stream later)
+        run.loop.watchdog.disarm()  # (else its zero would start a new stream later)
         try:
-            await self._link.stop_setpoints()
+            await run.link.stop_setpoints()
         except Exception as exc:  # a native failure (plugin create/destroy): log, carry on
             self._log_event("stop_setpoints_failed", error=str(exc))
             log.error("could not end the setpoint stream: %s", exc)
             return
-        timeout_s = stream_loss_timeout_s(self._link.telemetry().autopilot, self.config.link.audit)
-        self.loop.mode_watch.stream_ended(self._clock(), timeout_s)
+        timeout_s = stream_loss_timeout_s(run.link.telemetry().autopilot, self.config.link.audit)
+        run.flight.mode_watch.stream_ended(self._clock(), timeout_s)
 
-    async def _health_task(self) -> None:
-        assert self._link is not None and self.loop is not None
+    async def _health_task(self, run: _Running) -> None:
         while True:
-            tel = self._link.telemetry()
-            now = self._clock()
-            self._log_event_tel(now)
-            s = self.loop.status
+            tel = run.link.telemetry()
+            self._log_telemetry(tel, self._clock())
+            s = run.loop.status
             self._notifier.status(
                 f"link={'up' if tel.connected else 'down'} mode={tel.flight_mode.value} "
-                f"loop={s.mode.value} behaviour={s.behaviour.value}"
+                f"state={s.state.value} behaviour={s.behaviour.value}"
             )
             await asyncio.sleep(0.2)
 
-    def _log_event_tel(self, now: float) -> None:
-        assert self._link is not None
+    def _log_telemetry(self, tel: TelemetrySnapshot, now: float) -> None:
         if self._recorder is None:
             return
-        tel = self._link.telemetry()
         down = -tel.relative_altitude_m
         self._recorder.log(
             channels.TELEMETRY,
@@ -430,64 +425,62 @@ class CompanionService:
         except TimeoutError:
             raise VehicleTimeoutError(operation, f"no answer within {seconds:g} s") from None
 
-    def _require_running(self, what: str) -> tuple[VehicleLink, ControlLoop]:
-        if self.phase is not Phase.RUNNING or self._link is None or self.loop is None:
+    def _running(self, what: str) -> _Running:
+        if self.phase is not Phase.RUNNING or self._run is None:
             raise SafetyError(f"{what}: the service is {self.phase.value}, not running")
-        return self._link, self.loop
+        return self._run
+
+    def _ask(self, run: _Running, command: Command) -> Verdict:
+        """An operator command arrived: older actions are stale; may it act? (SafetyError: no.)"""
+        run.flight.operator_acts()
+        verdict = run.flight.may(command, run.link.telemetry(), self._clock())
+        verdict.check(command.value)
+        return verdict
 
     async def arm(self) -> dict[str, Any]:
         """Wait for health, audit the failsafe parameters, arm. SafetyError if the audit fails."""
-        link, loop = self._require_running("arm")
-        cfg = self.config.link
+        run = self._running("arm")
+        link, cfg = run.link, self.config.link
         async with self._command_lock:
-            self._operator_acts()
-            tel = link.telemetry()
-            if tel.armed:
-                return {"armed": True, "note": "already armed"}
+            verdict = self._ask(run, Command.ARM)
+            if verdict.note is not None:
+                return {"armed": True, "note": verdict.note}
             async with self._deadline("wait_healthy", cfg.health_timeout_s + 1.0):
                 await link.wait_healthy()
             autopilot = link.telemetry().autopilot
             if cfg.audit.enabled:
                 params = await link.read_params(audit_params(autopilot))
                 check_failsafes(autopilot, params, cfg.audit, self.config.safety.geofence_radius_m)
-            loop.cancel_escalation(self._clock())
+            run.flight.cancel_escalation(self._clock())
             async with self._deadline("arm", cfg.arm_timeout_s + 1.0):
                 await link.arm()
             self._log_event("armed", autopilot=autopilot.value)
             return {"armed": True, "autopilot": autopilot.value}
 
     async def takeoff(self, altitude_m: float | None = None) -> dict[str, Any]:
-        link, loop = self._require_running("takeoff")
-        safety = self.config.safety
+        """Take off to ``altitude_m`` (within the altitude limits); only armed on the ground."""
+        run = self._running("takeoff")
         altitude_m = self.config.link.takeoff_altitude_m if altitude_m is None else altitude_m
-        if not safety.altitude_floor_m < altitude_m < safety.altitude_ceiling_m:
-            raise SafetyError(
-                f"takeoff: altitude {altitude_m:g} m; allowed: between safety.altitude_floor_m "
-                f"({safety.altitude_floor_m:g}) and safety.altitude_ceiling_m "
-                f"({safety.altitude_ceiling_m:g})"
-            )
+        run.flight.check_altitude("takeoff", altitude_m)
         async with self._command_lock:
-            self._operator_acts()
-            if not link.telemetry().armed:
-                raise SafetyError("takeoff: the vehicle is not armed (run `companion arm` first)")
-            loop.cancel_escalation(self._clock())
+            self._ask(run, Command.TAKEOFF)
+            run.flight.cancel_escalation(self._clock())
             async with self._deadline("takeoff", self.config.link.takeoff_timeout_s + 1.0):
-                await link.takeoff(altitude_m)
+                await run.link.takeoff(altitude_m)
             self._log_event("takeoff", altitude_m=altitude_m)
             return {"altitude_m": altitude_m}
 
     async def start(self) -> dict[str, Any]:
         """Pre-stream setpoints, switch to offboard/guided, and start commanding."""
-        link, loop = self._require_running("start")
+        run = self._running("start")
+        link, flight, loop = run.link, run.flight, run.loop
         cfg = self.config
         async with self._command_lock:
-            self._operator_acts()
+            verdict = self._ask(run, Command.START)
+            if verdict.note is not None:
+                return {"mode": "active", "note": verdict.note}
             tel = link.telemetry()
             now = self._clock()
-            if not tel.armed or not tel.in_air:
-                raise SafetyError("start: the vehicle must be armed and airborne (take off first)")
-            if loop.mode is LoopMode.ACTIVE and loop.guard.may_command:
-                return {"mode": "active", "note": "already started"}
             frame = self._frame
             if frame is None or not age_within(now - frame.t_capture_s, cfg.freshness.deadline_s):
                 age = "no frame yet" if frame is None else f"{now - frame.t_capture_s:.2f} s old"
@@ -495,10 +488,12 @@ class CompanionService:
                     f"start: the camera is not delivering fresh frames ({age}; "
                     f"freshness.deadline_s = {cfg.freshness.deadline_s:g})"
                     + (f"; camera: {self._camera_error}" if self._camera_error else "")
+                    + "; check the camera (`companion status` shows its error), then start"
                 )
             if not age_within(tel.position_age_s(now), cfg.freshness.telemetry_deadline_s):
-                raise SafetyError("start: telemetry is stale; check the link")
-            loop.cancel_escalation(now)
+                raise SafetyError("start: telemetry is stale; check the link "
+                                  "(`companion status`), then start")
+            flight.cancel_escalation(now)
             loop.begin_prestream(now)
             try:
                 async with self._deadline("prestream", cfg.link.command_timeout_s):
@@ -509,76 +504,92 @@ class CompanionService:
                 async with self._deadline("offboard.start", cfg.link.command_timeout_s + 1.0):
                     await link.start_offboard()
             except BaseException:
-                loop.disengage(self._clock(), "start_failed")
+                flight.disengage(self._clock(), "start_failed")
                 raise
-            loop.engage(self._clock())
+            flight.engage(self._clock())
             deadline = cfg.link.mode_confirm_timeout_s + 2.0 / cfg.loop.setpoint_rate_hz
-            try:
+            with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(deadline):
-                    while loop.guard.state is GuardState.AWAITING_MODE:
+                    while flight.guard.state is GuardState.AWAITING_MODE:
                         await loop.changed.wait()
-            except TimeoutError:
-                pass
-            if loop.guard.state is not GuardState.ENGAGED:
-                loop.disengage(self._clock(), "start_failed")
+            if flight.guard.state is not GuardState.ENGAGED:
+                flight.disengage(self._clock(), "start_failed")
                 raise VehicleRejectedError(
                     "start",
                     f"the heartbeat never showed OFFBOARD/GUIDED within "
                     f"{cfg.link.mode_confirm_timeout_s:g} s (mode: "
-                    f"{link.telemetry().flight_mode.value})",
+                    f"{link.telemetry().flight_mode.value}); check the autopilot's messages "
+                    "(`companion status`), then start again",
                 )
             self._log_event("started")
             return {"mode": "active"}
 
     async def stop(self) -> dict[str, Any]:
-        """Stop commanding, zero velocity, hold."""
-        link, loop = self._require_running("stop")
+        """Stop commanding, zero velocity, hold (also a vehicle left in offboard by the service:
+        nobody streams to it any more)."""
+        run = self._running("stop")
         async with self._command_lock:
-            self._operator_acts()
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "stop")
-            loop.cancel_escalation(self._clock())
-            if commanding:
+            verdict = self._ask(run, Command.STOP)
+            commanding = run.flight.mode is not LoopMode.IDLE
+            run.flight.disengage(self._clock(), "stop")
+            run.flight.cancel_escalation(self._clock())
+            tel = run.link.telemetry()
+            left_in_offboard = (
+                not commanding and tel.in_air and tel.flight_mode is FlightMode.OFFBOARD
+                and run.flight.mode_watch.known(tel, self._clock())
+            )
+            if commanding or left_in_offboard:
                 async with self._deadline("stop", self.config.link.command_timeout_s + 1.0):
-                    await self._send_zero(link)
-                    await link.hold()
-            return {"mode": "idle", "held": commanding}
+                    await self._zero_and_hold(run)
+                return {"mode": "idle", "held": True}
+            return {"mode": "idle", "held": False, "note": verdict.note}
 
-    async def _send_zero(self, link: VehicleLink) -> None:
-        await link.set_velocity_body(VelocityCommand.zero())
-        if self.loop is not None:  # the last setpoint is zero: nothing for the watchdog to bound
-            self.loop.watchdog.sent(VelocityCommand.zero(), None)
+    async def _send_zero(self, run: _Running) -> None:
+        await run.link.set_velocity_body(VelocityCommand.zero())
+        run.loop.watchdog.sent(VelocityCommand.zero(), None)  # the last setpoint is zero
 
-    async def _zero_if(self, commanding: bool) -> None:
+    async def _zero_and_hold(self, run: _Running) -> None:
+        await self._send_zero(run)
+        await run.link.hold()
+
+    async def _zero_if(self, run: _Running, commanding: bool) -> None:
         """Zero velocity before leaving offboard, so MAVSDK's re-sent setpoint is harmless even if
         the mode change that follows is refused or lost."""
-        if commanding and self._link is not None:
+        if commanding:
             with contextlib.suppress(VehicleError):
-                await self._send_zero(self._link)
+                await self._send_zero(run)
 
     async def land(self) -> dict[str, Any]:
-        link, loop = self._require_running("land")
-        async with self._command_lock:
-            self._operator_acts()
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "land")
-            loop.cancel_escalation(self._clock())
-            async with self._deadline("land", self.config.link.command_timeout_s + 1.0):
-                await self._zero_if(commanding)
-                await link.land()
-            return {"landing": True}
+        return await self._leave(Command.LAND, FlightMode.LAND, "landing")
 
     async def return_to_launch(self) -> dict[str, Any]:
-        link, loop = self._require_running("return")
+        return await self._leave(Command.RETURN, FlightMode.RETURN_TO_LAUNCH, "returning")
+
+    async def _leave(self, command: Command, mode: FlightMode, key: str) -> dict[str, Any]:
+        """The operator's land / return: stop commanding, zero the setpoint, change the mode."""
+        run = self._running(command.value)
         async with self._command_lock:
-            self._operator_acts()
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "return")
-            loop.cancel_escalation(self._clock())
-            async with self._deadline("return", self.config.link.command_timeout_s + 1.0):
-                await self._zero_if(commanding)
-                await link.return_to_launch()
-            return {"returning": True}
+            self._ask(run, command)
+            commanding = run.flight.mode is not LoopMode.IDLE
+            run.flight.disengage(self._clock(), command.value)
+            run.flight.cancel_escalation(self._clock())
+            run.flight.asked(mode)
+            operation = run.link.land if command is Command.LAND else run.link.return_to_launch
+            async with self._deadline(command.value, self.config.link.command_timeout_s + 1.0):
+                await self._zero_if(run, commanding)
+                await operation()
+            return {key: True}
+
+    def security_event(self, reason: str) -> None:
+        """A security event (e.g. a spoofed autopilot source): stop commanding and hold the
+        vehicle (when the flight state machine allows it), logged and shown in ``status``."""
+        run = self._running("security_event")
+        self.security_reason = reason
+        now = self._clock()
+        run.flight.emit(now, "security_event", reason=reason)
+        run.flight.disengage(now, "security_hold")
+        run.flight.cancel_escalation(now)
+        self._request_action(Action.SECURITY_HOLD)
 
     async def wait_for_event(
         self, name: str, timeout_s: float, since_s: float = -math.inf
@@ -586,60 +597,23 @@ class CompanionService:
         """The first loop event called ``name`` at or after ``since_s`` (wall time), waiting up to
         ``timeout_s``; raises ``TimeoutError``. E.g. ``await svc.wait_for_event("target_reached",
         60)``; ``svc.loop.events`` holds the recent ones."""
-        _link, loop = self._require_running("wait_for_event")
+        flight = self._running("wait_for_event").flight
         async with asyncio.timeout(timeout_s):
             while True:
-                for event in loop.events:
+                for event in flight.events:
                     if event.name == name and event.t_s >= since_s:
                         return event
-                await loop.event_added.wait()
+                await flight.event_added.wait()
 
     def status(self) -> dict[str, Any]:
         """A JSON-friendly snapshot: link, mode, armed, altitude, frame age, loop latency, ..."""
-        tel = self._link.telemetry() if self._link is not None else None
-        s = self.loop.status if self.loop is not None else None
         out: dict[str, Any] = {"phase": self.phase.value, "log_path": str(self.log_path or "")}
-        if tel is not None:
-            out["link"] = {
-                "connected": tel.connected,
-                "autopilot": tel.autopilot.value,
-                "flight_mode": tel.flight_mode.value,
-                "armed": tel.armed,
-                "in_air": tel.in_air,
-                "relative_altitude_m": _finite(tel.relative_altitude_m),
-                "north_m": _finite(tel.north_m),
-                "east_m": _finite(tel.east_m),
-                "yaw_deg": _finite(tel.yaw_deg),
-                "battery_remaining": _finite(tel.battery_remaining),
-            }
-        if s is not None and self.loop is not None:
-            cmd = dataclasses.asdict(s.command)
-            out["loop"] = {
-                "mode": s.mode.value,
-                "guard": s.guard.value,
-                "escalation": s.escalation.name.lower(),
-                "stale_reason": s.stale_reason,
-                "behaviour": s.behaviour.value,
-                "frame_seq": s.frame_seq,
-                "frame_age_s": _finite(s.frame_age_s),
-                "telemetry_age_s": _finite(s.telemetry_age_s),
-                "loop_latency_ms": s.loop_latency_s * 1e3,
-                "capture_to_setpoint_ms": _finite(s.capture_to_setpoint_s * 1e3),
-                "phase": s.phase.value,
-                "eigenvalue": _finite(s.eigenvalue_real),
-                "direction_body": list(s.direction_body) if s.direction_body else None,
-                "target_share": s.target_share,
-                "command": cmd,
-                "limits": list(s.limits),
-                "corrupt_frames": s.corrupt_frames,
-                "frames_processed": s.frames_processed,
-                "setpoints_sent": s.setpoints_sent,
-                "targets_reached": s.targets_reached,
-                "overrun_ticks": s.overrun_ticks,
-                "last_event": s.last_event,
-                "latency_ms": self.loop.latency_stats_ms(),
-                "camera_error": self._camera_error,
-            }
+        if self._link is not None:
+            out["link"] = _link_status(self._link.telemetry())
+        if self.loop is not None:
+            out["state"] = self.loop.status.state.value
+            out["security"] = self.security_reason
+            out["loop"] = {**self.loop.status_json(), "camera_error": self._camera_error}
         return out
 
     async def _handle_command(self, cmd: str, args: dict[str, Any]) -> dict[str, Any]:
@@ -656,6 +630,25 @@ class CompanionService:
             "return": self.return_to_launch,
         }
         return await handlers[cmd]()
+
+
+#: The flight mode each automatic action asks the vehicle for (the state machine remembers it).
+_ASKS = {Action.LAND: FlightMode.LAND, Action.RETURN: FlightMode.RETURN_TO_LAUNCH}
+
+
+def _link_status(tel: TelemetrySnapshot) -> dict[str, Any]:
+    return {
+        "connected": tel.connected,
+        "autopilot": tel.autopilot.value,
+        "flight_mode": tel.flight_mode.value,
+        "armed": tel.armed,
+        "in_air": tel.in_air,
+        "relative_altitude_m": _finite(tel.relative_altitude_m),
+        "north_m": _finite(tel.north_m),
+        "east_m": _finite(tel.east_m),
+        "yaw_deg": _finite(tel.yaw_deg),
+        "battery_remaining": _finite(tel.battery_remaining),
+    }
 
 
 @contextlib.asynccontextmanager

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from companion.loop import Action, ControlLoop, LoopMode
-from companion.safety import Escalation, GuardState
+from companion.flight import Action, Escalation, GuardState, LoopMode
+from companion.loop import ControlLoop
 from companion.types import Frame
 from companion.vehicle.base import FlightMode
 from companion.vehicle.fake import FakeLink
@@ -56,9 +56,9 @@ class Rig:
         for _ in range(25):
             await self.step()
         await self.link.start_offboard()
-        self.loop.engage(self.clock())
+        self.loop.flight.engage(self.clock())
         await self.step()
-        assert self.loop.guard.state is GuardState.ENGAGED
+        assert self.loop.flight.guard.state is GuardState.ENGAGED
 
     def new_frame(self, **kw: object) -> None:
         self.seq += 1
@@ -130,7 +130,7 @@ async def test_missed_freshness_deadline_zero_at_once_then_hold_then_land(clock:
         assert rig.last_sent().is_zero() or rig.actions
     assert rig.actions == [Action.HOLD]
     assert clock() - stale_at == pytest.approx(1.0, abs=PERIOD + 1e-9)
-    assert rig.loop.mode is LoopMode.IDLE
+    assert rig.loop.flight.mode is LoopMode.IDLE
     sent = len(rig.link.setpoints)
     await rig.link.hold()  # what the service's action runner does
     while len(rig.actions) < 2:
@@ -190,7 +190,7 @@ async def test_pilot_mode_switch_stops_commanding_at_once_until_a_new_start(
     await rig.step()
     rig.link.pilot_sets_mode(FlightMode.POSCTL)
     await rig.step()
-    assert rig.loop.mode is LoopMode.IDLE
+    assert rig.loop.flight.mode is LoopMode.IDLE
     assert rig.loop.status.guard is GuardState.OVERRIDDEN
     assert rig.last_sent().is_zero()  # one zero setpoint so MAVSDK's re-send is harmless
     sent = len(rig.link.setpoints)
@@ -203,9 +203,9 @@ async def test_pilot_mode_switch_stops_commanding_at_once_until_a_new_start(
     # A new explicit start re-engages.
     rig.loop.begin_prestream(clock())
     await rig.step()
-    rig.loop.engage(clock())
+    rig.loop.flight.engage(clock())
     await rig.step()
-    assert rig.loop.guard.state is GuardState.ENGAGED
+    assert rig.loop.flight.guard.state is GuardState.ENGAGED
     assert rig.last_sent().forward_m_s == pytest.approx(2.0)
 
 
@@ -213,7 +213,7 @@ async def test_offboard_never_confirmed_falls_back_to_hold(clock: FakeClock) -> 
     rig = Rig(clock)
     await rig.link.connect()
     rig.new_frame()
-    rig.loop.engage(clock())  # the autopilot never switches (mode stays HOLD)
+    rig.loop.flight.engage(clock())  # the autopilot never switches (mode stays HOLD)
     for _ in range(25):
         await rig.step()
         assert rig.link.setpoints[-1].command.is_zero()
@@ -250,7 +250,7 @@ async def test_reached_target_with_on_reached_land_requests_landing(clock: FakeC
     assert not rig.last_sent().is_zero()
     await rig.step(target_cols=slice(0, 64))
     assert rig.actions == [Action.LAND]
-    assert rig.loop.mode is LoopMode.IDLE
+    assert rig.loop.flight.mode is LoopMode.IDLE
     assert "mission_complete" in rig.recorder.events()
     # The loop stopped commanding: what MAVSDK keeps re-sending until the landing is under way
     # (or forever, if the land is refused or skipped) is zero, not the last flying command.

@@ -11,15 +11,17 @@ from hypothesis import strategies as st
 
 from companion.config import FailsafeAuditConfig, FreshnessConfig, SafetyConfig
 from companion.errors import SafetyError
-from companion.safety import (
+from companion.flight import (
     Escalation,
     FreshnessMonitor,
     GuardState,
-    LimitReason,
     ModeGuard,
     ModeWatch,
-    SafetyEnvelope,
     StaleReason,
+)
+from companion.safety import (
+    LimitReason,
+    SafetyEnvelope,
     audit_failsafes,
     body_to_ned,
     check_failsafes,
@@ -282,7 +284,7 @@ def test_after_the_service_ends_the_stream_only_heartbeats_past_the_failsafe_cou
     # PX4 downlink-only loss: the link is up, the service ended its stream; COM_OF_LOSS_T (up to
     # 2 s as audited) later the failsafe switches modes. An OFFBOARD heartbeat before that may be
     # about to be overruled: a hold sent on it would fight the failsafe.
-    from companion.safety import FAILSAFE_MARGIN_S
+    from companion.flight import FAILSAFE_MARGIN_S
 
     watch = ModeWatch(telemetry_deadline_s=1.0)
     watch.stream_ended(NOW, failsafe_timeout_s=2.0)

@@ -11,8 +11,7 @@ from collections.abc import Callable
 import pytest
 
 from companion.errors import SafetyError, VehicleRejectedError
-from companion.loop import LoopMode
-from companion.safety import GuardState
+from companion.flight import GuardState, LoopMode
 from companion.service import CompanionService, Phase, run_service
 from companion.vehicle.base import FlightMode
 from companion.vehicle.fake import FakeLink
@@ -98,7 +97,7 @@ async def test_arm_takeoff_start_and_fly(parts: Parts) -> None:
         await svc.takeoff(5.0)
         await frames_flowing(svc)
         await svc.start()
-        assert svc.loop is not None and svc.loop.guard.state is GuardState.ENGAGED
+        assert svc.flight is not None and svc.flight.guard.state is GuardState.ENGAGED
         # Pre-streamed for longer than a second before the switch (the fake enforces it).
         first = parts.link.setpoints[0].t_s
         switch = next(s.t_s for s in parts.link.setpoints if s.mode is FlightMode.OFFBOARD)
@@ -140,7 +139,7 @@ async def test_rejected_offboard_start_leaves_the_service_idle(parts: Parts) -> 
         with pytest.raises(VehicleRejectedError) as info:
             await svc.start()
         assert info.value.result == "COMMAND_DENIED"
-        assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
         n = len(parts.link.setpoints)
         await asyncio.sleep(0.2)
         assert len(parts.link.setpoints) == n
@@ -151,7 +150,7 @@ async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -
         await flying(svc)
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         assert svc.loop is not None
-        await wait_until(lambda: svc.loop.mode is LoopMode.IDLE)
+        await wait_until(lambda: svc.flight.mode is LoopMode.IDLE)
         sent = len(parts.link.setpoints)
         await asyncio.sleep(0.3)
         assert len(parts.link.setpoints) == sent
@@ -159,7 +158,7 @@ async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -
         assert svc.status()["loop"]["guard"] == "overridden"
         await svc.start()  # explicit: takes control again
         await wait_until(lambda: len(parts.link.setpoints) > sent + 3)
-        assert svc.loop.guard.state is GuardState.ENGAGED
+        assert svc.flight.guard.state is GuardState.ENGAGED
 
 
 async def test_camera_freeze_in_flight_holds_then_lands(parts: Parts) -> None:
@@ -245,7 +244,7 @@ async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return
         # vehicle on return).
         assert "stop_setpoints" in parts.link.calls
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
-        assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
 
 
 async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts) -> None:
@@ -295,16 +294,16 @@ async def test_single_target_mission_lands_and_reports_where(parts: Parts) -> No
 async def test_an_action_asked_for_before_an_operator_command_is_never_performed_late(
     parts: Parts,
 ) -> None:
-    from companion.loop import Action
+    from companion.flight import Action
 
     async with run_service(service_config(), **parts.kwargs()) as svc:
         await svc.arm()
         await svc.takeoff(5.0)  # the fake holds after takeoff: LAND would be allowed from there
         await frames_flowing(svc)
         assert svc.loop is not None
-        before_start = svc._epoch
+        before_start = svc.flight.epoch
         starting = asyncio.create_task(svc.start())
-        await wait_until(lambda: svc.loop.mode is LoopMode.PRESTREAM)
+        await wait_until(lambda: svc.flight.mode is LoopMode.PRESTREAM)
         # An escalation's LAND, asked for just before the operator's start, reaches the action
         # runner while start holds the command lock (the runner was busy with a slow command).
         svc._actions.put_nowait((Action.LAND, before_start))
@@ -312,7 +311,7 @@ async def test_an_action_asked_for_before_an_operator_command_is_never_performed
         await asyncio.sleep(0.3)  # the action runner has had its turn
         assert "land" not in parts.link.calls
         assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD
-        assert svc.loop.guard.state is GuardState.ENGAGED
+        assert svc.flight.guard.state is GuardState.ENGAGED
         assert "action_land_skipped" in parts.recorder.events()
 
 
@@ -447,7 +446,7 @@ async def test_guided_after_the_loss_is_still_ours_and_is_held_once_the_link_ret
 async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
     parts: Parts,
 ) -> None:
-    from companion.loop import Action
+    from companion.flight import Action
 
     # Heartbeats stop (positions come): the loop still streams (zero) until its own escalation;
     # an action skipped meanwhile must not end that stream under it.
@@ -456,7 +455,7 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
         await flying(svc)
         parts.heartbeat = False
         await asyncio.sleep(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
-        assert svc.loop is not None and svc.loop.mode is LoopMode.ACTIVE
+        assert svc.flight is not None and svc.flight.mode is LoopMode.ACTIVE
         svc._request_action(Action.HOLD)
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         assert "stop_setpoints" not in parts.link.calls
@@ -469,7 +468,7 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
 async def test_the_action_runner_never_acts_on_a_vehicle_someone_else_flies(
     parts: Parts, action: str
 ) -> None:
-    from companion.loop import Action
+    from companion.flight import Action
 
     async with run_service(service_config(), **parts.kwargs()) as svc:
         await svc.arm()
