@@ -91,6 +91,7 @@ class Trigger(enum.Enum):
     OFFBOARD_CONFIRMED = "offboard confirmed"
     OFFBOARD_NOT_CONFIRMED = "offboard not confirmed: hold"
     STOP = "stop: hold"
+    YIELD = "someone else's hold: yield"
     STALE_HOLD = "stale: hold"
     ESCALATE_LAND = "stale: land"
     ESCALATE_RETURN = "stale: return"
@@ -127,6 +128,7 @@ def _table() -> tuple[Transition, ...]:
         (S.ARMED, T.DISARMED, S.ON_GROUND),
         (S.ARMED, T.TAKEOFF, S.TAKING_OFF),
         (S.ARMED, T.TAKEOFF, S.AIRBORNE),  # the takeoff mode came and went between two looks
+        (S.ARMED, T.PILOT_MODE, S.PILOT),  # the pilot takes off (or takes over in the climb)
         (S.TAKING_OFF, T.AIRBORNE, S.AIRBORNE),
         (S.TAKING_OFF, T.DISARMED, S.ON_GROUND),
         (S.TAKING_OFF, T.TOUCHDOWN, S.ARMED),
@@ -157,7 +159,8 @@ def _table() -> tuple[Transition, ...]:
         rows.append((source, T.PILOT_MODE, S.PILOT))
     for source in (S.TAKING_OFF, S.AIRBORNE, S.STARTING, S.COMMANDING, S.HOLDING, S.PILOT):
         rows.append((source, T.AUTOPILOT_FAILSAFE, S.FAILSAFE))
-    rows += [(S.PILOT, T.STOP, S.AIRBORNE), (S.FAILSAFE, T.STOP, S.AIRBORNE)]
+    rows += [(S.PILOT, T.STOP, S.AIRBORNE), (S.FAILSAFE, T.STOP, S.AIRBORNE),
+             (S.HOLDING, T.STOP, S.AIRBORNE), (S.HOLDING, T.YIELD, S.AIRBORNE)]
     for source in (S.LANDING, S.RETURNING, S.FAILSAFE, S.PILOT, S.AIRBORNE):
         rows.append((source, T.TOUCHDOWN, S.ARMED))
         rows.append((source, T.TOUCHDOWN, S.ON_GROUND))
@@ -280,6 +283,20 @@ _TODO: dict[tuple[Command, FlightState], str] = {
     (Command.RETURN, _S.ON_GROUND): "nothing to return; to fly: `companion arm`, "
     "`companion takeoff`",
     (Command.RETURN, _S.ARMED): "it has not taken off; `companion land` disarms it, or take off",
+}
+
+#: What to do after a ``stop`` that found nothing to stop, per state.
+_STOP_TODO: dict[FlightState, str] = {
+    _S.DISCONNECTED: "the autopilot's failsafe decides; check the link (`companion status`)",
+    _S.ON_GROUND: "to fly: `companion arm`, `companion takeoff`, `companion start`",
+    _S.ARMED: "to fly: `companion takeoff`, `companion start`; `companion land` to disarm",
+    _S.TAKING_OFF: "`companion start` once airborne, or `companion land`",
+    _S.AIRBORNE: "`companion start` flies the mission; `companion land` or `companion return`",
+    _S.HOLDING: "`companion start` flies again; `companion land` or `companion return`",
+    _S.LANDING: "let it land (or take over with the RC)",
+    _S.RETURNING: "let it return (or take over with the RC); `companion land` lands here",
+    _S.PILOT: "the pilot keeps it; `companion start` takes control back",
+    _S.FAILSAFE: "the autopilot's failsafe wins; find its cause (`companion status`)",
 }
 
 _TODO_DEFAULT: dict[Command, str] = {
@@ -566,19 +583,22 @@ class Flight:
 
     It holds the commanding mode, the pilot guard, the mode watch, the freshness escalation, the
     operator epoch and the event log; :meth:`watch` follows the :class:`FlightState` every tick.
-    ``request_action`` hands slow actions to whoever performs them (the service's action runner),
-    tagged with the operator epoch they were asked in.
+    Slow actions it asks for go to :attr:`actions` (the service's action runner performs them),
+    or to ``request_action`` when given (unit tests of the loop).
     """
 
     def __init__(
         self,
         config: ServiceConfig,
         *,
-        request_action: Callable[[Action], None],
+        request_action: Callable[[Action], None] | None = None,
         recorder: EventSink | None = None,
     ) -> None:
         self._cfg = config
-        self._request_action = request_action
+        #: The slow actions asked for, each with the operator epoch it was asked in (the
+        #: service's action runner performs them), unless ``request_action`` takes them.
+        self.actions: asyncio.Queue[tuple[Action, int]] = asyncio.Queue(maxsize=64)
+        self._request_action = request_action if request_action is not None else self._enqueue
         self._recorder = recorder
         self.freshness = FreshnessMonitor(config.freshness)
         self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
@@ -599,11 +619,13 @@ class Flight:
         self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.event_added = asyncio.Event()
         self.last_event: str | None = None
+        self.last_t_s = 0.0  # the time of the newest event or state change
 
     # --- events -------------------------------------------------------------------------------
 
     def emit(self, now_s: float, name: str, **fields: Any) -> None:
         self.last_event = name
+        self.last_t_s = now_s
         self.events.append(LoopEvent(now_s, name, fields))
         if self._recorder is not None:
             self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
@@ -633,8 +655,8 @@ class Flight:
             return FlightState.TAKING_OFF
         if mode in PILOT_MODES:
             return FlightState.PILOT
-        if self.escalated_to >= Escalation.HOLD and mode is FlightMode.HOLD:
-            return FlightState.HOLDING
+        if self.escalated_to >= Escalation.HOLD and mode in (FlightMode.HOLD, FlightMode.OFFBOARD):
+            return FlightState.HOLDING  # (OFFBOARD: the escalation's hold not yet performed)
         return FlightState.AIRBORNE
 
     def watch(self, tel: TelemetrySnapshot, now_s: float) -> bool:
@@ -644,6 +666,7 @@ class Flight:
         return mode_known
 
     def _follow(self, tel: TelemetrySnapshot, mode_known: bool, now_s: float) -> FlightState:
+        self.last_t_s = now_s
         state = self.state(tel, mode_known)
         if state is not self.state_now:
             drawn = (self.state_now, state) in _EDGES
@@ -677,7 +700,8 @@ class Flight:
         if command is Command.START and self.mode is LoopMode.ACTIVE and self.guard.may_command:
             note = "already started"
         elif command is Command.STOP and self.mode is LoopMode.IDLE:
-            note = f"was not commanding; {_DESCRIBE[state]} (mode {tel.flight_mode.value})"
+            note = (f"was not commanding; {_DESCRIBE[state]} (mode {tel.flight_mode.value}); "
+                    f"{_STOP_TODO.get(state, 'see `companion status`')}")
         return Verdict(True, state, note=note)
 
     def check_altitude(self, what: str, altitude_m: float) -> None:
@@ -740,6 +764,14 @@ class Flight:
 
     def request(self, action: Action) -> None:
         self._request_action(action)
+
+    def _enqueue(self, action: Action) -> None:
+        try:
+            self.actions.put_nowait((action, self.epoch))
+        except asyncio.QueueFull:  # the runner is stuck on the link: a repeat adds nothing
+            if self._recorder is not None:
+                self._recorder.log(channels.DECISION, self.last_t_s, {
+                    "event": f"action_{action.value}_dropped", "why": "action queue full"})
 
     def freshness_update(
         self, now_s: float, frame_capture_s: float | None, telemetry_age_s: float

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import enum
 import logging
 import math
@@ -44,27 +43,16 @@ from companion.errors import (
     EndOfStream,
     SafetyError,
     VehicleError,
-    VehicleRejectedError,
-    VehicleTimeoutError,
 )
-from companion.flight import (
-    Action,
-    Command,
-    Flight,
-    GuardState,
-    LoopEvent,
-    LoopMode,
-    Verdict,
-    stream_loss_timeout_s,
-)
+from companion.flight import Flight, LoopEvent
 from companion.loop import ControlLoop, NullRecorder, Recorder
+from companion.operations import Operations, Running
 from companion.recorder import channels
 from companion.recorder.channels import telemetry_message
-from companion.safety import age_within, audit_params, check_failsafes
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
-from companion.types import Frame, VelocityCommand
-from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
+from companion.types import Frame
+from companion.vehicle.base import TelemetrySnapshot, VehicleLink
 
 log = logging.getLogger(__name__)
 
@@ -83,22 +71,13 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class _Running:
-    """The parts a running service flies with (built in startup)."""
-
-    link: VehicleLink
-    camera: CameraSource
-    flight: Flight
-    loop: ControlLoop
-
-
 class CompanionService:
     """The service; components are built from ``config`` unless injected (tests inject fakes).
 
-    It wires the parts and owns their lifetimes; what may be done when is the flight state
-    machine's (:class:`companion.flight.Flight`, ``self.flight``), which every operator command
-    and every automatic action asks first.
+    It wires the parts and owns their lifetimes. What may be done when is the flight state
+    machine's (``self.flight``, :class:`companion.flight.Flight`); the operator commands and the
+    slow actions are :class:`companion.operations.Operations` (``arm``, ``start``, ... below
+    delegate to it).
     """
 
     def __init__(
@@ -128,18 +107,14 @@ class CompanionService:
         self.phase = Phase.CREATED
         self.flight: Flight | None = None
         self.loop: ControlLoop | None = None
-        self._run: _Running | None = None
+        self.ops: Operations | None = None
         self.log_path: Path | None = None
         self._server: ControlServer | None = None
         self._frame: Frame | None = None
-        # Slow actions the flight asks for, each tagged with the operator epoch it was asked in.
-        self._actions: asyncio.Queue[tuple[Action, int]] = asyncio.Queue(maxsize=64)
-        self._command_lock = asyncio.Lock()
         self._exit = asyncio.Event()
         self._started = asyncio.Event()
         self._owns_recorder = False
         self._camera_error: str | None = None
-        self.security_reason: str | None = None
         self.exit_signal: int | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -195,7 +170,7 @@ class CompanionService:
             self._link = open_link(cfg.link)
         if self._camera is None:
             self._camera = sections.build_camera(cfg.camera)
-        self.flight = Flight(cfg, request_action=self._request_action, recorder=self._recorder)
+        self.flight = Flight(cfg, recorder=self._recorder)
         self.loop = ControlLoop(
             cfg,
             link=self._link,
@@ -205,6 +180,14 @@ class CompanionService:
             flight=self.flight,
             recorder=self._recorder,
             on_tick=self._on_tick,
+            clock=self._clock,
+        )
+        self.ops = Operations(
+            cfg,
+            Running(self._link, self._camera, self.flight, self.loop),
+            frame=lambda: self._frame,
+            camera_error=lambda: self._camera_error,
+            log_event=self._log_event,
             clock=self._clock,
         )
         if self._socket_enabled:  # first: cheap, and a second service on the same socket fails
@@ -218,7 +201,6 @@ class CompanionService:
                         "watchdog is off (only systemd's watchdog guards a hung loop)")
         self.loop.watchdog.start()
         await self._camera.open()
-        self._run = _Running(self._link, self._camera, self.flight, self.loop)
         self.phase = Phase.RUNNING
         self._started.set()
         self._notifier.ready("connected; idle")
@@ -240,13 +222,13 @@ class CompanionService:
         return recorder
 
     async def main_loop(self) -> None:
-        run = self._running("main_loop")
+        ops = self._ops("main_loop")
         async with asyncio.TaskGroup() as group:
             tasks = [
-                group.create_task(run.loop.run(), name="control-loop"),
-                group.create_task(self._camera_task(run.camera), name="camera"),
-                group.create_task(self._action_task(run), name="actions"),
-                group.create_task(self._health_task(run), name="health"),
+                group.create_task(ops.run.loop.run(), name="control-loop"),
+                group.create_task(self._camera_task(ops.run.camera), name="camera"),
+                group.create_task(ops.run_actions(), name="actions"),
+                group.create_task(self._health_task(ops.run), name="health"),
             ]
             exit_wait = group.create_task(self._exit.wait(), name="exit")
             await exit_wait
@@ -261,22 +243,12 @@ class CompanionService:
         """
         if self.phase in (Phase.STOPPING, Phase.STOPPED):
             return
-        run = self._run if self.phase is Phase.RUNNING else None
+        was_running = self.phase is Phase.RUNNING
         self.phase = Phase.STOPPING
         self._notifier.stopping()
-        timeout_s = self.config.link.command_timeout_s
         try:
-            if run is not None:
-                commanding = run.flight.mode is not LoopMode.IDLE
-                run.flight.disengage(self._clock(), "shutdown")
-                if commanding:
-                    with contextlib.suppress(VehicleError, TimeoutError):
-                        async with asyncio.timeout(timeout_s):
-                            await self._send_zero(run)
-                    with contextlib.suppress(VehicleError, TimeoutError):
-                        async with asyncio.timeout(timeout_s):
-                            await run.link.hold()
-                    self._log_event("shutdown_hold")
+            if was_running and self.ops is not None:
+                await self.ops.shutdown_hold(self.config.link.command_timeout_s)
         finally:
             await self._close_all(self._link)
 
@@ -305,13 +277,6 @@ class CompanionService:
 
     # --- tasks -------------------------------------------------------------------------------
 
-    def _request_action(self, action: Action) -> None:
-        epoch = self.flight.epoch if self.flight is not None else 0
-        try:
-            self._actions.put_nowait((action, epoch))
-        except asyncio.QueueFull:  # the runner is stuck on the link: a repeat adds nothing
-            self._log_event(f"action_{action.value}_dropped", why="action queue full")
-
     def _on_tick(self, healthy: bool) -> None:
         if healthy:
             self._notifier.watchdog()
@@ -339,57 +304,11 @@ class CompanionService:
                 await asyncio.sleep(backoff_s)
                 backoff_s = min(backoff_s * 2.0, 5.0)
 
-    async def _action_task(self, run: _Running) -> None:
-        """Performs the slow actions the flight state machine asks for, when it still allows."""
-        link, flight = run.link, run.flight
-        operations = {
-            Action.HOLD: link.hold,
-            Action.LAND: link.land,
-            Action.RETURN: link.return_to_launch,
-            Action.SECURITY_HOLD: lambda: self._zero_and_hold(run),
-        }
-        while True:
-            action, epoch = await self._actions.get()
-            # Judged under the command lock: an operator command running now (start, stop, land)
-            # finishes first, and an action asked for before it is dropped, never performed late.
-            async with self._command_lock:
-                verdict = flight.judge_action(action, epoch, link.telemetry(), self._clock())
-                if not verdict.allowed:
-                    # Not commanding any more: end what MAVSDK keeps re-sending, without a
-                    # mode command, so nothing of ours reaches the vehicle (now or on return).
-                    # (Not for a stale action: the operator's command decided the stream.)
-                    if epoch == flight.epoch and flight.mode is LoopMode.IDLE:
-                        await self._end_stream(run)
-                    self._log_event(f"action_{action.value}_skipped", why=verdict.reason)
-                    flight.action_outcome(action, performed=False)
-                    continue
-                flight.asked(_ASKS.get(action))
-                try:
-                    async with asyncio.timeout(self.config.link.command_timeout_s):
-                        await operations[action]()
-                    self._log_event(f"action_{action.value}_done")
-                    flight.action_outcome(action, performed=True)
-                except (VehicleError, TimeoutError) as exc:
-                    self._log_event(f"action_{action.value}_failed", error=str(exc))
-                    log.error("%s failed: %s", action.value, exc)
-                    flight.action_outcome(action, performed=False)
-
-    async def _end_stream(self, run: _Running) -> None:
-        """End the setpoint stream locally (``stop_setpoints``); never ends the action runner."""
-        run.loop.watchdog.disarm()  # (else its zero would start a new stream later)
-        try:
-            await run.link.stop_setpoints()
-        except Exception as exc:  # a native failure (plugin create/destroy): log, carry on
-            self._log_event("stop_setpoints_failed", error=str(exc))
-            log.error("could not end the setpoint stream: %s", exc)
-            return
-        timeout_s = stream_loss_timeout_s(run.link.telemetry().autopilot, self.config.link.audit)
-        run.flight.mode_watch.stream_ended(self._clock(), timeout_s)
-
-    async def _health_task(self, run: _Running) -> None:
+    async def _health_task(self, run: Running) -> None:
         while True:
             tel = run.link.telemetry()
-            self._log_telemetry(tel, self._clock())
+            if self._recorder is not None:
+                self._recorder.log(channels.TELEMETRY, self._clock(), _telemetry_record(tel))
             s = run.loop.status
             self._notifier.status(
                 f"link={'up' if tel.connected else 'down'} mode={tel.flight_mode.value} "
@@ -397,199 +316,38 @@ class CompanionService:
             )
             await asyncio.sleep(0.2)
 
-    def _log_telemetry(self, tel: TelemetrySnapshot, now: float) -> None:
-        if self._recorder is None:
-            return
-        down = -tel.relative_altitude_m
-        self._recorder.log(
-            channels.TELEMETRY,
-            now,
-            {
-                **telemetry_message(
-                    (tel.north_m, tel.east_m, down), tel.velocity_ned_m_s, tel.yaw_deg,
-                    tel.flight_mode.value, tel.armed,
-                ),
-                "connected": tel.connected,
-                "in_air": tel.in_air,
-                "battery_remaining": _finite(tel.battery_remaining),
-            },
-        )
-
     # --- commands (in process, or over the control socket) -------------------------------------
 
-    @contextlib.asynccontextmanager
-    async def _deadline(self, operation: str, seconds: float) -> AsyncIterator[None]:
-        try:
-            async with asyncio.timeout(seconds):
-                yield
-        except TimeoutError:
-            raise VehicleTimeoutError(operation, f"no answer within {seconds:g} s") from None
-
-    def _running(self, what: str) -> _Running:
-        if self.phase is not Phase.RUNNING or self._run is None:
+    def _ops(self, what: str) -> Operations:
+        if self.phase is not Phase.RUNNING or self.ops is None:
             raise SafetyError(f"{what}: the service is {self.phase.value}, not running")
-        return self._run
-
-    def _ask(self, run: _Running, command: Command) -> Verdict:
-        """An operator command arrived: older actions are stale; may it act? (SafetyError: no.)"""
-        run.flight.operator_acts()
-        verdict = run.flight.may(command, run.link.telemetry(), self._clock())
-        verdict.check(command.value)
-        return verdict
+        return self.ops
 
     async def arm(self) -> dict[str, Any]:
         """Wait for health, audit the failsafe parameters, arm. SafetyError if the audit fails."""
-        run = self._running("arm")
-        link, cfg = run.link, self.config.link
-        async with self._command_lock:
-            verdict = self._ask(run, Command.ARM)
-            if verdict.note is not None:
-                return {"armed": True, "note": verdict.note}
-            async with self._deadline("wait_healthy", cfg.health_timeout_s + 1.0):
-                await link.wait_healthy()
-            autopilot = link.telemetry().autopilot
-            if cfg.audit.enabled:
-                params = await link.read_params(audit_params(autopilot))
-                check_failsafes(autopilot, params, cfg.audit, self.config.safety.geofence_radius_m)
-            run.flight.cancel_escalation(self._clock())
-            async with self._deadline("arm", cfg.arm_timeout_s + 1.0):
-                await link.arm()
-            self._log_event("armed", autopilot=autopilot.value)
-            return {"armed": True, "autopilot": autopilot.value}
+        return await self._ops("arm").arm()
 
     async def takeoff(self, altitude_m: float | None = None) -> dict[str, Any]:
-        """Take off to ``altitude_m`` (within the altitude limits); only armed on the ground."""
-        run = self._running("takeoff")
-        altitude_m = self.config.link.takeoff_altitude_m if altitude_m is None else altitude_m
-        run.flight.check_altitude("takeoff", altitude_m)
-        async with self._command_lock:
-            self._ask(run, Command.TAKEOFF)
-            run.flight.cancel_escalation(self._clock())
-            async with self._deadline("takeoff", self.config.link.takeoff_timeout_s + 1.0):
-                await run.link.takeoff(altitude_m)
-            self._log_event("takeoff", altitude_m=altitude_m)
-            return {"altitude_m": altitude_m}
+        """Take off (only armed on the ground) to ``altitude_m`` within the altitude limits."""
+        return await self._ops("takeoff").takeoff(altitude_m)
 
     async def start(self) -> dict[str, Any]:
         """Pre-stream setpoints, switch to offboard/guided, and start commanding."""
-        run = self._running("start")
-        link, flight, loop = run.link, run.flight, run.loop
-        cfg = self.config
-        async with self._command_lock:
-            verdict = self._ask(run, Command.START)
-            if verdict.note is not None:
-                return {"mode": "active", "note": verdict.note}
-            tel = link.telemetry()
-            now = self._clock()
-            frame = self._frame
-            if frame is None or not age_within(now - frame.t_capture_s, cfg.freshness.deadline_s):
-                age = "no frame yet" if frame is None else f"{now - frame.t_capture_s:.2f} s old"
-                raise SafetyError(
-                    f"start: the camera is not delivering fresh frames ({age}; "
-                    f"freshness.deadline_s = {cfg.freshness.deadline_s:g})"
-                    + (f"; camera: {self._camera_error}" if self._camera_error else "")
-                    + "; check the camera (`companion status` shows its error), then start"
-                )
-            if not age_within(tel.position_age_s(now), cfg.freshness.telemetry_deadline_s):
-                raise SafetyError("start: telemetry is stale; check the link "
-                                  "(`companion status`), then start")
-            flight.cancel_escalation(now)
-            loop.begin_prestream(now)
-            try:
-                async with self._deadline("prestream", cfg.link.command_timeout_s):
-                    while loop.prestream_since_s is None:
-                        await loop.changed.wait()
-                streamed_s = self._clock() - loop.prestream_since_s
-                await asyncio.sleep(max(0.0, cfg.link.offboard_prestream_s - streamed_s))
-                async with self._deadline("offboard.start", cfg.link.command_timeout_s + 1.0):
-                    await link.start_offboard()
-            except BaseException:
-                flight.disengage(self._clock(), "start_failed")
-                raise
-            flight.engage(self._clock())
-            deadline = cfg.link.mode_confirm_timeout_s + 2.0 / cfg.loop.setpoint_rate_hz
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(deadline):
-                    while flight.guard.state is GuardState.AWAITING_MODE:
-                        await loop.changed.wait()
-            if flight.guard.state is not GuardState.ENGAGED:
-                flight.disengage(self._clock(), "start_failed")
-                raise VehicleRejectedError(
-                    "start",
-                    f"the heartbeat never showed OFFBOARD/GUIDED within "
-                    f"{cfg.link.mode_confirm_timeout_s:g} s (mode: "
-                    f"{link.telemetry().flight_mode.value}); check the autopilot's messages "
-                    "(`companion status`), then start again",
-                )
-            self._log_event("started")
-            return {"mode": "active"}
+        return await self._ops("start").start()
 
     async def stop(self) -> dict[str, Any]:
-        """Stop commanding, zero velocity, hold (also a vehicle left in offboard by the service:
-        nobody streams to it any more)."""
-        run = self._running("stop")
-        async with self._command_lock:
-            verdict = self._ask(run, Command.STOP)
-            commanding = run.flight.mode is not LoopMode.IDLE
-            run.flight.disengage(self._clock(), "stop")
-            run.flight.cancel_escalation(self._clock())
-            tel = run.link.telemetry()
-            left_in_offboard = (
-                not commanding and tel.in_air and tel.flight_mode is FlightMode.OFFBOARD
-                and run.flight.mode_watch.known(tel, self._clock())
-            )
-            if commanding or left_in_offboard:
-                async with self._deadline("stop", self.config.link.command_timeout_s + 1.0):
-                    await self._zero_and_hold(run)
-                return {"mode": "idle", "held": True}
-            return {"mode": "idle", "held": False, "note": verdict.note}
-
-    async def _send_zero(self, run: _Running) -> None:
-        await run.link.set_velocity_body(VelocityCommand.zero())
-        run.loop.watchdog.sent(VelocityCommand.zero(), None)  # the last setpoint is zero
-
-    async def _zero_and_hold(self, run: _Running) -> None:
-        await self._send_zero(run)
-        await run.link.hold()
-
-    async def _zero_if(self, run: _Running, commanding: bool) -> None:
-        """Zero velocity before leaving offboard, so MAVSDK's re-sent setpoint is harmless even if
-        the mode change that follows is refused or lost."""
-        if commanding:
-            with contextlib.suppress(VehicleError):
-                await self._send_zero(run)
+        """Stop commanding, zero velocity, hold."""
+        return await self._ops("stop").stop()
 
     async def land(self) -> dict[str, Any]:
-        return await self._leave(Command.LAND, FlightMode.LAND, "landing")
+        return await self._ops("land").land()
 
     async def return_to_launch(self) -> dict[str, Any]:
-        return await self._leave(Command.RETURN, FlightMode.RETURN_TO_LAUNCH, "returning")
-
-    async def _leave(self, command: Command, mode: FlightMode, key: str) -> dict[str, Any]:
-        """The operator's land / return: stop commanding, zero the setpoint, change the mode."""
-        run = self._running(command.value)
-        async with self._command_lock:
-            self._ask(run, command)
-            commanding = run.flight.mode is not LoopMode.IDLE
-            run.flight.disengage(self._clock(), command.value)
-            run.flight.cancel_escalation(self._clock())
-            run.flight.asked(mode)
-            operation = run.link.land if command is Command.LAND else run.link.return_to_launch
-            async with self._deadline(command.value, self.config.link.command_timeout_s + 1.0):
-                await self._zero_if(run, commanding)
-                await operation()
-            return {key: True}
+        return await self._ops("return").return_to_launch()
 
     def security_event(self, reason: str) -> None:
-        """A security event (e.g. a spoofed autopilot source): stop commanding and hold the
-        vehicle (when the flight state machine allows it), logged and shown in ``status``."""
-        run = self._running("security_event")
-        self.security_reason = reason
-        now = self._clock()
-        run.flight.emit(now, "security_event", reason=reason)
-        run.flight.disengage(now, "security_hold")
-        run.flight.cancel_escalation(now)
-        self._request_action(Action.SECURITY_HOLD)
+        """A security event (a spoofed autopilot source, ...): stop commanding, hold, report."""
+        self._ops("security_event").security_event(reason)
 
     async def wait_for_event(
         self, name: str, timeout_s: float, since_s: float = -math.inf
@@ -597,7 +355,7 @@ class CompanionService:
         """The first loop event called ``name`` at or after ``since_s`` (wall time), waiting up to
         ``timeout_s``; raises ``TimeoutError``. E.g. ``await svc.wait_for_event("target_reached",
         60)``; ``svc.loop.events`` holds the recent ones."""
-        flight = self._running("wait_for_event").flight
+        flight = self._ops("wait_for_event").run.flight
         async with asyncio.timeout(timeout_s):
             while True:
                 for event in flight.events:
@@ -612,7 +370,7 @@ class CompanionService:
             out["link"] = _link_status(self._link.telemetry())
         if self.loop is not None:
             out["state"] = self.loop.status.state.value
-            out["security"] = self.security_reason
+            out["security"] = self.ops.security_reason if self.ops is not None else None
             out["loop"] = {**self.loop.status_json(), "camera_error": self._camera_error}
         return out
 
@@ -632,10 +390,6 @@ class CompanionService:
         return await handlers[cmd]()
 
 
-#: The flight mode each automatic action asks the vehicle for (the state machine remembers it).
-_ASKS = {Action.LAND: FlightMode.LAND, Action.RETURN: FlightMode.RETURN_TO_LAUNCH}
-
-
 def _link_status(tel: TelemetrySnapshot) -> dict[str, Any]:
     return {
         "connected": tel.connected,
@@ -647,6 +401,19 @@ def _link_status(tel: TelemetrySnapshot) -> dict[str, Any]:
         "north_m": _finite(tel.north_m),
         "east_m": _finite(tel.east_m),
         "yaw_deg": _finite(tel.yaw_deg),
+        "battery_remaining": _finite(tel.battery_remaining),
+    }
+
+
+def _telemetry_record(tel: TelemetrySnapshot) -> dict[str, Any]:
+    down = -tel.relative_altitude_m
+    return {
+        **telemetry_message(
+            (tel.north_m, tel.east_m, down), tel.velocity_ned_m_s, tel.yaw_deg,
+            tel.flight_mode.value, tel.armed,
+        ),
+        "connected": tel.connected,
+        "in_air": tel.in_air,
         "battery_remaining": _finite(tel.battery_remaining),
     }
 

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from typing import Any
 
 import pytest
 
+from companion.config import ServiceConfig
 from companion.errors import SafetyError, VehicleRejectedError
 from companion.flight import GuardState, LoopMode
-from companion.service import CompanionService, Phase, run_service
+from companion.service import CompanionService, Phase
+from companion.service import run_service as _run_service
 from companion.vehicle.base import FlightMode
 from companion.vehicle.fake import FakeLink
 
@@ -24,6 +28,14 @@ from .conftest import (
     make_frame,
     service_config,
 )
+
+
+@contextlib.asynccontextmanager
+async def run_service(config: ServiceConfig, **components: Any) -> AsyncIterator[CompanionService]:
+    """``run_service``, and afterwards: every state change seen was one the drawn table knows."""
+    async with _run_service(config, **components) as svc:
+        yield svc
+    assert svc.flight is not None and svc.flight.undrawn == []
 
 
 async def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
@@ -306,7 +318,7 @@ async def test_an_action_asked_for_before_an_operator_command_is_never_performed
         await wait_until(lambda: svc.flight.mode is LoopMode.PRESTREAM)
         # An escalation's LAND, asked for just before the operator's start, reaches the action
         # runner while start holds the command lock (the runner was busy with a slow command).
-        svc._actions.put_nowait((Action.LAND, before_start))
+        svc.flight.actions.put_nowait((Action.LAND, before_start))
         await starting
         await asyncio.sleep(0.3)  # the action runner has had its turn
         assert "land" not in parts.link.calls
@@ -456,7 +468,7 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
         parts.heartbeat = False
         await asyncio.sleep(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
         assert svc.flight is not None and svc.flight.mode is LoopMode.ACTIVE
-        svc._request_action(Action.HOLD)
+        svc.flight.request(Action.HOLD)
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         assert "stop_setpoints" not in parts.link.calls
         sent = len(parts.link.setpoints)
@@ -475,7 +487,7 @@ async def test_the_action_runner_never_acts_on_a_vehicle_someone_else_flies(
         await svc.takeoff(5.0)
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         await asyncio.sleep(0.05)
-        svc._request_action(Action(action))  # what an escalation or mission end asks for
+        svc.flight.request(Action(action))  # what an escalation or mission end asks for
         await wait_until(lambda: f"action_{action}_skipped" in parts.recorder.events())
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
         assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
@@ -512,3 +524,4 @@ async def test_systemd_watchdog_is_not_fed_while_setpoints_cannot_be_sent(parts:
         assert notifier.pings == 0
         parts.link.clear_injections()
         await wait_until(lambda: notifier.pings > 0)
+
