@@ -213,7 +213,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Stop commanding: zero velocity, then hold."""
         result = _request(_socket_path(socket, config), "stop")
-        typer.echo("stopped; holding" if result.get("held") else "stopped (was not commanding)")
+        note = result.get("note") or "was not commanding"
+        typer.echo("stopped; holding" if result.get("held") else f"stopped ({note})")
 
     @app.command()
     def land(

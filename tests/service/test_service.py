@@ -525,3 +525,113 @@ async def test_systemd_watchdog_is_not_fed_while_setpoints_cannot_be_sent(parts:
         parts.link.clear_injections()
         await wait_until(lambda: notifier.pings > 0)
 
+
+# --- operator commands ask the flight state machine (issue 13 items 2 and 7, issue 12) ---------
+
+
+async def test_takeoff_is_refused_unless_armed_on_the_ground(parts: Parts) -> None:
+    # Two `takeoff --altitude 25` used to stack to 52.6 m under a 30 m ceiling: a takeoff in the
+    # air, while the service flies OFFBOARD, or while landing is refused with what to do.
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        with pytest.raises(SafetyError, match="refused: the vehicle is on the ground, disarmed; "
+                           "run `companion arm` first"):
+            await svc.takeoff(5.0)
+        await svc.arm()
+        await svc.takeoff(5.0)
+        with pytest.raises(SafetyError, match="takeoff: refused: the vehicle is airborne.*"
+                           "takeoff only from the ground, armed"):
+            await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        with pytest.raises(SafetyError, match="refused: the service is commanding"):
+            await svc.takeoff(5.0)
+        await svc.land()
+        with pytest.raises(SafetyError, match="refused: the vehicle is landing"):
+            await svc.takeoff(5.0)
+        assert parts.link.calls.count("takeoff") == 1
+        assert parts.link.telemetry().relative_altitude_m == 5.0
+
+
+async def test_land_and_return_on_a_disarmed_vehicle_on_the_ground_are_refused(
+    parts: Parts,
+) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        for command, word in ((svc.land, "land"), (svc.return_to_launch, "return")):
+            with pytest.raises(SafetyError, match=f"{word}: refused: the vehicle is on the "
+                               f"ground, disarmed; nothing to {word}"):
+                await command()
+        assert not {"land", "return_to_launch"} & set(parts.link.calls)
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_start_is_refused_during_a_landing(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await flying(svc)
+        await svc.land()
+        with pytest.raises(SafetyError, match="start: refused: the vehicle is landing; let it "
+                           "land"):
+            await svc.start()
+        await asyncio.sleep(0.1)
+        assert parts.link.telemetry().flight_mode is FlightMode.LAND
+        assert parts.link.calls.count("start_offboard") == 1
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
+
+
+async def test_start_is_refused_during_the_autopilots_low_battery_return(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await flying(svc)
+        # The autopilot's low-battery failsafe (6 %) returns the vehicle: the pilot guard stops
+        # commanding; a `start` would take the vehicle back from the failsafe.
+        parts.link.set_state(battery_remaining=0.06)
+        parts.link.pilot_sets_mode(FlightMode.RETURN_TO_LAUNCH)
+        await wait_until(lambda: svc.flight is not None and svc.flight.mode is LoopMode.IDLE)
+        with pytest.raises(SafetyError, match="start: refused: the autopilot's failsafe .*"
+                           "the autopilot's failsafe wins"):
+            await svc.start()
+        await asyncio.sleep(0.1)
+        assert parts.link.telemetry().flight_mode is FlightMode.RETURN_TO_LAUNCH
+        assert parts.link.calls.count("start_offboard") == 1
+        assert svc.status()["state"] == "failsafe"
+
+
+async def test_stop_with_nothing_to_stop_says_what_the_vehicle_does(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        result = await svc.stop()
+        assert result["held"] is False
+        assert result["note"] == (
+            "was not commanding; the vehicle is on the ground, disarmed (mode hold); to fly: "
+            "`companion arm`, `companion takeoff`, `companion start`"
+        )
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.pilot_sets_mode(FlightMode.POSCTL)
+        await asyncio.sleep(0.05)
+        result = await svc.stop()
+        assert "the pilot flies the vehicle (mode posctl)" in result["note"]
+        assert "hold" not in parts.link.calls  # the pilot's vehicle is left alone
+
+
+async def test_stop_holds_a_vehicle_left_in_offboard_with_nobody_streaming(parts: Parts) -> None:
+    # PX4 after `land` issued while flying OFFBOARD and aborted, ArduCopter stopped in GUIDED
+    # after GUID_TIMEOUT: in OFFBOARD/GUIDED, airborne, and nobody streams to it.
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.pilot_sets_mode(FlightMode.OFFBOARD)
+        await asyncio.sleep(0.05)
+        result = await svc.stop()
+        assert result["held"] is True
+        assert parts.link.calls[-2:] == ["set_velocity_body", "hold"]
+        assert parts.link.setpoints[-1].command.is_zero()
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_a_security_event_stops_commanding_and_holds(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await flying(svc)
+        svc.security_event("a second source claims system 1")
+        await wait_until(lambda: "action_security_hold_done" in parts.recorder.events())
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+        assert parts.link.setpoints[-1].command.is_zero()
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
+        assert svc.status()["security"] == "a second source claims system 1"
