@@ -56,9 +56,21 @@ async def flying(svc: CompanionService) -> None:
     await svc.start()
 
 
+class SkewClock:
+    """Wall-clock seconds plus an offset the test moves forward: waits of seconds of flight time
+    take a fraction of that in wall time (:meth:`Parts.pass_time`)."""
+
+    def __init__(self) -> None:
+        self.offset_s = 0.0
+
+    def __call__(self) -> float:
+        return time.time() + self.offset_s
+
+
 class Parts:
     def __init__(self, **link_kw: object) -> None:
-        self.link = FakeLink(**link_kw)
+        self.clock = SkewClock()
+        self.link = FakeLink(clock=self.clock, **link_kw)  # type: ignore[arg-type]
         self.camera = FakeCamera()
         self.recorder = ListRecorder()
         self.seq = 0
@@ -72,15 +84,31 @@ class Parts:
             "evidence": FakeEvidence(),
             "controller": FakeController(),
             "recorder": self.recorder,
+            "clock": self.clock,
         }
+
+    def _inputs(self) -> None:
+        self.seq += 1
+        self.camera.push(make_frame(self.seq, self.clock()))
+        self.link.refresh(heartbeat=self.heartbeat)
 
     async def feed(self) -> None:
         """A live camera at 30 Hz; the vehicle keeps sending telemetry."""
         while True:
-            self.seq += 1
-            self.camera.push(make_frame(self.seq, time.time()))
-            self.link.refresh(heartbeat=self.heartbeat)
+            self._inputs()
             await asyncio.sleep(1 / 30)
+
+    async def pass_time(self, seconds: float, *, until: Callable[[], bool] | None = None) -> None:
+        """Let ``seconds`` of the service's clock pass (or until ``until()``) at about four times
+        wall speed: in 0.1 s steps, each with a new frame and telemetry (as the camera and the
+        vehicle keep talking) and about half a control tick of wall time."""
+        end_s = self.clock.offset_s + seconds
+        while self.clock.offset_s < end_s - 1e-9 and not (until is not None and until()):
+            self.clock.offset_s = min(end_s, self.clock.offset_s + 0.1)
+            self._inputs()
+            await asyncio.sleep(0.025)
+        if until is not None:
+            assert until(), f"not within {seconds:g} s of flight time"
 
 
 @pytest.fixture
@@ -245,11 +273,11 @@ async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        await parts.pass_time(5.0, until=lambda: "action_hold_skipped" in parts.recorder.events())
         # The autopilot's offboard-loss failsafe switched modes while the link was down.
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         parts.link.restore_link()
-        await asyncio.sleep(1.5)  # well past hold_after_s + escalate_after_s
+        await parts.pass_time(1.5)  # well past hold_after_s + escalate_after_s
         assert "hold" not in parts.link.calls
         assert "land" not in parts.link.calls
         # The skipped hold ended MAVSDK's re-sending locally instead (else it reaches the
@@ -267,7 +295,7 @@ async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await asyncio.sleep(1.6)  # telemetry stale at 1 s; the hold falls due at 2 s
+        await parts.pass_time(1.6)  # telemetry stale at 1 s; the hold falls due at 2 s
         parts.heartbeat = False
         parts.link.restore_link(heartbeat=False)
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
@@ -280,7 +308,7 @@ async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts
         await wait_until(lambda: any(
             e.startswith("escalation_yielded") for e in parts.recorder.events()
         ))
-        await asyncio.sleep(2.5)  # past a hold retry
+        await parts.pass_time(2.5)  # past a hold retry
         assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
 
@@ -412,7 +440,7 @@ async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Part
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.heartbeat = False
-        await asyncio.sleep(1.0)
+        await parts.pass_time(1.0)
         parts.camera.push = lambda frame: None  # the camera freezes: hold ~0.5 s later
         await wait_until(lambda: "action_hold_done" in parts.recorder.events()
                          or "action_hold_skipped" in parts.recorder.events())
@@ -429,13 +457,13 @@ async def test_after_a_skipped_hold_a_hold_seen_on_return_is_the_failsafes_and_w
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        await parts.pass_time(5.0, until=lambda: "action_hold_skipped" in parts.recorder.events())
         parts.link.pilot_sets_mode(FlightMode.HOLD)  # the failsafe, while the link is down
         parts.link.restore_link()
         await wait_until(lambda: any(
             e.startswith("escalation_yielded") for e in parts.recorder.events()
         ))
-        await asyncio.sleep(2.5)  # past escalate_after_s and a retry
+        await parts.pass_time(2.5)  # past escalate_after_s and a retry
         assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
 
 
@@ -448,10 +476,10 @@ async def test_guided_after_the_loss_is_still_ours_and_is_held_once_the_link_ret
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        await parts.pass_time(5.0, until=lambda: "action_hold_skipped" in parts.recorder.events())
         assert "hold" not in parts.link.calls
         parts.link.restore_link()
-        await wait_until(lambda: "hold" in parts.link.calls, 8.0)
+        await parts.pass_time(8.0, until=lambda: "hold" in parts.link.calls)
         assert parts.link.telemetry().flight_mode is FlightMode.HOLD
 
 
@@ -466,7 +494,7 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.heartbeat = False
-        await asyncio.sleep(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
+        await parts.pass_time(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
         assert svc.flight is not None and svc.flight.mode is LoopMode.ACTIVE
         svc.flight.request(Action.HOLD)
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
