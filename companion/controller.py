@@ -279,12 +279,16 @@ class NeuralController:
 
     # ---------------------------------------------------------------------------------------
 
-    def _check_evidence(self, evidence_hw: np.ndarray) -> np.ndarray:
+    def _check_shape(self, evidence_hw: np.ndarray) -> np.ndarray:
         cfg = self.config
         e = np.asarray(evidence_hw)
         shape = (cfg.evidence_height, cfg.evidence_width)
         if e.shape != shape:
             raise InputError(f"evidence map must have shape {shape} (H, W), got {e.shape}")
+        return e.astype(np.float32) if e.dtype == np.bool_ else e
+
+    def _check_evidence(self, evidence_hw: np.ndarray) -> np.ndarray:
+        e = self._check_shape(evidence_hw)
         if e.dtype == np.bool_:
             return e.astype(np.float32)
         if not (np.issubdtype(e.dtype, np.floating) or np.issubdtype(e.dtype, np.integer)):
@@ -309,13 +313,19 @@ class NeuralController:
             self._u_pop[...] = cv2.resize(e, (cfg.cols, cfg.rows), interpolation=cv2.INTER_AREA)
         return self._u_pop
 
-    def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput:
-        """One frame: ``evidence_hw`` (H, W) >= 0 finite, ``dt_s`` > 0 seconds since the last."""
+    def update(
+        self, evidence_hw: np.ndarray, dt_s: float, *, checked: bool = False
+    ) -> ControllerOutput:
+        """One frame: ``evidence_hw`` (H, W) >= 0 finite, ``dt_s`` > 0 seconds since the last.
+
+        ``checked``: the caller validated the map already (the control loop does, once per
+        frame, in ``companion.loop``); only its shape is checked again here.
+        """
         cfg = self.config
         dt = float(dt_s)
         if not (dt > 0.0 and math.isfinite(dt)):
             raise InputError(f"dt_s must be a positive finite number of seconds, got {dt_s!r}")
-        e = self._check_evidence(evidence_hw)
+        e = self._check_shape(evidence_hw) if checked else self._check_evidence(evidence_hw)
         self._t_s += dt
         u_pop = self._downsample(e).reshape(self.k)
         u_max = float(u_pop.max())

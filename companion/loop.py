@@ -148,6 +148,7 @@ def _finite(value: float) -> float | None:
 
 
 def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
+    """The one validation of a frame's evidence map (the controller then checks only its shape)."""
     if not isinstance(evidence, np.ndarray) or evidence.ndim != 2 or evidence.size == 0:
         raise EvidenceError(f"frame {frame.seq}: evidence is not an H x W array")
     if evidence.dtype.kind not in "fiub":  # complex or object maps cannot be judged
@@ -424,7 +425,7 @@ class ControlLoop:
                 dt_s = 1.0 / self._cfg.loop.setpoint_rate_hz
             else:
                 dt_s = min(max(frame.t_capture_s - self._last_capture_s, 1e-3), 0.5)
-            output = self._controller.update(evidence, dt_s)
+            output = self._controller.update(evidence, dt_s, checked=True)
         except (EvidenceError, InputError) as exc:
             self._corrupt += 1
             self._event(now, "corrupt_frame", seq=frame.seq, error=str(exc))

@@ -61,7 +61,11 @@ class EvidenceStage(Protocol):
 
 
 class Controller(Protocol):
-    def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput: ...
+    def update(
+        self, evidence_hw: np.ndarray, dt_s: float, *, checked: bool = False
+    ) -> ControllerOutput:
+        """``checked``: the map was validated already (finite, >= 0, real, 2-D) by the caller."""
+        ...
 
     def reset(self) -> None: ...
 

@@ -62,7 +62,9 @@ class FakeController:
         self.resets = 0
         self.updates: list[np.ndarray] = []
 
-    def update(self, evidence_hw: np.ndarray, dt_s: float) -> ControllerOutput:
+    def update(
+        self, evidence_hw: np.ndarray, dt_s: float, *, checked: bool = False
+    ) -> ControllerOutput:
         self.updates.append(evidence_hw)
         share = float((evidence_hw > 0.5).mean())
         if share == 0.0:

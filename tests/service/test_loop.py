@@ -497,3 +497,27 @@ async def test_an_escalated_land_is_not_repeated_to_a_pilot_who_took_over(
     for _ in range(60):
         await rig.step()
     assert rig.actions == [Action.HOLD, Action.LAND]
+
+
+async def test_the_evidence_map_is_validated_once_per_frame(
+    clock: FakeClock, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The loop validates each frame's map (it must: the behaviour masks it before the controller
+    # sees it); the neural controller then only checks its shape, not the values a second time.
+    from companion.controller import NeuralController
+
+    checks: list[int] = []
+    full_check = NeuralController._check_evidence
+
+    def counting(self: NeuralController, evidence_hw):  # type: ignore[no-untyped-def]
+        checks.append(1)
+        return full_check(self, evidence_hw)
+
+    monkeypatch.setattr(NeuralController, "_check_evidence", counting)
+    rig = Rig(clock)
+    rig.loop._controller = NeuralController.from_config(rig.cfg.controller)
+    await rig.fly()
+    for _ in range(3):
+        await rig.step()
+    assert rig.loop.status.frames_processed >= 3 and rig.loop.status.corrupt_frames == 0
+    assert checks == []
