@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -71,7 +71,13 @@ class Recorder(Protocol):
     def log(self, channel: str, t_s: float, message: Mapping[str, Any]) -> object: ...
 
     def log_array(
-        self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
+        self,
+        channel: str,
+        t_s: float,
+        array: np.ndarray,
+        *,
+        encoding: Literal["png", "raw"] = "png",
+        value_max: float = 1.0,
     ) -> object: ...
 
     def log_image(
@@ -94,7 +100,13 @@ class NullRecorder:
         pass
 
     def log_array(
-        self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
+        self,
+        channel: str,
+        t_s: float,
+        array: np.ndarray,
+        *,
+        encoding: Literal["png", "raw"] = "png",
+        value_max: float = 1.0,
     ) -> None:
         pass
 
@@ -468,8 +480,21 @@ class ControlLoop:
             )
             peak = float(evidence.max())
             self._recorder.log_array(channels.EVIDENCE, now, evidence, value_max=max(peak, 1e-6))
+            self._log_activity(now)
         if BehaviourEvent.MISSION_COMPLETE in decision.events:
             self._event(now, "mission_complete_request", request=decision.request.value)
+
+    def _log_activity(self, now: float) -> None:
+        """The neural state (rows x cols, raw float32) on ``/neural/activity``, when the
+        controller has one (the neural controller's ``state``)."""
+        state = getattr(self._controller, "state", None)
+        if not isinstance(state, np.ndarray):
+            return
+        rows, cols = self._cfg.controller.rows, self._cfg.controller.cols
+        grid = state.reshape(rows, cols) if state.size == rows * cols else state
+        self._recorder.log_array(
+            channels.ACTIVITY, now, np.array(grid, dtype=np.float32), encoding="raw"
+        )
 
     def _record_tick(
         self,

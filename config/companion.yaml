@@ -49,6 +49,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   gain_min: 0.1               # adaptive: gain limits
   gain_max: 100.0
   kappa: 2.0                  # virtual widening of the rays' angles (1 = the paper's geometry)
+  kappa_vertical: 3.0         # widening along the image's vertical (null = kappa: isotropic)
   dt: 0.25                    # Euler step, model time units
   substeps: 3                 # neural sub-steps per frame
   noise_sigma: 0.0            # state noise per sub-step (0 = none)
@@ -56,6 +57,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   threshold_mode: background  # background (adaptive) | centre (the paper's literal rule)
   evidence_floor: 0.02        # population evidence at or below this is background
   threshold_margin: 0.02      # threshold = background x (1 + margin)
+  threshold_sigmas: 3.0       # ... and at least background mean + this many std (state noise)
   min_option_share: 0.05      # minimum share of active neurons that makes an option
   speed_m_s: 1.0              # commanded speed when flying toward the choice
   undecided_speed_factor: 1.0 # speed multiplier while undecided
@@ -68,6 +70,9 @@ controller:                   # evidence -> neural decision dynamics -> command 
     "on": 0.0                 # indecision when Re(lambda)/rate_ref rises above this
     "off": 0.002              # commitment when it falls below -off (hysteresis)
     single_option_s: 0.2      # a lone option commits after this long even if the spike has not ended
+    reopen_updates: 3         # after a commitment, undecided again only after this many updates
+                              #   in a row with two or more options (against flicker)
+    memory_s: 1.0             # a pending indecision survives evidence dropouts this long (s)
 
 link:                         # MAVSDK (in process) to the autopilot
   address: "udpin://127.0.0.1:14540"   # listen for the vehicle (PX4 SITL convention). Others:

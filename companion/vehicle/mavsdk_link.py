@@ -1,7 +1,7 @@
 """The vehicle link over MAVSDK 4.x (the in-process native binding). The ONLY module that imports
 ``mavsdk``.
 
-What it does, per AUTOPILOT_NOTES.md: connect with a deadline (``first_autopilot(timeout_s)``);
+What it does (see docs/service.md): connect with a deadline (``first_autopilot(timeout_s)``);
 request telemetry rates (ArduPilot sends little until asked); watch telemetry through MAVSDK's
 subscriptions into one newest :class:`TelemetrySnapshot` (each part time-stamped on arrival);
 judge the flight mode from the heartbeat (``subscribe_flight_mode``), never from

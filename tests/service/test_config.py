@@ -126,3 +126,44 @@ def test_systemd_unit_has_the_required_settings_and_matches_the_config() -> None
     assert Path(env["NUMBA_CACHE_DIR"]).is_relative_to(
         Path("/var/cache") / service["CacheDirectory"]
     )
+
+
+def _keys(model: object, prefix: str = "") -> list[str]:
+    """Every setting of a pydantic model instance, dotted (nested models recursed)."""
+    from pydantic import BaseModel
+
+    out: list[str] = []
+    assert isinstance(model, BaseModel)
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        dotted = f"{prefix}{name}"
+        if isinstance(value, BaseModel):
+            out += _keys(value, dotted + ".")
+        else:
+            out.append(dotted)
+    return out
+
+
+def test_the_shipped_config_names_every_setting() -> None:
+    import yaml
+
+    data = yaml.safe_load((REPO / "config" / "companion.yaml").read_text())
+    missing = []
+    for dotted in _keys(ServiceConfig()):
+        node: object = data
+        for part in dotted.split("."):
+            if not isinstance(node, dict) or part not in node:
+                missing.append(dotted)
+                break
+            node = node[part]
+    assert missing == [], f"config/companion.yaml does not document: {missing}"
+
+
+def test_the_pi_page_states_the_units_memory_limit() -> None:
+    import re
+
+    unit = (REPO / "config" / "systemd" / "companion.service").read_text()
+    limit = re.search(r"^MemoryMax=(\S+)$", unit, re.MULTILINE)
+    assert limit is not None
+    page = (REPO / "docs" / "raspberry-pi.md").read_text()
+    assert re.findall(r"MemoryMax=(\w+)", page) == [limit.group(1)]

@@ -291,7 +291,7 @@ async def test_a_lost_hold_is_asked_again_while_the_vehicle_stays_in_offboard(
 
 
 async def test_one_way_telemetry_loss_zeroes_at_once_then_holds(clock: FakeClock) -> None:
-    # The vehicle stops transmitting but still receives (AUTOPILOT_NOTES): frames stay fresh,
+    # The vehicle stops transmitting but still receives (a one-way radio loss): frames stay fresh,
     # setpoints still arrive, only telemetry ages.
     rig = Rig(clock, freshness={"telemetry_deadline_s": 0.5, "hold_after_s": 0.5})
     await rig.fly()
@@ -521,3 +521,28 @@ async def test_the_evidence_map_is_validated_once_per_frame(
         await rig.step()
     assert rig.loop.status.frames_processed >= 3 and rig.loop.status.corrupt_frames == 0
     assert checks == []
+
+
+async def test_the_neural_state_is_logged_on_neural_activity(clock: FakeClock) -> None:
+    import numpy as np
+
+    from companion.controller import NeuralController
+    from companion.recorder import channels
+
+    rig = Rig(clock, recorder={"image_every_n": 1})
+    logged: list[tuple[str, np.ndarray, dict]] = []
+    rig.recorder.log_array = (  # type: ignore[method-assign]
+        lambda channel, t_s, array, **kw: logged.append((channel, array, kw))
+    )
+    controller = NeuralController.from_config(rig.cfg.controller)
+    rig.loop._controller = controller
+    await rig.fly()
+    for _ in range(4):
+        await rig.step()
+    activity = [(array, kw) for channel, array, kw in logged if channel == channels.ACTIVITY]
+    evidence = [array for channel, array, _kw in logged if channel == channels.EVIDENCE]
+    assert activity and len(activity) == len(evidence)  # with every logged evidence map
+    array, kw = activity[-1]
+    assert kw["encoding"] == "raw" and array.dtype == np.float32
+    assert array.shape == (rig.cfg.controller.rows, rig.cfg.controller.cols)
+    np.testing.assert_array_equal(array.reshape(-1), controller.state.astype(np.float32))
