@@ -1,11 +1,14 @@
-"""The control loop: a fixed setpoint rate, independent of the camera.
+"""The control loop: the per-frame pipeline and the one setpoint stream.
 
-Every tick (default 20 Hz): read the newest telemetry; apply the pilot-always-wins rule; if a new
-frame arrived, run evidence -> suppression mask -> controller -> behaviour on it (a corrupt frame
-is counted and dropped: it never reaches the setpoint stream); judge freshness end to end (capture
-time of the frame behind the command vs now); pass the command through the safety envelope; send
-it. :meth:`ControlLoop.tick` takes the time explicitly, so tests drive it with a fake clock;
-:meth:`ControlLoop.run` is the real-time scheduler around it.
+Frame-triggered (:meth:`ControlLoop.run`): a new frame is processed as it arrives, in one worker
+thread off the event loop (evidence -> check -> suppression mask -> controller), and the tick that
+follows sends its setpoint at once; between frames a keep-alive tick sends at
+``loop.setpoint_rate_hz`` at least (default 20 Hz), so the autopilot's stream never starves.
+Every tick: read the newest telemetry; apply the pilot-always-wins rule; apply the frame's result
+(behaviour, events; a corrupt frame is counted and dropped: it never reaches the setpoint stream);
+judge freshness end to end (capture time of the frame behind the command vs now); pass the command
+through the safety envelope; send it. :meth:`ControlLoop.tick` takes the time explicitly and
+processes the newest frame inline, so tests drive it with a fake clock.
 
 Actions that take seconds (hold, land, return) are not awaited in the tick: the loop hands them to
 ``request_action`` (the service runs them) and stops commanding at once.
@@ -15,6 +18,8 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import concurrent.futures
+import contextlib
 import dataclasses
 import logging
 import math
@@ -153,6 +158,18 @@ class LoopStatus:
     targets_reached: int = 0
     overrun_ticks: int = 0
     last_event: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class _Computed:
+    """A frame's evidence and controller output (or why it was corrupt), computed in the worker."""
+
+    frame: Frame
+    generation: int
+    evidence: np.ndarray | None = None
+    output: ControllerOutput | None = None
+    dt_s: float = 0.0
+    error: str | None = None
 
 
 def _finite(value: float) -> float | None:
@@ -319,6 +336,10 @@ class ControlLoop:
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
         self.status = LoopStatus()
         self.changed = asyncio.Event()
+        self._generation = 0  # bumped by begin_prestream: older frame results are dropped
+        self._reset_due_s: float | None = None
+        self._computing = False
+        self._frame_ready = asyncio.Event()
 
     @property
     def events(self) -> collections.deque[LoopEvent]:
@@ -329,13 +350,28 @@ class ControlLoop:
 
     def begin_prestream(self, now_s: float) -> None:
         """Start streaming zero setpoints (the autopilot needs them before offboard)."""
-        self._controller.reset()
-        self._evidence.reset()
-        self.behaviour.reset(now_s)
+        self._generation += 1  # a frame being computed now belongs to the old run: dropped
+        self._reset_due_s = now_s
+        self._reset_pipeline()
         self._good_capture_s = None
         self._desired = VelocityCommand.zero()
         self.prestream_since_s = None
         self.flight.begin_prestream(now_s)
+
+    def _reset_pipeline(self) -> None:
+        """Reset controller, evidence stage and behaviour, unless the frame worker is using them
+        (then once it is done)."""
+        if self._reset_due_s is None or self._computing:
+            return
+        self._controller.reset()
+        self._evidence.reset()
+        self.behaviour.reset(self._reset_due_s)
+        self._reset_due_s = None
+
+    def frame_arrived(self) -> None:
+        """The camera delivered a new frame (the service's camera task calls this): wake
+        :meth:`run` to process it now rather than at the next keep-alive tick."""
+        self._frame_ready.set()
 
     # --- the tick ------------------------------------------------------------------------------
 
@@ -343,9 +379,21 @@ class ControlLoop:
         self.flight.emit(now_s, name, **fields)
 
     async def tick(self, now_s: float | None = None) -> None:
+        """One tick with the newest frame, if new, processed inline (tests drive this with a fake
+        clock; :meth:`run` processes frames in the frame worker instead)."""
         t0 = time.perf_counter()
         now = self._clock() if now_s is None else now_s
         tel = self._link.telemetry()
+        frame = self._new_frame()
+        computed = None
+        if frame is not None:
+            computed = self._compute(frame, tel, now, self._generation)
+        await self._tick(now, tel, computed, t0)
+
+    async def _tick(
+        self, now: float, tel: TelemetrySnapshot, computed: _Computed | None, t0: float
+    ) -> None:
+        """Guard, the frame's result (if any), the setpoint, sent at once."""
         flight = self.flight
         # Watched in every mode: a telemetry gap seen while idle still counts when it matters.
         mode_known = flight.watch(tel, now)
@@ -364,8 +412,8 @@ class ControlLoop:
             if change is ModeChange.NOT_CONFIRMED:
                 flight.request(Action.HOLD)
 
-        # 2. The newest frame, if it is new.
-        self._process_frame(tel, now)
+        # 2. The newest frame's result, if there is one.
+        new_frame = computed is not None and self._apply(computed, tel, now)
 
         # 3. The setpoint.
         command = VelocityCommand.zero()
@@ -388,7 +436,8 @@ class ControlLoop:
             sent = await self._send(command)
             healthy = sent and healthy
             zeroed = sent and command.is_zero()
-            if sent and self._good_capture_s is not None:
+            if sent and new_frame and self._good_capture_s is not None:
+                # Capture to the first setpoint from that frame (keep-alives repeat it).
                 self._e2e_s.append(self._clock() - self._good_capture_s)
             if stage >= Escalation.HOLD:
                 flight.escalate(stage, now)
@@ -424,11 +473,20 @@ class ControlLoop:
         self.watchdog.sent(command, fresh_until_s)
         return True
 
-    def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:
+    def _new_frame(self) -> Frame | None:
+        """The newest frame if it is one not taken yet (and takes it)."""
         frame = self._latest_frame()
         if frame is None or frame.seq == self._last_seq:
-            return
+            return None
         self._last_seq = frame.seq
+        return frame
+
+    def _compute(
+        self, frame: Frame, tel: TelemetrySnapshot, now: float, generation: int
+    ) -> _Computed:
+        """The heavy part of a frame: evidence -> check -> suppression mask -> controller. Runs
+        in the frame worker thread (or inline); touches only the pipeline sections.
+        ``generation``: the restart count when it was asked for (a later restart drops it)."""
         try:
             evidence = _check_evidence(self._evidence.process(frame), frame)
             here_ne_m = (tel.north_m, tel.east_m)
@@ -439,9 +497,21 @@ class ControlLoop:
                 dt_s = min(max(frame.t_capture_s - self._last_capture_s, 1e-3), 0.5)
             output = self._controller.update(evidence, dt_s, checked=True)
         except (EvidenceError, InputError) as exc:
+            return _Computed(frame, generation, error=str(exc))
+        return _Computed(frame, generation, evidence=evidence, output=output, dt_s=dt_s)
+
+    def _apply(self, computed: _Computed, tel: TelemetrySnapshot, now: float) -> bool:
+        """The rest of a frame, on the event loop: behaviour, events, mission end, logging.
+        True when the frame gave a new command."""
+        frame = computed.frame
+        if computed.generation != self._generation:
+            return False  # computed before a restart (begin_prestream): its state is gone
+        if computed.error is not None or computed.output is None or computed.evidence is None:
             self._corrupt += 1
-            self._event(now, "corrupt_frame", seq=frame.seq, error=str(exc))
-            return
+            self._event(now, "corrupt_frame", seq=frame.seq, error=computed.error)
+            return False
+        evidence, output, dt_s = computed.evidence, computed.output, computed.dt_s
+        here_ne_m = (tel.north_m, tel.east_m)
         self._last_capture_s = frame.t_capture_s
         self._processed += 1
         decision = self.behaviour.step(output, tel.yaw_deg, now, here_ne_m)
@@ -483,6 +553,7 @@ class ControlLoop:
             self._log_activity(now)
         if BehaviourEvent.MISSION_COMPLETE in decision.events:
             self._event(now, "mission_complete_request", request=decision.request.value)
+        return True
 
     def _log_activity(self, now: float) -> None:
         """The neural state (rows x cols, raw float32) on ``/neural/activity``, when the
@@ -620,16 +691,53 @@ class ControlLoop:
         }
 
     async def run(self) -> None:
-        """Tick at ``loop.setpoint_rate_hz`` until cancelled (overruns skip, never bunch up)."""
-        loop = asyncio.get_running_loop()
+        """Frame-triggered control until cancelled: each new frame is processed as it arrives in
+        one worker thread (off the event loop) and its setpoint sent at once; between frames a
+        keep-alive tick sends the setpoint at ``loop.setpoint_rate_hz`` at least (counted from
+        the last setpoint; overruns skip, never bunch up)."""
+        aloop = asyncio.get_running_loop()
         period_s = 1.0 / self._cfg.loop.setpoint_rate_hz
-        next_t = loop.time()
-        while True:
-            await self.tick()
-            next_t += period_s
-            delay = next_t - loop.time()
-            if delay < 0.0:
-                self._overruns += 1
-                next_t = loop.time()
-                delay = 0.0
-            await asyncio.sleep(delay)
+        worker = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="frame-worker")
+        pending: asyncio.Future[_Computed] | None = None
+        t0 = 0.0
+        next_t = aloop.time()
+        try:
+            while True:
+                if pending is None:
+                    self._frame_ready.clear()  # before looking: a frame after this wakes us
+                    self._reset_pipeline()
+                    frame = self._new_frame()
+                    if frame is not None:
+                        t0 = time.perf_counter()
+                        self._computing = True
+                        pending = aloop.run_in_executor(
+                            worker, self._compute, frame, self._link.telemetry(), self._clock(),
+                            self._generation,
+                        )
+                timeout_s = max(0.0, next_t - aloop.time())
+                if pending is not None:
+                    done, _ = await asyncio.wait({pending}, timeout=timeout_s)
+                    if pending in done:
+                        computed = pending.result()
+                        pending = None
+                        self._computing = False
+                        self._reset_pipeline()
+                        await self._tick(self._clock(), self._link.telemetry(), computed, t0)
+                        next_t = aloop.time() + period_s
+                        continue
+                else:
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(timeout_s):
+                            await self._frame_ready.wait()
+                    if self._frame_ready.is_set():
+                        continue
+                if aloop.time() >= next_t:  # keep-alive
+                    await self._tick(self._clock(), self._link.telemetry(), None,
+                                     time.perf_counter())
+                    next_t += period_s
+                    if next_t < aloop.time():
+                        self._overruns += 1
+                        next_t = aloop.time()
+        finally:
+            self._computing = False
+            worker.shutdown(wait=False, cancel_futures=True)

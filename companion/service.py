@@ -2,11 +2,12 @@
 
 Phases (as uvicorn's server): **startup** (build the evidence stage and controller, open the
 recorder, connect the link with a deadline, open the camera, open the control socket, tell systemd
-READY=1), **main loop** (a TaskGroup of: the control loop at the fixed setpoint rate, the camera
-reader filling a newest-frame slot, the slow-action runner, the health task), **shutdown**
-(triggered by SIGTERM/SIGINT or :meth:`CompanionService.request_exit`): stop commanding, zero
-velocity, leave offboard (hold), close the control socket and the camera, flush and close the
-flight log, close the MAVSDK connection. The old signal handlers are restored afterwards.
+READY=1), **main loop** (a TaskGroup of: the control loop, frame-triggered with a fixed-rate
+keep-alive, the camera reader filling a newest-frame slot, the slow-action runner, the health
+task), **shutdown** (triggered by SIGTERM/SIGINT or :meth:`CompanionService.request_exit`): stop
+commanding, zero velocity, leave offboard (hold), close the control socket and the camera, flush
+and close the flight log, close the MAVSDK connection. The old signal handlers are restored
+afterwards.
 
 Use in process (tests, ``companion demo``)::
 
@@ -226,7 +227,7 @@ class CompanionService:
         async with asyncio.TaskGroup() as group:
             tasks = [
                 group.create_task(ops.run.loop.run(), name="control-loop"),
-                group.create_task(self._camera_task(ops.run.camera), name="camera"),
+                group.create_task(self._camera_task(ops.run), name="camera"),
                 group.create_task(ops.run_actions(), name="actions"),
                 group.create_task(self._health_task(ops.run), name="health"),
             ]
@@ -285,11 +286,12 @@ class CompanionService:
         if self._recorder is not None:
             self._recorder.log(channels.DECISION, self._clock(), {"event": name, **fields})
 
-    async def _camera_task(self, camera: CameraSource) -> None:
+    async def _camera_task(self, run: Running) -> None:
         backoff_s = 0.2
         while True:
             try:
-                self._frame = await camera.recv()
+                self._frame = await run.camera.recv()
+                run.loop.frame_arrived()  # processed now, not at the next keep-alive tick
                 self._camera_error = None
                 backoff_s = 0.2
             except EndOfStream:

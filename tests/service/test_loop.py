@@ -546,3 +546,41 @@ async def test_the_neural_state_is_logged_on_neural_activity(clock: FakeClock) -
     assert kw["encoding"] == "raw" and array.dtype == np.float32
     assert array.shape == (rig.cfg.controller.rows, rig.cfg.controller.cols)
     np.testing.assert_array_equal(array.reshape(-1), controller.state.astype(np.float32))
+
+
+async def test_a_frame_computed_across_a_restart_is_dropped_and_the_reset_waits_for_it(
+    clock: FakeClock,
+) -> None:
+    import asyncio
+    import threading
+
+    release = threading.Event()
+    started = threading.Event()
+
+    class SlowEvidence(FakeEvidence):
+        def process(self, frame):  # type: ignore[no-untyped-def]
+            started.set()
+            release.wait(5.0)
+            return super().process(frame)
+
+    rig = Rig(clock)
+    evidence = SlowEvidence()
+    rig.loop._evidence = evidence
+    await rig.link.connect()
+    rig.new_frame(target_cols=slice(0, 64))
+    running = asyncio.create_task(rig.loop.run())
+    try:
+        await asyncio.to_thread(started.wait, 5.0)  # the worker is inside process()
+        rig.loop.begin_prestream(clock())  # a restart while the frame is computed
+        assert evidence.resets == 0 and rig.controller.resets == 0  # not under the worker
+        release.set()
+        async with asyncio.timeout(5.0):
+            while evidence.resets == 0:
+                await asyncio.sleep(0.01)
+        await asyncio.sleep(0.1)
+        assert rig.controller.resets == 1
+        assert rig.loop.status.frames_processed == 0  # its result belonged to the old run
+    finally:
+        running.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await running

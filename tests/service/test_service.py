@@ -410,15 +410,18 @@ async def test_a_hung_event_loop_gets_its_setpoint_zeroed_by_the_watchdog_thread
     parts: Parts,
 ) -> None:
     hang = asyncio.Event()
+    log = parts.recorder.log
 
-    class HangingEvidence(FakeEvidence):
-        def process(self, frame):
-            if hang.is_set():
-                hang.clear()
-                time.sleep(1.0)  # blocks the whole event loop, as a stuck native call would
-            return super().process(frame)
+    def hanging_log(channel: str, t_s: float, message: dict) -> None:
+        # (Frames are processed in the frame worker, off the event loop: the stuck call is one
+        # the event loop makes itself, here the recorder's, as a stuck native call would be.)
+        if hang.is_set() and channel == "/control/step":
+            hang.clear()
+            time.sleep(1.0)  # blocks the whole event loop
+        log(channel, t_s, message)
 
-    kwargs = {**parts.kwargs(), "evidence": HangingEvidence()}
+    parts.recorder.log = hanging_log  # type: ignore[method-assign]
+    kwargs = parts.kwargs()
     async with run_service(service_config(), **kwargs) as svc:
         await flying(svc)
         await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
@@ -663,3 +666,46 @@ async def test_a_security_event_stops_commanding_and_holds(parts: Parts) -> None
         assert parts.link.setpoints[-1].command.is_zero()
         assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
         assert svc.status()["security"] == "a second source claims system 1"
+
+
+# --- frame-triggered control (issue 14 item 4) ------------------------------------------------
+
+
+async def test_each_new_frame_is_processed_off_the_event_loop_and_its_setpoint_sent_at_once(
+    parts: Parts,
+) -> None:
+    import threading
+
+    threads: set[str] = set()
+
+    class WhereEvidence(FakeEvidence):
+        def process(self, frame):  # type: ignore[no-untyped-def]
+            threads.add(threading.current_thread().name)
+            return super().process(frame)
+
+    # A slow keep-alive (4 Hz): a 30 Hz camera must still get one setpoint per frame.
+    cfg = service_config(loop={"setpoint_rate_hz": 4.0})
+    kwargs = {**parts.kwargs(), "evidence": WhereEvidence()}
+    async with run_service(cfg, **kwargs) as svc:
+        await flying(svc)
+        assert svc.loop is not None
+        processed = svc.loop.status.frames_processed
+        sent = len(parts.link.setpoints)
+        await asyncio.sleep(1.0)
+        frames = svc.loop.status.frames_processed - processed
+        setpoints = len(parts.link.setpoints) - sent
+        assert frames >= 10  # the 30 Hz camera, on a loaded machine
+        assert setpoints >= frames  # one per frame (and keep-alives): not 4 a second
+        assert threads and all(name.startswith("frame-worker") for name in threads)
+
+
+async def test_the_keep_alive_streams_while_no_frames_come(parts: Parts) -> None:
+    async with run_service(service_config(freshness={"hold_after_s": 30.0}),
+                           **parts.kwargs()) as svc:
+        await flying(svc)
+        parts.camera.push = lambda frame: None  # the camera stops
+        await asyncio.sleep(0.1)
+        sent = len(parts.link.setpoints)
+        await asyncio.sleep(0.5)
+        assert len(parts.link.setpoints) - sent >= 5  # the 20 Hz keep-alive (zero: stale frame)
+        assert parts.link.setpoints[-1].command.is_zero()
