@@ -149,7 +149,12 @@ def register(app: typer.Typer) -> None:
         """
         import asyncio
         import logging
+        import os
 
+        # One BLAS thread unless told otherwise (before numpy loads): the neural hot path does
+        # tiny matrix products, which multi-threaded OpenBLAS turns into milliseconds.
+        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")
         from companion.config import load_config
         from companion.errors import CompanionError, ConfigError
 

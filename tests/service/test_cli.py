@@ -142,3 +142,28 @@ def test_flight_commands_drive_a_running_service(tmp_path: Path) -> None:
         for row in ["link", "mode", "armed", "altitude", "frame age", "loop latency",
                     "decision state", "chosen direction", "dominant eigenvalue", "command"]:
             assert row in result.output
+
+
+def test_companion_run_limits_blas_threads_before_numpy_loads() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import os, sys\n"
+        "for n in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):\n"
+        "    os.environ.pop(n, None)\n"
+        "from typer.testing import CliRunner\n"
+        "from companion.cli import app\n"
+        "loaded = []\n"
+        "real = os.environ.setdefault\n"
+        "def spy(k, v):\n"
+        "    loaded.append('numpy' in sys.modules)\n"
+        "    return real(k, v)\n"
+        "os.environ.setdefault = spy\n"
+        "CliRunner().invoke(app, ['run', '--config', '/nonexistent/companion.yaml'])\n"
+        "print(os.environ.get('OPENBLAS_NUM_THREADS'), os.environ.get('OMP_NUM_THREADS'), "
+        "loaded)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split("\n")[-2]
+    assert out == "1 1 [False, False, False]"
