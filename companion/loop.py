@@ -1,11 +1,14 @@
-"""The control loop: a fixed setpoint rate, independent of the camera.
+"""The control loop: the per-frame pipeline and the one setpoint stream.
 
-Every tick (default 20 Hz): read the newest telemetry; apply the pilot-always-wins rule; if a new
-frame arrived, run evidence -> suppression mask -> controller -> behaviour on it (a corrupt frame
-is counted and dropped: it never reaches the setpoint stream); judge freshness end to end (capture
-time of the frame behind the command vs now); pass the command through the safety envelope; send
-it. :meth:`ControlLoop.tick` takes the time explicitly, so tests drive it with a fake clock;
-:meth:`ControlLoop.run` is the real-time scheduler around it.
+Frame-triggered (:meth:`ControlLoop.run`): a new frame is processed as it arrives, in one worker
+thread off the event loop (evidence -> check -> suppression mask -> controller), and the tick that
+follows sends its setpoint at once; between frames a keep-alive tick sends at
+``loop.setpoint_rate_hz`` at least (default 20 Hz), so the autopilot's stream never starves.
+Every tick: read the newest telemetry; apply the pilot-always-wins rule; apply the frame's result
+(behaviour, events; a corrupt frame is counted and dropped: it never reaches the setpoint stream);
+judge freshness end to end (capture time of the frame behind the command vs now); pass the command
+through the safety envelope; send it. :meth:`ControlLoop.tick` takes the time explicitly and
+processes the newest frame inline, so tests drive it with a fake clock.
 
 Actions that take seconds (hold, land, return) are not awaited in the tick: the loop hands them to
 ``request_action`` (the service runs them) and stops commanding at once.
@@ -15,39 +18,51 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import enum
+import concurrent.futures
+import contextlib
+import dataclasses
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 from companion.behaviour import Behaviour, BehaviourEvent, BehaviourState, MissionRequest
 from companion.config import ServiceConfig
 from companion.errors import EvidenceError, InputError, VehicleError
+from companion.flight import (
+    Action,
+    Escalation,
+    Flight,
+    FlightState,
+    GuardState,
+    LoopEvent,
+    LoopMode,
+    ModeChange,
+)
 from companion.recorder import channels
 from companion.recorder.channels import control_step_message
-from companion.safety import (
-    Escalation,
-    FreshnessMonitor,
-    GuardState,
-    LimitReason,
-    ModeGuard,
-    ModeWatch,
-    SafetyEnvelope,
-)
+from companion.safety import LimitReason, SafetyEnvelope
 from companion.sections import Controller, EvidenceStage
 from companion.types import ControllerOutput, DecisionPhase, Frame, VelocityCommand
-from companion.vehicle.base import FlightMode, TelemetrySnapshot, VehicleLink
+from companion.vehicle.base import TelemetrySnapshot, VehicleLink
+
+__all__ = [
+    "Action",
+    "ControlLoop",
+    "LoopEvent",
+    "LoopMode",
+    "LoopStatus",
+    "NullRecorder",
+    "Recorder",
+    "SetpointWatchdog",
+]
 
 log = logging.getLogger(__name__)
-
-#: While escalated to hold but the heartbeat still shows offboard, ask for hold again this often.
-HOLD_RETRY_S = 2.0
 
 #: The setpoint watchdog lets the loop this many setpoint periods past the freshness deadline to
 #: send its own zero before it zeroes the setpoint itself.
@@ -55,11 +70,20 @@ WATCHDOG_GRACE_PERIODS = 2.0
 
 
 class Recorder(Protocol):
-    def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None: ...
+    """What the service and the loop need of a flight recorder; ``FlightRecorder`` is one (its
+    methods answer whether the record was queued: callers here ignore the answer)."""
+
+    def log(self, channel: str, t_s: float, message: Mapping[str, Any]) -> object: ...
 
     def log_array(
-        self, channel: str, t_s: float, array: np.ndarray, *, value_max: float = 1.0
-    ) -> None: ...
+        self,
+        channel: str,
+        t_s: float,
+        array: np.ndarray,
+        *,
+        encoding: Literal["png", "raw"] = "png",
+        value_max: float = 1.0,
+    ) -> object: ...
 
     def log_image(
         self,
@@ -69,47 +93,41 @@ class Recorder(Protocol):
         *,
         seq: int | None = None,
         t_capture_s: float | None = None,
-    ) -> None: ...
+    ) -> object: ...
+
+    def close(self) -> None: ...
 
 
 class NullRecorder:
     """A recorder that records nothing."""
 
-    def log(self, channel: str, t_s: float, message: dict[str, Any]) -> None:
+    def log(self, channel: str, t_s: float, message: Mapping[str, Any]) -> None:
         pass
 
-    def log_array(self, channel: str, t_s: float, array: np.ndarray, **_: Any) -> None:
+    def log_array(
+        self,
+        channel: str,
+        t_s: float,
+        array: np.ndarray,
+        *,
+        encoding: Literal["png", "raw"] = "png",
+        value_max: float = 1.0,
+    ) -> None:
         pass
 
-    def log_image(self, channel: str, t_s: float, image_bgr: np.ndarray, **_: Any) -> None:
+    def log_image(
+        self,
+        channel: str,
+        t_s: float,
+        image_bgr: np.ndarray,
+        *,
+        seq: int | None = None,
+        t_capture_s: float | None = None,
+    ) -> None:
         pass
 
-
-class LoopMode(enum.Enum):
-    """Whether the loop commands the vehicle."""
-
-    IDLE = "idle"  # not commanding (on the ground, stopped, overridden, escalated)
-    PRESTREAM = "prestream"  # streaming zero setpoints before the switch to offboard
-    ACTIVE = "active"  # commanding
-
-
-class Action(enum.Enum):
-    """Slow actions the loop asks the service to perform."""
-
-    HOLD = "hold"
-    LAND = "land"
-    RETURN = "return"
-
-
-@dataclass(frozen=True, slots=True)
-class LoopEvent:
-    """Something that happened: ``name`` (e.g. ``committed``, ``target_reached``,
-    ``pilot_override``, ``escalate_hold``, ``corrupt_frame``), wall time, and details.
-    Decision and target events carry ``position_ned_m`` (from telemetry, relative to home)."""
-
-    t_s: float
-    name: str
-    fields: dict[str, Any]
+    def close(self) -> None:
+        pass
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +137,7 @@ class LoopStatus:
     t_s: float = 0.0
     mode: LoopMode = LoopMode.IDLE
     guard: GuardState = GuardState.IDLE
+    state: FlightState = FlightState.DISCONNECTED
     escalation: Escalation = Escalation.FRESH
     stale_reason: str | None = None
     behaviour: BehaviourState = BehaviourState.SEEKING
@@ -141,7 +160,24 @@ class LoopStatus:
     last_event: str | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class _Computed:
+    """A frame's evidence and controller output (or why it was corrupt), computed in the worker."""
+
+    frame: Frame
+    generation: int
+    evidence: np.ndarray | None = None
+    output: ControllerOutput | None = None
+    dt_s: float = 0.0
+    error: str | None = None
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
 def _check_evidence(evidence: Any, frame: Frame) -> np.ndarray:
+    """The one validation of a frame's evidence map (the controller then checks only its shape)."""
     if not isinstance(evidence, np.ndarray) or evidence.ndim != 2 or evidence.size == 0:
         raise EvidenceError(f"frame {frame.seq}: evidence is not an H x W array")
     if evidence.dtype.kind not in "fiub":  # complex or object maps cannot be judged
@@ -239,7 +275,11 @@ class SetpointWatchdog:
 
 
 class ControlLoop:
-    """One owner of the setpoint stream (see the module docstring)."""
+    """The per-frame pipeline and the one setpoint stream (see the module docstring).
+
+    Whether it may command, and every escalation, is the flight state machine's
+    (:class:`~companion.flight.Flight`): the loop asks it each tick and streams what it allows.
+    """
 
     def __init__(
         self,
@@ -249,7 +289,8 @@ class ControlLoop:
         evidence: EvidenceStage,
         controller: Controller,
         latest_frame: Callable[[], Frame | None],
-        request_action: Callable[[Action], None],
+        request_action: Callable[[Action], None] | None = None,
+        flight: Flight | None = None,
         recorder: Recorder | None = None,
         on_tick: Callable[[bool], None] | None = None,
         clock: Callable[[], float] = time.time,
@@ -259,15 +300,16 @@ class ControlLoop:
         self._evidence = evidence
         self._controller = controller
         self._latest_frame = latest_frame
-        self._request_action = request_action
         self._recorder: Recorder = recorder if recorder is not None else NullRecorder()
+        if flight is None:
+            if request_action is None:
+                raise TypeError("ControlLoop needs a flight state machine or request_action")
+            flight = Flight(config, request_action=request_action, recorder=self._recorder)
+        #: The flight state machine this loop streams for (the service owns it).
+        self.flight = flight
         self._on_tick = on_tick
         self._clock = clock
         self.envelope = SafetyEnvelope(config.safety, config.freshness.telemetry_deadline_s)
-        self.freshness = FreshnessMonitor(config.freshness)
-        self.guard = ModeGuard(config.link.mode_confirm_timeout_s)
-        #: Whether the flight mode is known (the service's action runner asks it too).
-        self.mode_watch = ModeWatch(config.freshness.telemetry_deadline_s)
         self.behaviour = Behaviour(config.behaviour, config.controller.hfov_deg)
         period_s = 1.0 / config.loop.setpoint_rate_hz
         #: Zeroes the setpoint from its own thread if this loop hangs (the service starts it).
@@ -278,7 +320,6 @@ class ControlLoop:
             clock=clock,
         )
         self._watchdog_fired = 0
-        self.mode = LoopMode.IDLE
         #: When the first pre-stream setpoint was really sent (the autopilot counts from there).
         self.prestream_since_s: float | None = None
         self._last_seq: int | None = None
@@ -290,113 +331,104 @@ class ControlLoop:
         self._processed = 0
         self._sent = 0
         self._overruns = 0
-        self._last_event: str | None = None
         self._latencies_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._e2e_s: collections.deque[float] = collections.deque(maxlen=12000)
         self._send_t_s: collections.deque[float] = collections.deque(maxlen=12000)
-        self._escalated_to = Escalation.FRESH
-        self._hold_requested_s = -math.inf
-        #: Whether the escalation's hold was performed: None pending, False skipped or failed.
-        #: A HOLD seen after a skipped hold is someone else's (a failsafe's, a pilot's LOITER).
-        self._hold_ours: bool | None = None
         self.status = LoopStatus()
-        self.events: collections.deque[LoopEvent] = collections.deque(maxlen=500)
         self.changed = asyncio.Event()
-        self.event_added = asyncio.Event()
+        self._generation = 0  # bumped by begin_prestream: older frame results are dropped
+        self._reset_due_s: float | None = None
+        self._computing = False
+        self._frame_ready = asyncio.Event()
+
+    @property
+    def events(self) -> collections.deque[LoopEvent]:
+        """The recent events (the flight state machine's log)."""
+        return self.flight.events
 
     # --- commands from the service ---------------------------------------------------------
 
     def begin_prestream(self, now_s: float) -> None:
         """Start streaming zero setpoints (the autopilot needs them before offboard)."""
-        self._controller.reset()
-        self._evidence.reset()
-        self.behaviour.reset(now_s)
-        self.freshness.reset()
-        self._escalated_to = Escalation.FRESH
+        self._generation += 1  # a frame being computed now belongs to the old run: dropped
+        self._reset_due_s = now_s
+        self._reset_pipeline()
         self._good_capture_s = None
         self._desired = VelocityCommand.zero()
-        self.mode = LoopMode.PRESTREAM
         self.prestream_since_s = None
-        self._event(now_s, "prestream")
+        self.flight.begin_prestream(now_s)
 
-    def engage(self, now_s: float) -> None:
-        """Offboard was requested: command once the heartbeat confirms the mode."""
-        self.guard.request(now_s)
-        self.mode = LoopMode.ACTIVE
-        self._event(now_s, "offboard_requested")
+    def _reset_pipeline(self) -> None:
+        """Reset controller, evidence stage and behaviour, unless the frame worker is using them
+        (then once it is done)."""
+        if self._reset_due_s is None or self._computing:
+            return
+        self._controller.reset()
+        self._evidence.reset()
+        self.behaviour.reset(self._reset_due_s)
+        self._reset_due_s = None
 
-    def disengage(self, now_s: float, why: str) -> None:
-        """Stop commanding at once (the caller then leaves offboard or lets the pilot have it)."""
-        self.guard.release()
-        self.mode = LoopMode.IDLE
-        self._event(now_s, why)
-
-    def action_outcome(self, action: Action, *, performed: bool) -> None:
-        """The service's word on an action this loop asked for: performed, or skipped/failed."""
-        if action is Action.HOLD:
-            self._hold_ours = performed
-
-    def cancel_escalation(self, now_s: float, why: str = "escalation_cancelled") -> None:
-        """Forget a pending hold -> land/return escalation (an operator or the pilot acted)."""
-        pending = self._escalated_to, self.freshness.stage
-        if any(stage is not Escalation.FRESH for stage in pending):
-            self._event(now_s, why)
-        self._escalated_to = Escalation.FRESH
-        self.freshness.reset()
+    def frame_arrived(self) -> None:
+        """The camera delivered a new frame (the service's camera task calls this): wake
+        :meth:`run` to process it now rather than at the next keep-alive tick."""
+        self._frame_ready.set()
 
     # --- the tick ------------------------------------------------------------------------------
 
     def _event(self, now_s: float, name: str, **fields: Any) -> None:
-        self._last_event = name
-        self.events.append(LoopEvent(now_s, name, fields))
-        self._recorder.log(channels.DECISION, now_s, {"event": name, **fields})
-        self.event_added.set()
-        self.event_added.clear()
+        self.flight.emit(now_s, name, **fields)
 
     async def tick(self, now_s: float | None = None) -> None:
+        """One tick with the newest frame, if new, processed inline (tests drive this with a fake
+        clock; :meth:`run` processes frames in the frame worker instead)."""
         t0 = time.perf_counter()
         now = self._clock() if now_s is None else now_s
         tel = self._link.telemetry()
+        frame = self._new_frame()
+        computed = None
+        if frame is not None:
+            computed = self._compute(frame, tel, now, self._generation)
+        await self._tick(now, tel, computed, t0)
+
+    async def _tick(
+        self, now: float, tel: TelemetrySnapshot, computed: _Computed | None, t0: float
+    ) -> None:
+        """Guard, the frame's result (if any), the setpoint, sent at once."""
+        flight = self.flight
         # Watched in every mode: a telemetry gap seen while idle still counts when it matters.
-        mode_known = self.mode_watch.known(tel, now)
+        mode_known = flight.watch(tel, now)
         healthy = True
-        was_active = self.mode is LoopMode.ACTIVE
+        was_active = flight.mode is LoopMode.ACTIVE
         zeroed = False  # a zero setpoint went out in this tick
         if self.watchdog.fired != self._watchdog_fired:
             self._watchdog_fired = self.watchdog.fired
             self._event(now, "setpoint_watchdog_zeroed", count=self._watchdog_fired)
 
         # 1. Pilot always wins: judged from the heartbeat's flight mode.
-        if self.mode is LoopMode.ACTIVE:
-            state = self.guard.observe(tel.flight_mode, now)
-            if state is GuardState.OVERRIDDEN:
-                self.mode = LoopMode.IDLE
-                self._event(now, "pilot_override", mode=tel.flight_mode.value)
-                # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
-                healthy = zeroed = await self._send(VelocityCommand.zero())
-            elif state is GuardState.FAILED:
-                self.mode = LoopMode.IDLE
-                self._event(now, "offboard_not_confirmed", mode=tel.flight_mode.value)
-                healthy = zeroed = await self._send(VelocityCommand.zero())
-                self._request_action(Action.HOLD)
+        change = flight.observe_mode(tel, now)
+        if change is not ModeChange.NONE:
+            # One zero setpoint, so what MAVSDK keeps re-sending is harmless; then silence.
+            healthy = zeroed = await self._send(VelocityCommand.zero())
+            if change is ModeChange.NOT_CONFIRMED:
+                flight.request(Action.HOLD)
 
-        # 2. The newest frame, if it is new.
-        self._process_frame(tel, now)
+        # 2. The newest frame's result, if there is one.
+        new_frame = computed is not None and self._apply(computed, tel, now)
 
         # 3. The setpoint.
         command = VelocityCommand.zero()
         limits: frozenset[LimitReason] = frozenset()
-        stage = self.freshness.stage
-        if self.mode is LoopMode.PRESTREAM:
+        stage = flight.freshness.stage
+        if flight.mode is LoopMode.PRESTREAM:
             sent = await self._send(command)
             if sent and self.prestream_since_s is None:
                 self.prestream_since_s = now
             healthy = sent and healthy
-        elif self.mode is LoopMode.ACTIVE:
+        elif flight.mode is LoopMode.ACTIVE:
             # Commanding needs fresh telemetry and a known mode ("judged from the heartbeat").
             telemetry_age_s = tel.position_age_s(now) if mode_known else math.inf
-            stage = self.freshness.update(now, self._good_capture_s, telemetry_age_s)
-            if stage is Escalation.FRESH and self.guard.may_command:
+            stage = flight.freshness_update(now, self._good_capture_s, telemetry_age_s)
+            if flight.may_command(stage):
                 limited = self.envelope.limit(self._desired, tel, now)
                 command, limits = limited.command, limited.reasons
             # Zero (or the command) goes out in this tick even when escalating: with
@@ -404,55 +436,18 @@ class ControlLoop:
             sent = await self._send(command)
             healthy = sent and healthy
             zeroed = sent and command.is_zero()
-            if sent and self._good_capture_s is not None:
+            if sent and new_frame and self._good_capture_s is not None:
+                # Capture to the first setpoint from that frame (keep-alives repeat it).
                 self._e2e_s.append(self._clock() - self._good_capture_s)
             if stage >= Escalation.HOLD:
-                self._escalate(stage, now)
-        elif self._escalated_to is Escalation.HOLD:
-            # Escalated earlier (hold): keep the clock running toward land / return, unless the
-            # vehicle is no longer holding (pilot, ground station or failsafe took over: it wins).
-            # MAVSDK reports PX4 HOLD and ArduCopter BRAKE/LOITER alike as HOLD (checked in SITL).
-            # (Any HOLD reading will do: before the escalation the vehicle was in OFFBOARD.)
-            someone_elses_hold = tel.flight_mode is FlightMode.HOLD and self._hold_ours is False
-            if tel.flight_mode not in (FlightMode.HOLD, FlightMode.OFFBOARD) or someone_elses_hold:
-                self.cancel_escalation(now, f"escalation_yielded_to_{tel.flight_mode.value}")
-                stage = self.freshness.stage
-            else:
-                stage = self.freshness.update(now, None, math.inf)
-                if stage > self._escalated_to:
-                    self._escalate(stage, now)
-                elif (
-                    tel.flight_mode is FlightMode.OFFBOARD
-                    and mode_known
-                    and now - self._hold_requested_s >= HOLD_RETRY_S
-                ):
-                    # Still in offboard with nobody streaming (the hold was lost or skipped
-                    # while the link was down): ask again.
-                    self._hold_requested_s = now
-                    self._hold_ours = None
-                    self._event(now, "escalate_hold_retry")
-                    self._request_action(Action.HOLD)
-        elif (
-            # Escalated to land / return: if that was skipped (link down at the time) and the
-            # link is back with the vehicle still ours (OFFBOARD, or the HOLD we asked for), ask
-            # again. Any other mode (landing, returning, the pilot's) is left alone.
-            self._escalated_to in (Escalation.LAND, Escalation.RETURN)
-            and (
-                tel.flight_mode is FlightMode.OFFBOARD
-                or (tel.flight_mode is FlightMode.HOLD and self._hold_ours is not False)
-            )
-            and mode_known
-            and now - self._hold_requested_s >= HOLD_RETRY_S
-        ):
-            action = Action.LAND if self._escalated_to is Escalation.LAND else Action.RETURN
-            self._hold_requested_s = now
-            self._event(now, f"escalate_{action.value}_retry")
-            self._request_action(action)
+                flight.escalate(stage, now)
+        else:
+            stage = flight.idle_tick(tel, now, mode_known)
 
         # 4. The loop stopped commanding in this tick (mission end, escalation, override): the
         #    last setpoint it sent must be zero, since MAVSDK keeps re-sending it on its own thread
         #    until the hold / land the service asked for takes effect (or forever, if skipped).
-        if was_active and self.mode is not LoopMode.ACTIVE and not zeroed:
+        if was_active and flight.mode is not LoopMode.ACTIVE and not zeroed:
             healthy = await self._send(VelocityCommand.zero()) and healthy
 
         latency_s = time.perf_counter() - t0
@@ -462,25 +457,6 @@ class ControlLoop:
             self._on_tick(healthy)
         self.changed.set()
         self.changed.clear()
-
-    def _escalate(self, stage: Escalation, now: float) -> None:
-        if stage <= self._escalated_to:
-            return
-        self._escalated_to = stage
-        self._hold_requested_s = now
-        if stage is Escalation.HOLD:
-            self._hold_ours = None
-        reason = self.freshness.reason.value if self.freshness.reason else None
-        if self.mode is LoopMode.ACTIVE:
-            self.guard.release()
-            self.mode = LoopMode.IDLE
-        action = {
-            Escalation.HOLD: Action.HOLD,
-            Escalation.LAND: Action.LAND,
-            Escalation.RETURN: Action.RETURN,
-        }[stage]
-        self._event(now, f"escalate_{action.value}", reason=reason)
-        self._request_action(action)
 
     async def _send(self, command: VelocityCommand) -> bool:
         try:
@@ -497,11 +473,20 @@ class ControlLoop:
         self.watchdog.sent(command, fresh_until_s)
         return True
 
-    def _process_frame(self, tel: TelemetrySnapshot, now: float) -> None:
+    def _new_frame(self) -> Frame | None:
+        """The newest frame if it is one not taken yet (and takes it)."""
         frame = self._latest_frame()
         if frame is None or frame.seq == self._last_seq:
-            return
+            return None
         self._last_seq = frame.seq
+        return frame
+
+    def _compute(
+        self, frame: Frame, tel: TelemetrySnapshot, now: float, generation: int
+    ) -> _Computed:
+        """The heavy part of a frame: evidence -> check -> suppression mask -> controller. Runs
+        in the frame worker thread (or inline); touches only the pipeline sections.
+        ``generation``: the restart count when it was asked for (a later restart drops it)."""
         try:
             evidence = _check_evidence(self._evidence.process(frame), frame)
             here_ne_m = (tel.north_m, tel.east_m)
@@ -510,11 +495,23 @@ class ControlLoop:
                 dt_s = 1.0 / self._cfg.loop.setpoint_rate_hz
             else:
                 dt_s = min(max(frame.t_capture_s - self._last_capture_s, 1e-3), 0.5)
-            output = self._controller.update(evidence, dt_s)
+            output = self._controller.update(evidence, dt_s, checked=True)
         except (EvidenceError, InputError) as exc:
+            return _Computed(frame, generation, error=str(exc))
+        return _Computed(frame, generation, evidence=evidence, output=output, dt_s=dt_s)
+
+    def _apply(self, computed: _Computed, tel: TelemetrySnapshot, now: float) -> bool:
+        """The rest of a frame, on the event loop: behaviour, events, mission end, logging.
+        True when the frame gave a new command."""
+        frame = computed.frame
+        if computed.generation != self._generation:
+            return False  # computed before a restart (begin_prestream): its state is gone
+        if computed.error is not None or computed.output is None or computed.evidence is None:
             self._corrupt += 1
-            self._event(now, "corrupt_frame", seq=frame.seq, error=str(exc))
-            return
+            self._event(now, "corrupt_frame", seq=frame.seq, error=computed.error)
+            return False
+        evidence, output, dt_s = computed.evidence, computed.output, computed.dt_s
+        here_ne_m = (tel.north_m, tel.east_m)
         self._last_capture_s = frame.t_capture_s
         self._processed += 1
         decision = self.behaviour.step(output, tel.yaw_deg, now, here_ne_m)
@@ -541,10 +538,8 @@ class ControlLoop:
                 targets_reached=self.behaviour.targets_reached,
                 position_ned_m=where,
             )
-        if decision.request is not MissionRequest.NONE and self.mode is LoopMode.ACTIVE:
-            self.guard.release()
-            self.mode = LoopMode.IDLE
-            self._request_action(
+        if decision.request is not MissionRequest.NONE:
+            self.flight.mission_end(
                 Action.HOLD if decision.request is MissionRequest.HOLD else Action.LAND
             )
         step = control_step_message(frame.seq, dt_s, output)
@@ -555,8 +550,22 @@ class ControlLoop:
             )
             peak = float(evidence.max())
             self._recorder.log_array(channels.EVIDENCE, now, evidence, value_max=max(peak, 1e-6))
+            self._log_activity(now)
         if BehaviourEvent.MISSION_COMPLETE in decision.events:
             self._event(now, "mission_complete_request", request=decision.request.value)
+        return True
+
+    def _log_activity(self, now: float) -> None:
+        """The neural state (rows x cols, raw float32) on ``/neural/activity``, when the
+        controller has one (the neural controller's ``state``)."""
+        state = getattr(self._controller, "state", None)
+        if not isinstance(state, np.ndarray):
+            return
+        rows, cols = self._cfg.controller.rows, self._cfg.controller.cols
+        grid = state.reshape(rows, cols) if state.size == rows * cols else state
+        self._recorder.log_array(
+            channels.ACTIVITY, now, np.array(grid, dtype=np.float32), encoding="raw"
+        )
 
     def _record_tick(
         self,
@@ -568,13 +577,15 @@ class ControlLoop:
         latency_s: float,
     ) -> None:
         out = self._output
+        flight = self.flight
         frame_age = now - self._good_capture_s if self._good_capture_s is not None else math.inf
         self.status = LoopStatus(
             t_s=now,
-            mode=self.mode,
-            guard=self.guard.state,
+            mode=flight.mode,
+            guard=flight.guard.state,
+            state=flight.state_now,
             escalation=stage,
-            stale_reason=self.freshness.reason.value if self.freshness.reason else None,
+            stale_reason=flight.freshness.reason.value if flight.freshness.reason else None,
             behaviour=self.behaviour.state,
             frame_seq=self._last_seq,
             frame_age_s=frame_age,
@@ -592,9 +603,9 @@ class ControlLoop:
             setpoints_sent=self._sent,
             targets_reached=self.behaviour.targets_reached,
             overrun_ticks=self._overruns,
-            last_event=self._last_event,
+            last_event=flight.last_event,
         )
-        if self.mode is not LoopMode.IDLE:
+        if flight.mode is not LoopMode.IDLE:
             reason = stage.name.lower()
             if limits:
                 reason += ":" + ",".join(self.status.limits)
@@ -618,6 +629,36 @@ class ControlLoop:
                     "capture_to_setpoint_s": self._e2e_s[-1] if self._e2e_s else None,
                 },
             )
+
+    def status_json(self) -> dict[str, Any]:
+        """The loop's part of the service's ``status`` (JSON-friendly)."""
+        s = self.status
+        return {
+            "mode": s.mode.value,
+            "guard": s.guard.value,
+            "state": s.state.value,
+            "escalation": s.escalation.name.lower(),
+            "stale_reason": s.stale_reason,
+            "behaviour": s.behaviour.value,
+            "frame_seq": s.frame_seq,
+            "frame_age_s": _finite(s.frame_age_s),
+            "telemetry_age_s": _finite(s.telemetry_age_s),
+            "loop_latency_ms": s.loop_latency_s * 1e3,
+            "capture_to_setpoint_ms": _finite(s.capture_to_setpoint_s * 1e3),
+            "phase": s.phase.value,
+            "eigenvalue": _finite(s.eigenvalue_real),
+            "direction_body": list(s.direction_body) if s.direction_body else None,
+            "target_share": s.target_share,
+            "command": dataclasses.asdict(s.command),
+            "limits": list(s.limits),
+            "corrupt_frames": s.corrupt_frames,
+            "frames_processed": s.frames_processed,
+            "setpoints_sent": s.setpoints_sent,
+            "targets_reached": s.targets_reached,
+            "overrun_ticks": s.overrun_ticks,
+            "last_event": s.last_event,
+            "latency_ms": self.latency_stats_ms(),
+        }
 
     # --- latency statistics and the scheduler -------------------------------------------------
 
@@ -650,16 +691,53 @@ class ControlLoop:
         }
 
     async def run(self) -> None:
-        """Tick at ``loop.setpoint_rate_hz`` until cancelled (overruns skip, never bunch up)."""
-        loop = asyncio.get_running_loop()
+        """Frame-triggered control until cancelled: each new frame is processed as it arrives in
+        one worker thread (off the event loop) and its setpoint sent at once; between frames a
+        keep-alive tick sends the setpoint at ``loop.setpoint_rate_hz`` at least (counted from
+        the last setpoint; overruns skip, never bunch up)."""
+        aloop = asyncio.get_running_loop()
         period_s = 1.0 / self._cfg.loop.setpoint_rate_hz
-        next_t = loop.time()
-        while True:
-            await self.tick()
-            next_t += period_s
-            delay = next_t - loop.time()
-            if delay < 0.0:
-                self._overruns += 1
-                next_t = loop.time()
-                delay = 0.0
-            await asyncio.sleep(delay)
+        worker = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="frame-worker")
+        pending: asyncio.Future[_Computed] | None = None
+        t0 = 0.0
+        next_t = aloop.time()
+        try:
+            while True:
+                if pending is None:
+                    self._frame_ready.clear()  # before looking: a frame after this wakes us
+                    self._reset_pipeline()
+                    frame = self._new_frame()
+                    if frame is not None:
+                        t0 = time.perf_counter()
+                        self._computing = True
+                        pending = aloop.run_in_executor(
+                            worker, self._compute, frame, self._link.telemetry(), self._clock(),
+                            self._generation,
+                        )
+                timeout_s = max(0.0, next_t - aloop.time())
+                if pending is not None:
+                    done, _ = await asyncio.wait({pending}, timeout=timeout_s)
+                    if pending in done:
+                        computed = pending.result()
+                        pending = None
+                        self._computing = False
+                        self._reset_pipeline()
+                        await self._tick(self._clock(), self._link.telemetry(), computed, t0)
+                        next_t = aloop.time() + period_s
+                        continue
+                else:
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(timeout_s):
+                            await self._frame_ready.wait()
+                    if self._frame_ready.is_set():
+                        continue
+                if aloop.time() >= next_t:  # keep-alive
+                    await self._tick(self._clock(), self._link.telemetry(), None,
+                                     time.perf_counter())
+                    next_t += period_s
+                    if next_t < aloop.time():
+                        self._overruns += 1
+                        next_t = aloop.time()
+        finally:
+            self._computing = False
+            worker.shutdown(wait=False, cancel_futures=True)

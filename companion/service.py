@@ -2,11 +2,12 @@
 
 Phases (as uvicorn's server): **startup** (build the evidence stage and controller, open the
 recorder, connect the link with a deadline, open the camera, open the control socket, tell systemd
-READY=1), **main loop** (a TaskGroup of: the control loop at the fixed setpoint rate, the camera
-reader filling a newest-frame slot, the slow-action runner, the health task), **shutdown**
-(triggered by SIGTERM/SIGINT or :meth:`CompanionService.request_exit`): stop commanding, zero
-velocity, leave offboard (hold), close the control socket and the camera, flush and close the
-flight log, close the MAVSDK connection. The old signal handlers are restored afterwards.
+READY=1), **main loop** (a TaskGroup of: the control loop, frame-triggered with a fixed-rate
+keep-alive, the camera reader filling a newest-frame slot, the slow-action runner, the health
+task), **shutdown** (triggered by SIGTERM/SIGINT or :meth:`CompanionService.request_exit`): stop
+commanding, zero velocity, leave offboard (hold), close the control socket and the camera, flush
+and close the flight log, close the MAVSDK connection. The old signal handlers are restored
+afterwards.
 
 Use in process (tests, ``companion demo``)::
 
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import enum
 import logging
 import math
@@ -44,35 +44,21 @@ from companion.errors import (
     EndOfStream,
     SafetyError,
     VehicleError,
-    VehicleRejectedError,
-    VehicleTimeoutError,
 )
-from companion.loop import Action, ControlLoop, LoopEvent, LoopMode, NullRecorder, Recorder
+from companion.flight import Flight, LoopEvent, LoopMode
+from companion.loop import ControlLoop, NullRecorder, Recorder
+from companion.operations import Operations, Running
 from companion.recorder import channels
 from companion.recorder.channels import telemetry_message
 from companion.recorder.writer import recorder_status
-from companion.safety import (
-    GuardState,
-    age_within,
-    audit_params,
-    check_failsafes,
-    stream_loss_timeout_s,
-)
 from companion.sdnotify import SystemdNotifier
 from companion.sections import CameraSource, Controller, EvidenceStage
-from companion.types import Frame, VelocityCommand
-from companion.vehicle.base import FlightMode, VehicleLink
+from companion.types import Frame
+from companion.vehicle.base import TelemetrySnapshot, VehicleLink
 
 log = logging.getLogger(__name__)
 
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-#: The service's own slow actions (escalation, mission end) only act on a vehicle it controls.
-_ACTION_ALLOWED_FROM = {
-    Action.HOLD: frozenset({FlightMode.OFFBOARD}),
-    Action.LAND: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
-    Action.RETURN: frozenset({FlightMode.OFFBOARD, FlightMode.HOLD}),
-}
 
 
 class Phase(enum.Enum):
@@ -88,7 +74,13 @@ def _finite(value: float) -> float | None:
 
 
 class CompanionService:
-    """The service; components are built from ``config`` unless injected (tests inject fakes)."""
+    """The service; components are built from ``config`` unless injected (tests inject fakes).
+
+    It wires the parts and owns their lifetimes. What may be done when is the flight state
+    machine's (``self.flight``, :class:`companion.flight.Flight`); the operator commands and the
+    slow actions are :class:`companion.operations.Operations` (``arm``, ``start``, ... below
+    delegate to it).
+    """
 
     def __init__(
         self,
@@ -115,24 +107,19 @@ class CompanionService:
         )
         self._clock = clock
         self.phase = Phase.CREATED
+        self.flight: Flight | None = None
         self.loop: ControlLoop | None = None
+        self.ops: Operations | None = None
         self.log_path: Path | None = None
         self._server: ControlServer | None = None
         self._frame: Frame | None = None
-        # Slow actions the loop asks for, each tagged with the operator epoch it was asked in.
-        self._actions: asyncio.Queue[tuple[Action, int]] = asyncio.Queue(maxsize=64)
-        #: Bumped by every operator command (arm, takeoff, start, stop, land, return): an action
-        #: the loop asked for before the operator acted is stale and is never performed.
-        self._epoch = 0
-        self._command_lock = asyncio.Lock()
         self._exit = asyncio.Event()
         self._started = asyncio.Event()
         self._owns_recorder = False
         self._camera_error: str | None = None
-        # Link security (companion.vehicle.relay): events seen, the last one, when hold was asked.
+        # Link security (companion.vehicle.relay): events seen, and the last one (for status).
         self._security_seen = 0
         self._security_event: dict[str, Any] | None = None
-        self._security_hold_s = -math.inf
         self.exit_signal: int | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -188,15 +175,24 @@ class CompanionService:
             self._link = open_link(cfg.link)
         if self._camera is None:
             self._camera = sections.build_camera(cfg.camera)
+        self.flight = Flight(cfg, recorder=self._recorder)
         self.loop = ControlLoop(
             cfg,
             link=self._link,
             evidence=self._evidence,
             controller=self._controller,
             latest_frame=lambda: self._frame,
-            request_action=self._request_action,
+            flight=self.flight,
             recorder=self._recorder,
             on_tick=self._on_tick,
+            clock=self._clock,
+        )
+        self.ops = Operations(
+            cfg,
+            Running(self._link, self._camera, self.flight, self.loop),
+            frame=lambda: self._frame,
+            camera_error=lambda: self._camera_error,
+            log_event=self._log_event,
             clock=self._clock,
         )
         if self._socket_enabled:  # first: cheap, and a second service on the same socket fails
@@ -229,13 +225,13 @@ class CompanionService:
         return recorder
 
     async def main_loop(self) -> None:
-        assert self.loop is not None
+        ops = self._ops("main_loop")
         async with asyncio.TaskGroup() as group:
             tasks = [
-                group.create_task(self.loop.run(), name="control-loop"),
-                group.create_task(self._camera_task(), name="camera"),
-                group.create_task(self._action_task(), name="actions"),
-                group.create_task(self._health_task(), name="health"),
+                group.create_task(ops.run.loop.run(), name="control-loop"),
+                group.create_task(self._camera_task(ops.run), name="camera"),
+                group.create_task(ops.run_actions(), name="actions"),
+                group.create_task(self._health_task(ops.run), name="health"),
             ]
             exit_wait = group.create_task(self._exit.wait(), name="exit")
             await exit_wait
@@ -253,22 +249,11 @@ class CompanionService:
         was_running = self.phase is Phase.RUNNING
         self.phase = Phase.STOPPING
         self._notifier.stopping()
-        timeout_s = self.config.link.command_timeout_s
-        loop, link = self.loop, self._link
         try:
-            if was_running and loop is not None and link is not None:
-                commanding = loop.mode is not LoopMode.IDLE
-                loop.disengage(self._clock(), "shutdown")
-                if commanding:
-                    with contextlib.suppress(VehicleError, TimeoutError):
-                        async with asyncio.timeout(timeout_s):
-                            await self._send_zero(link)
-                    with contextlib.suppress(VehicleError, TimeoutError):
-                        async with asyncio.timeout(timeout_s):
-                            await link.hold()
-                    self._log_event("shutdown_hold")
+            if was_running and self.ops is not None:
+                await self.ops.shutdown_hold(self.config.link.command_timeout_s)
         finally:
-            await self._close_all(link)
+            await self._close_all(self._link)
 
     async def _close_all(self, link: VehicleLink | None) -> None:
         try:
@@ -283,7 +268,7 @@ class CompanionService:
                 self.loop.watchdog.stop()
             if self._recorder is not None and self._owns_recorder:
                 with contextlib.suppress(Exception):
-                    self._recorder.close()  # type: ignore[attr-defined]
+                    self._recorder.close()
             try:
                 if link is not None:
                     with contextlib.suppress(VehicleError, TimeoutError):
@@ -295,16 +280,6 @@ class CompanionService:
 
     # --- tasks -------------------------------------------------------------------------------
 
-    def _request_action(self, action: Action) -> None:
-        try:
-            self._actions.put_nowait((action, self._epoch))
-        except asyncio.QueueFull:  # the runner is stuck on the link: a repeat adds nothing
-            self._log_event(f"action_{action.value}_dropped", why="action queue full")
-
-    def _operator_acts(self) -> None:
-        """An operator command arrived: actions the loop asked for before it are stale."""
-        self._epoch += 1
-
     def _on_tick(self, healthy: bool) -> None:
         if healthy:
             self._notifier.watchdog()
@@ -313,12 +288,12 @@ class CompanionService:
         if self._recorder is not None:
             self._recorder.log(channels.DECISION, self._clock(), {"event": name, **fields})
 
-    async def _camera_task(self) -> None:
-        assert self._camera is not None
+    async def _camera_task(self, run: Running) -> None:
         backoff_s = 0.2
         while True:
             try:
-                self._frame = await self._camera.recv()
+                self._frame = await run.camera.recv()
+                run.loop.frame_arrived()  # processed now, not at the next keep-alive tick
                 self._camera_error = None
                 backoff_s = 0.2
             except EndOfStream:
@@ -333,289 +308,75 @@ class CompanionService:
                 await asyncio.sleep(backoff_s)
                 backoff_s = min(backoff_s * 2.0, 5.0)
 
-    async def _action_task(self) -> None:
-        assert self._link is not None and self.loop is not None
+    async def _health_task(self, run: Running) -> None:
         while True:
-            action, epoch = await self._actions.get()
-            # Judged under the command lock: an operator command running now (start, stop, land)
-            # finishes first, and an action asked for before it is dropped, never performed late.
-            async with self._command_lock:
-                if epoch != self._epoch:
-                    self._log_event(f"action_{action.value}_skipped", why="operator acted since")
-                    continue
-                tel = self._link.telemetry()
-                allowed = _ACTION_ALLOWED_FROM[action]
-                skip = None
-                if not self.loop.mode_watch.known(tel, self._clock()):
-                    # Link down, or back without a heartbeat since: the autopilot's own failsafe
-                    # acts, and a command sent now (or retransmitted by MAVSDK once the link is
-                    # back) could override it.
-                    skip = "link down or flight mode not known since the telemetry gap"
-                elif tel.flight_mode not in allowed:
-                    # Someone else (pilot, ground station, failsafe) flies now: they win.
-                    skip = f"vehicle in {tel.flight_mode.value}"
-                if skip is not None:
-                    # Not commanding any more: end what MAVSDK keeps re-sending, without a
-                    # mode command, so nothing of ours reaches the vehicle (now or on return).
-                    if self.loop.mode is LoopMode.IDLE:
-                        await self._end_stream()
-                    self._log_event(f"action_{action.value}_skipped", why=skip)
-                    self.loop.action_outcome(action, performed=False)
-                    continue
-                operation = {
-                    Action.HOLD: self._link.hold,
-                    Action.LAND: self._link.land,
-                    Action.RETURN: self._link.return_to_launch,
-                }[action]
-                try:
-                    async with asyncio.timeout(self.config.link.command_timeout_s):
-                        await operation()
-                    self._log_event(f"action_{action.value}_done")
-                    self.loop.action_outcome(action, performed=True)
-                except (VehicleError, TimeoutError) as exc:
-                    self._log_event(f"action_{action.value}_failed", error=str(exc))
-                    log.error("%s failed: %s", action.value, exc)
-                    self.loop.action_outcome(action, performed=False)
-
-    async def _end_stream(self) -> None:
-        """End the setpoint stream locally (``stop_setpoints``); never ends the action runner."""
-        assert self._link is not None and self.loop is not None
-        self.loop.watchdog.disarm()  # (else its zero would start a new stream later)
-        try:
-            await self._link.stop_setpoints()
-        except Exception as exc:  # a native failure (plugin create/destroy): log, carry on
-            self._log_event("stop_setpoints_failed", error=str(exc))
-            log.error("could not end the setpoint stream: %s", exc)
-            return
-        timeout_s = stream_loss_timeout_s(self._link.telemetry().autopilot, self.config.link.audit)
-        self.loop.mode_watch.stream_ended(self._clock(), timeout_s)
-
-    async def _health_task(self) -> None:
-        assert self._link is not None and self.loop is not None
-        while True:
-            tel = self._link.telemetry()
-            now = self._clock()
-            self._check_link_security(now, self._link, self.loop)
-            self._log_event_tel(now)
-            s = self.loop.status
+            self._check_link_security(run)
+            tel = run.link.telemetry()
+            if self._recorder is not None:
+                self._recorder.log(channels.TELEMETRY, self._clock(), _telemetry_record(tel))
+            s = run.loop.status
             self._notifier.status(
                 f"link={'up' if tel.connected else 'down'} mode={tel.flight_mode.value} "
-                f"loop={s.mode.value} behaviour={s.behaviour.value}"
+                f"state={s.state.value} behaviour={s.behaviour.value}"
             )
             await asyncio.sleep(0.2)
 
-    def _check_link_security(self, now: float, link: VehicleLink, loop: ControlLoop) -> None:
-        """Another source claimed the autopilot's system id (the relay dropped it): stop
-        commanding, hold the vehicle if it flies offboard, refuse ``start`` from now on."""
-        security = getattr(link, "link_security", None)
+    def _check_link_security(self, run: Running) -> None:
+        """Another source claimed the autopilot's system id (the relay dropped it): a security
+        event: stop commanding, hold the vehicle, refuse ``start`` from now on (see
+        :meth:`Operations.security_event`)."""
+        security = getattr(run.link, "link_security", None)
         status = security() if security is not None else None
         if status is None or status.security_events <= self._security_seen:
             return
         self._security_seen = status.security_events
         event = status.last_event.as_dict() if status.last_event is not None else {}
-        if self._security_event is None:
-            log.error("security event on the autopilot link: %s: %s. %s", event.get("kind"),
-                      event.get("detail"), event.get("advice"))
+        first = self._security_event is None
         self._security_event = {**event, "count": status.security_events}
-        self._log_event("security_event", **self._security_event)
-        if loop.mode is not LoopMode.IDLE:
-            loop.disengage(now, "security_event")
-            zero = getattr(link, "zero_velocity_threadsafe", None)
-            if zero is not None:  # what MAVSDK re-sends until the hold: zero
-                zero()
-                loop.watchdog.sent(VelocityCommand.zero(), None)
-        if link.telemetry().flight_mode is FlightMode.OFFBOARD and (
-            now - self._security_hold_s > 2.0
-        ):
-            self._security_hold_s = now
-            self._request_action(Action.HOLD)
-
-    def _log_event_tel(self, now: float) -> None:
-        assert self._link is not None
-        if self._recorder is None:
+        if not first:
             return
-        tel = self._link.telemetry()
-        down = -tel.relative_altitude_m
-        self._recorder.log(
-            channels.TELEMETRY,
-            now,
-            {
-                **telemetry_message(
-                    (tel.north_m, tel.east_m, down), tel.velocity_ned_m_s, tel.yaw_deg,
-                    tel.flight_mode.value, tel.armed,
-                ),
-                "connected": tel.connected,
-                "in_air": tel.in_air,
-                "battery_remaining": _finite(tel.battery_remaining),
-            },
-        )
+        log.error("security event on the autopilot link: %s: %s. %s", event.get("kind"),
+                  event.get("detail"), event.get("advice"))
+        zero = getattr(run.link, "zero_velocity_threadsafe", None)
+        if zero is not None and run.flight.mode is not LoopMode.IDLE:
+            zero()  # what MAVSDK re-sends until the hold: zero, at once
+        reason = str(event.get("detail") or event.get("kind") or "security event")
+        if event.get("advice"):
+            reason += f". {event['advice']}"
+        self._ops("security_event").security_event(reason)
 
     # --- commands (in process, or over the control socket) -------------------------------------
 
-    @contextlib.asynccontextmanager
-    async def _deadline(self, operation: str, seconds: float) -> AsyncIterator[None]:
-        try:
-            async with asyncio.timeout(seconds):
-                yield
-        except TimeoutError:
-            raise VehicleTimeoutError(operation, f"no answer within {seconds:g} s") from None
-
-    def _require_running(self, what: str) -> tuple[VehicleLink, ControlLoop]:
-        if self.phase is not Phase.RUNNING or self._link is None or self.loop is None:
+    def _ops(self, what: str) -> Operations:
+        if self.phase is not Phase.RUNNING or self.ops is None:
             raise SafetyError(f"{what}: the service is {self.phase.value}, not running")
-        return self._link, self.loop
+        return self.ops
 
     async def arm(self) -> dict[str, Any]:
         """Wait for health, audit the failsafe parameters, arm. SafetyError if the audit fails."""
-        link, loop = self._require_running("arm")
-        cfg = self.config.link
-        async with self._command_lock:
-            self._operator_acts()
-            tel = link.telemetry()
-            if tel.armed:
-                return {"armed": True, "note": "already armed"}
-            async with self._deadline("wait_healthy", cfg.health_timeout_s + 1.0):
-                await link.wait_healthy()
-            autopilot = link.telemetry().autopilot
-            if cfg.audit.enabled:
-                params = await link.read_params(audit_params(autopilot))
-                check_failsafes(autopilot, params, cfg.audit, self.config.safety.geofence_radius_m)
-            loop.cancel_escalation(self._clock())
-            async with self._deadline("arm", cfg.arm_timeout_s + 1.0):
-                await link.arm()
-            self._log_event("armed", autopilot=autopilot.value)
-            return {"armed": True, "autopilot": autopilot.value}
+        return await self._ops("arm").arm()
 
     async def takeoff(self, altitude_m: float | None = None) -> dict[str, Any]:
-        link, loop = self._require_running("takeoff")
-        safety = self.config.safety
-        altitude_m = self.config.link.takeoff_altitude_m if altitude_m is None else altitude_m
-        if not safety.altitude_floor_m < altitude_m < safety.altitude_ceiling_m:
-            raise SafetyError(
-                f"takeoff: altitude {altitude_m:g} m; allowed: between safety.altitude_floor_m "
-                f"({safety.altitude_floor_m:g}) and safety.altitude_ceiling_m "
-                f"({safety.altitude_ceiling_m:g})"
-            )
-        async with self._command_lock:
-            self._operator_acts()
-            if not link.telemetry().armed:
-                raise SafetyError("takeoff: the vehicle is not armed (run `companion arm` first)")
-            loop.cancel_escalation(self._clock())
-            async with self._deadline("takeoff", self.config.link.takeoff_timeout_s + 1.0):
-                await link.takeoff(altitude_m)
-            self._log_event("takeoff", altitude_m=altitude_m)
-            return {"altitude_m": altitude_m}
+        """Take off (only armed on the ground) to ``altitude_m`` within the altitude limits."""
+        return await self._ops("takeoff").takeoff(altitude_m)
 
     async def start(self) -> dict[str, Any]:
         """Pre-stream setpoints, switch to offboard/guided, and start commanding."""
-        link, loop = self._require_running("start")
-        cfg = self.config
-        async with self._command_lock:
-            self._operator_acts()
-            tel = link.telemetry()
-            now = self._clock()
-            if not tel.armed or not tel.in_air:
-                raise SafetyError("start: the vehicle must be armed and airborne (take off first)")
-            if self._security_event is not None:
-                raise SafetyError(
-                    "start: refused after a security event on the autopilot link "
-                    f"({self._security_event.get('detail', '?')}); land or return. "
-                    + str(self._security_event.get("advice") or "Find the sender before flying "
-                          "again (restart the service to clear)")
-                )
-            if loop.mode is LoopMode.ACTIVE and loop.guard.may_command:
-                return {"mode": "active", "note": "already started"}
-            frame = self._frame
-            if frame is None or not age_within(now - frame.t_capture_s, cfg.freshness.deadline_s):
-                age = "no frame yet" if frame is None else f"{now - frame.t_capture_s:.2f} s old"
-                raise SafetyError(
-                    f"start: the camera is not delivering fresh frames ({age}; "
-                    f"freshness.deadline_s = {cfg.freshness.deadline_s:g})"
-                    + (f"; camera: {self._camera_error}" if self._camera_error else "")
-                )
-            if not age_within(tel.position_age_s(now), cfg.freshness.telemetry_deadline_s):
-                raise SafetyError("start: telemetry is stale; check the link")
-            loop.cancel_escalation(now)
-            loop.begin_prestream(now)
-            try:
-                async with self._deadline("prestream", cfg.link.command_timeout_s):
-                    while loop.prestream_since_s is None:
-                        await loop.changed.wait()
-                streamed_s = self._clock() - loop.prestream_since_s
-                await asyncio.sleep(max(0.0, cfg.link.offboard_prestream_s - streamed_s))
-                async with self._deadline("offboard.start", cfg.link.command_timeout_s + 1.0):
-                    await link.start_offboard()
-            except BaseException:
-                loop.disengage(self._clock(), "start_failed")
-                raise
-            loop.engage(self._clock())
-            deadline = cfg.link.mode_confirm_timeout_s + 2.0 / cfg.loop.setpoint_rate_hz
-            try:
-                async with asyncio.timeout(deadline):
-                    while loop.guard.state is GuardState.AWAITING_MODE:
-                        await loop.changed.wait()
-            except TimeoutError:
-                pass
-            if loop.guard.state is not GuardState.ENGAGED:
-                loop.disengage(self._clock(), "start_failed")
-                raise VehicleRejectedError(
-                    "start",
-                    f"the heartbeat never showed OFFBOARD/GUIDED within "
-                    f"{cfg.link.mode_confirm_timeout_s:g} s (mode: "
-                    f"{link.telemetry().flight_mode.value})",
-                )
-            self._log_event("started")
-            return {"mode": "active"}
+        return await self._ops("start").start()
 
     async def stop(self) -> dict[str, Any]:
         """Stop commanding, zero velocity, hold."""
-        link, loop = self._require_running("stop")
-        async with self._command_lock:
-            self._operator_acts()
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "stop")
-            loop.cancel_escalation(self._clock())
-            if commanding:
-                async with self._deadline("stop", self.config.link.command_timeout_s + 1.0):
-                    await self._send_zero(link)
-                    await link.hold()
-            return {"mode": "idle", "held": commanding}
-
-    async def _send_zero(self, link: VehicleLink) -> None:
-        await link.set_velocity_body(VelocityCommand.zero())
-        if self.loop is not None:  # the last setpoint is zero: nothing for the watchdog to bound
-            self.loop.watchdog.sent(VelocityCommand.zero(), None)
-
-    async def _zero_if(self, commanding: bool) -> None:
-        """Zero velocity before leaving offboard, so MAVSDK's re-sent setpoint is harmless even if
-        the mode change that follows is refused or lost."""
-        if commanding and self._link is not None:
-            with contextlib.suppress(VehicleError):
-                await self._send_zero(self._link)
+        return await self._ops("stop").stop()
 
     async def land(self) -> dict[str, Any]:
-        link, loop = self._require_running("land")
-        async with self._command_lock:
-            self._operator_acts()
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "land")
-            loop.cancel_escalation(self._clock())
-            async with self._deadline("land", self.config.link.command_timeout_s + 1.0):
-                await self._zero_if(commanding)
-                await link.land()
-            return {"landing": True}
+        return await self._ops("land").land()
 
     async def return_to_launch(self) -> dict[str, Any]:
-        link, loop = self._require_running("return")
-        async with self._command_lock:
-            self._operator_acts()
-            commanding = loop.mode is not LoopMode.IDLE
-            loop.disengage(self._clock(), "return")
-            loop.cancel_escalation(self._clock())
-            async with self._deadline("return", self.config.link.command_timeout_s + 1.0):
-                await self._zero_if(commanding)
-                await link.return_to_launch()
-            return {"returning": True}
+        return await self._ops("return").return_to_launch()
+
+    def security_event(self, reason: str) -> None:
+        """A security event (a spoofed autopilot source, ...): stop commanding, hold, report."""
+        self._ops("security_event").security_event(reason)
 
     async def wait_for_event(
         self, name: str, timeout_s: float, since_s: float = -math.inf
@@ -623,65 +384,28 @@ class CompanionService:
         """The first loop event called ``name`` at or after ``since_s`` (wall time), waiting up to
         ``timeout_s``; raises ``TimeoutError``. E.g. ``await svc.wait_for_event("target_reached",
         60)``; ``svc.loop.events`` holds the recent ones."""
-        _link, loop = self._require_running("wait_for_event")
+        flight = self._ops("wait_for_event").run.flight
         async with asyncio.timeout(timeout_s):
             while True:
-                for event in loop.events:
+                for event in flight.events:
                     if event.name == name and event.t_s >= since_s:
                         return event
-                await loop.event_added.wait()
+                await flight.event_added.wait()
 
     def status(self) -> dict[str, Any]:
         """A JSON-friendly snapshot: link, mode, armed, altitude, frame age, loop latency, ..."""
-        tel = self._link.telemetry() if self._link is not None else None
-        s = self.loop.status if self.loop is not None else None
         out: dict[str, Any] = {"phase": self.phase.value, "log_path": str(self.log_path or "")}
         out["recorder"] = recorder_status(self._recorder)  # a writer stopped by ENOSPC shows here
-        if tel is not None:
-            out["link"] = {
-                "connected": tel.connected,
-                "autopilot": tel.autopilot.value,
-                "flight_mode": tel.flight_mode.value,
-                "armed": tel.armed,
-                "in_air": tel.in_air,
-                "relative_altitude_m": _finite(tel.relative_altitude_m),
-                "north_m": _finite(tel.north_m),
-                "east_m": _finite(tel.east_m),
-                "yaw_deg": _finite(tel.yaw_deg),
-                "battery_remaining": _finite(tel.battery_remaining),
-            }
-        security = getattr(self._link, "link_security", None)
-        relay = security() if security is not None else None
-        if relay is not None:
-            out["link_security"] = {**relay.as_dict(), "event": self._security_event}
-        if s is not None and self.loop is not None:
-            cmd = dataclasses.asdict(s.command)
-            out["loop"] = {
-                "mode": s.mode.value,
-                "guard": s.guard.value,
-                "escalation": s.escalation.name.lower(),
-                "stale_reason": s.stale_reason,
-                "behaviour": s.behaviour.value,
-                "frame_seq": s.frame_seq,
-                "frame_age_s": _finite(s.frame_age_s),
-                "telemetry_age_s": _finite(s.telemetry_age_s),
-                "loop_latency_ms": s.loop_latency_s * 1e3,
-                "capture_to_setpoint_ms": _finite(s.capture_to_setpoint_s * 1e3),
-                "phase": s.phase.value,
-                "eigenvalue": _finite(s.eigenvalue_real),
-                "direction_body": list(s.direction_body) if s.direction_body else None,
-                "target_share": s.target_share,
-                "command": cmd,
-                "limits": list(s.limits),
-                "corrupt_frames": s.corrupt_frames,
-                "frames_processed": s.frames_processed,
-                "setpoints_sent": s.setpoints_sent,
-                "targets_reached": s.targets_reached,
-                "overrun_ticks": s.overrun_ticks,
-                "last_event": s.last_event,
-                "latency_ms": self.loop.latency_stats_ms(),
-                "camera_error": self._camera_error,
-            }
+        if self._link is not None:
+            out["link"] = _link_status(self._link.telemetry())
+            security = getattr(self._link, "link_security", None)
+            relay = security() if security is not None else None
+            if relay is not None:
+                out["link_security"] = {**relay.as_dict(), "event": self._security_event}
+        if self.loop is not None:
+            out["state"] = self.loop.status.state.value
+            out["security"] = self.ops.security_reason if self.ops is not None else None
+            out["loop"] = {**self.loop.status_json(), "camera_error": self._camera_error}
         out["dry_run"] = bool(getattr(self._link, "dry_run", False))  # nothing is sent
         return out
 
@@ -699,6 +423,34 @@ class CompanionService:
             "return": self.return_to_launch,
         }
         return await handlers[cmd]()
+
+
+def _link_status(tel: TelemetrySnapshot) -> dict[str, Any]:
+    return {
+        "connected": tel.connected,
+        "autopilot": tel.autopilot.value,
+        "flight_mode": tel.flight_mode.value,
+        "armed": tel.armed,
+        "in_air": tel.in_air,
+        "relative_altitude_m": _finite(tel.relative_altitude_m),
+        "north_m": _finite(tel.north_m),
+        "east_m": _finite(tel.east_m),
+        "yaw_deg": _finite(tel.yaw_deg),
+        "battery_remaining": _finite(tel.battery_remaining),
+    }
+
+
+def _telemetry_record(tel: TelemetrySnapshot) -> dict[str, Any]:
+    down = -tel.relative_altitude_m
+    return {
+        **telemetry_message(
+            (tel.north_m, tel.east_m, down), tel.velocity_ned_m_s, tel.yaw_deg,
+            tel.flight_mode.value, tel.armed,
+        ),
+        "connected": tel.connected,
+        "in_air": tel.in_air,
+        "battery_remaining": _finite(tel.battery_remaining),
+    }
 
 
 @contextlib.asynccontextmanager

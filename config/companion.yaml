@@ -50,6 +50,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   gain_min: 0.1               # adaptive: gain limits
   gain_max: 100.0
   kappa: 2.0                  # virtual widening of the rays' angles (1 = the paper's geometry)
+  kappa_vertical: 3.0         # widening along the image's vertical (null = kappa: isotropic)
   dt: 0.25                    # Euler step, model time units
   substeps: 3                 # neural sub-steps per frame
   noise_sigma: 1.0e-4         # state noise per sub-step: breaks exact ties (0 = none)
@@ -57,6 +58,7 @@ controller:                   # evidence -> neural decision dynamics -> command 
   threshold_mode: background  # background (adaptive) | centre (the paper's literal rule)
   evidence_floor: 0.02        # population evidence at or below this is background
   threshold_margin: 0.02      # threshold = background x (1 + margin)
+  threshold_sigmas: 3.0       # ... and at least background mean + this many std (state noise)
   min_option_share: 0.05      # minimum share of active neurons that makes an option
   speed_m_s: 1.0              # commanded speed when flying toward the choice
   undecided_speed_factor: 1.0 # speed multiplier while undecided
@@ -69,6 +71,9 @@ controller:                   # evidence -> neural decision dynamics -> command 
     indecision_threshold: 0.0 # indecision when Re(lambda)/rate_ref rises above this
     commitment_threshold: 0.002  # commitment when it falls below minus this (hysteresis)
     single_option_s: 0.2      # a lone option commits after this long even if the spike has not ended
+    reopen_updates: 3         # after a commitment, undecided again only after this many updates
+                              #   in a row with two or more options (against flicker)
+    memory_s: 1.0             # a pending indecision survives evidence dropouts this long (s)
     commit_share: 0.8         # commit only when the leading option holds this share of the activity
     commit_margin: 0.6        # ... and leads the next one by this share
     reversal_s: 0.2           # another option leading like that for this long after a commitment: Reversal

@@ -97,7 +97,12 @@ def register(app: typer.Typer) -> None:
         journald priorities and no timestamps of their own.
         """
         import asyncio
+        import os
 
+        # One BLAS thread unless told otherwise (before numpy loads): the neural hot path does
+        # tiny matrix products, which multi-threaded OpenBLAS turns into milliseconds.
+        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(name, "1")
         from companion.config import load_config
         from companion.errors import CompanionError, ConfigError
         from companion.logs import configure_logging, parse_level, stderr_is_journal
@@ -171,7 +176,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Stop commanding: zero velocity, then hold."""
         result = _request(_socket_path(socket, config), "stop")
-        typer.echo("stopped; holding" if result.get("held") else "stopped (was not commanding)")
+        note = result.get("note") or "was not commanding"
+        typer.echo("stopped; holding" if result.get("held") else f"stopped ({note})")
 
     @app.command()
     def land(

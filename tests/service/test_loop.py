@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from companion.loop import Action, ControlLoop, LoopMode
-from companion.safety import Escalation, GuardState
+from companion.flight import Action, Escalation, GuardState, LoopMode
+from companion.loop import ControlLoop
 from companion.types import Frame
 from companion.vehicle.base import FlightMode
 from companion.vehicle.fake import FakeLink
@@ -56,9 +56,9 @@ class Rig:
         for _ in range(25):
             await self.step()
         await self.link.start_offboard()
-        self.loop.engage(self.clock())
+        self.loop.flight.engage(self.clock())
         await self.step()
-        assert self.loop.guard.state is GuardState.ENGAGED
+        assert self.loop.flight.guard.state is GuardState.ENGAGED
 
     def new_frame(self, **kw: object) -> None:
         self.seq += 1
@@ -130,7 +130,7 @@ async def test_missed_freshness_deadline_zero_at_once_then_hold_then_land(clock:
         assert rig.last_sent().is_zero() or rig.actions
     assert rig.actions == [Action.HOLD]
     assert clock() - stale_at == pytest.approx(1.0, abs=PERIOD + 1e-9)
-    assert rig.loop.mode is LoopMode.IDLE
+    assert rig.loop.flight.mode is LoopMode.IDLE
     sent = len(rig.link.setpoints)
     await rig.link.hold()  # what the service's action runner does
     while len(rig.actions) < 2:
@@ -190,7 +190,7 @@ async def test_pilot_mode_switch_stops_commanding_at_once_until_a_new_start(
     await rig.step()
     rig.link.pilot_sets_mode(FlightMode.POSCTL)
     await rig.step()
-    assert rig.loop.mode is LoopMode.IDLE
+    assert rig.loop.flight.mode is LoopMode.IDLE
     assert rig.loop.status.guard is GuardState.OVERRIDDEN
     assert rig.last_sent().is_zero()  # one zero setpoint so MAVSDK's re-send is harmless
     sent = len(rig.link.setpoints)
@@ -203,9 +203,9 @@ async def test_pilot_mode_switch_stops_commanding_at_once_until_a_new_start(
     # A new explicit start re-engages.
     rig.loop.begin_prestream(clock())
     await rig.step()
-    rig.loop.engage(clock())
+    rig.loop.flight.engage(clock())
     await rig.step()
-    assert rig.loop.guard.state is GuardState.ENGAGED
+    assert rig.loop.flight.guard.state is GuardState.ENGAGED
     assert rig.last_sent().forward_m_s == pytest.approx(2.0)
 
 
@@ -213,7 +213,7 @@ async def test_offboard_never_confirmed_falls_back_to_hold(clock: FakeClock) -> 
     rig = Rig(clock)
     await rig.link.connect()
     rig.new_frame()
-    rig.loop.engage(clock())  # the autopilot never switches (mode stays HOLD)
+    rig.loop.flight.engage(clock())  # the autopilot never switches (mode stays HOLD)
     for _ in range(25):
         await rig.step()
         assert rig.link.setpoints[-1].command.is_zero()
@@ -250,7 +250,7 @@ async def test_reached_target_with_on_reached_land_requests_landing(clock: FakeC
     assert not rig.last_sent().is_zero()
     await rig.step(target_cols=slice(0, 64))
     assert rig.actions == [Action.LAND]
-    assert rig.loop.mode is LoopMode.IDLE
+    assert rig.loop.flight.mode is LoopMode.IDLE
     assert "mission_complete" in rig.recorder.events()
     # The loop stopped commanding: what MAVSDK keeps re-sending until the landing is under way
     # (or forever, if the land is refused or skipped) is zero, not the last flying command.
@@ -291,7 +291,7 @@ async def test_a_lost_hold_is_asked_again_while_the_vehicle_stays_in_offboard(
 
 
 async def test_one_way_telemetry_loss_zeroes_at_once_then_holds(clock: FakeClock) -> None:
-    # The vehicle stops transmitting but still receives (AUTOPILOT_NOTES): frames stay fresh,
+    # The vehicle stops transmitting but still receives (a one-way radio loss): frames stay fresh,
     # setpoints still arrive, only telemetry ages.
     rig = Rig(clock, freshness={"telemetry_deadline_s": 0.5, "hold_after_s": 0.5})
     await rig.fly()
@@ -497,3 +497,90 @@ async def test_an_escalated_land_is_not_repeated_to_a_pilot_who_took_over(
     for _ in range(60):
         await rig.step()
     assert rig.actions == [Action.HOLD, Action.LAND]
+
+
+async def test_the_evidence_map_is_validated_once_per_frame(
+    clock: FakeClock, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The loop validates each frame's map (it must: the behaviour masks it before the controller
+    # sees it); the neural controller then only checks its shape, not the values a second time.
+    from companion.controller import NeuralController
+
+    checks: list[int] = []
+    full_check = NeuralController._check_evidence
+
+    def counting(self: NeuralController, evidence_hw):  # type: ignore[no-untyped-def]
+        checks.append(1)
+        return full_check(self, evidence_hw)
+
+    monkeypatch.setattr(NeuralController, "_check_evidence", counting)
+    rig = Rig(clock)
+    rig.loop._controller = NeuralController.from_config(rig.cfg.controller)
+    await rig.fly()
+    for _ in range(3):
+        await rig.step()
+    assert rig.loop.status.frames_processed >= 3 and rig.loop.status.corrupt_frames == 0
+    assert checks == []
+
+
+async def test_the_neural_state_is_logged_on_neural_activity(clock: FakeClock) -> None:
+    import numpy as np
+
+    from companion.controller import NeuralController
+    from companion.recorder import channels
+
+    rig = Rig(clock, recorder={"image_every_n": 1})
+    logged: list[tuple[str, np.ndarray, dict]] = []
+    rig.recorder.log_array = (  # type: ignore[method-assign]
+        lambda channel, t_s, array, **kw: logged.append((channel, array, kw))
+    )
+    controller = NeuralController.from_config(rig.cfg.controller)
+    rig.loop._controller = controller
+    await rig.fly()
+    for _ in range(4):
+        await rig.step()
+    activity = [(array, kw) for channel, array, kw in logged if channel == channels.ACTIVITY]
+    evidence = [array for channel, array, _kw in logged if channel == channels.EVIDENCE]
+    assert activity and len(activity) == len(evidence)  # with every logged evidence map
+    array, kw = activity[-1]
+    assert kw["encoding"] == "raw" and array.dtype == np.float32
+    assert array.shape == (rig.cfg.controller.rows, rig.cfg.controller.cols)
+    np.testing.assert_array_equal(array.reshape(-1), controller.state.astype(np.float32))
+
+
+async def test_a_frame_computed_across_a_restart_is_dropped_and_the_reset_waits_for_it(
+    clock: FakeClock,
+) -> None:
+    import asyncio
+    import threading
+
+    release = threading.Event()
+    started = threading.Event()
+
+    class SlowEvidence(FakeEvidence):
+        def process(self, frame):  # type: ignore[no-untyped-def]
+            started.set()
+            release.wait(5.0)
+            return super().process(frame)
+
+    rig = Rig(clock)
+    evidence = SlowEvidence()
+    rig.loop._evidence = evidence
+    await rig.link.connect()
+    rig.new_frame(target_cols=slice(0, 64))
+    running = asyncio.create_task(rig.loop.run())
+    try:
+        await asyncio.to_thread(started.wait, 5.0)  # the worker is inside process()
+        rig.loop.begin_prestream(clock())  # a restart while the frame is computed
+        assert evidence.resets == 0 and rig.controller.resets == 0  # not under the worker
+        release.set()
+        async with asyncio.timeout(5.0):
+            while evidence.resets == 0:
+                await asyncio.sleep(0.01)
+        await asyncio.sleep(0.1)
+        assert rig.controller.resets == 1
+        assert rig.loop.status.frames_processed == 0  # its result belonged to the old run
+    finally:
+        running.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await running

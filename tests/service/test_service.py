@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from typing import Any
 
 import pytest
 
+from companion.config import ServiceConfig
 from companion.errors import SafetyError, VehicleRejectedError
-from companion.loop import LoopMode
-from companion.safety import GuardState
-from companion.service import CompanionService, Phase, run_service
+from companion.flight import GuardState, LoopMode
+from companion.service import CompanionService, Phase
+from companion.service import run_service as _run_service
 from companion.vehicle.base import FlightMode
 from companion.vehicle.fake import FakeLink
 
@@ -25,6 +28,14 @@ from .conftest import (
     make_frame,
     service_config,
 )
+
+
+@contextlib.asynccontextmanager
+async def run_service(config: ServiceConfig, **components: Any) -> AsyncIterator[CompanionService]:
+    """``run_service``, and afterwards: every state change seen was one the drawn table knows."""
+    async with _run_service(config, **components) as svc:
+        yield svc
+    assert svc.flight is not None and svc.flight.undrawn == []
 
 
 async def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
@@ -45,9 +56,21 @@ async def flying(svc: CompanionService) -> None:
     await svc.start()
 
 
+class SkewClock:
+    """Wall-clock seconds plus an offset the test moves forward: waits of seconds of flight time
+    take a fraction of that in wall time (:meth:`Parts.pass_time`)."""
+
+    def __init__(self) -> None:
+        self.offset_s = 0.0
+
+    def __call__(self) -> float:
+        return time.time() + self.offset_s
+
+
 class Parts:
     def __init__(self, **link_kw: object) -> None:
-        self.link = FakeLink(**link_kw)
+        self.clock = SkewClock()
+        self.link = FakeLink(clock=self.clock, **link_kw)  # type: ignore[arg-type]
         self.camera = FakeCamera()
         self.recorder = ListRecorder()
         self.seq = 0
@@ -61,15 +84,31 @@ class Parts:
             "evidence": FakeEvidence(),
             "controller": FakeController(),
             "recorder": self.recorder,
+            "clock": self.clock,
         }
+
+    def _inputs(self) -> None:
+        self.seq += 1
+        self.camera.push(make_frame(self.seq, self.clock()))
+        self.link.refresh(heartbeat=self.heartbeat)
 
     async def feed(self) -> None:
         """A live camera at 30 Hz; the vehicle keeps sending telemetry."""
         while True:
-            self.seq += 1
-            self.camera.push(make_frame(self.seq, time.time()))
-            self.link.refresh(heartbeat=self.heartbeat)
+            self._inputs()
             await asyncio.sleep(1 / 30)
+
+    async def pass_time(self, seconds: float, *, until: Callable[[], bool] | None = None) -> None:
+        """Let ``seconds`` of the service's clock pass (or until ``until()``) at about four times
+        wall speed: in 0.1 s steps, each with a new frame and telemetry (as the camera and the
+        vehicle keep talking) and about half a control tick of wall time."""
+        end_s = self.clock.offset_s + seconds
+        while self.clock.offset_s < end_s - 1e-9 and not (until is not None and until()):
+            self.clock.offset_s = min(end_s, self.clock.offset_s + 0.1)
+            self._inputs()
+            await asyncio.sleep(0.025)
+        if until is not None:
+            assert until(), f"not within {seconds:g} s of flight time"
 
 
 @pytest.fixture
@@ -98,7 +137,7 @@ async def test_arm_takeoff_start_and_fly(parts: Parts) -> None:
         await svc.takeoff(5.0)
         await frames_flowing(svc)
         await svc.start()
-        assert svc.loop is not None and svc.loop.guard.state is GuardState.ENGAGED
+        assert svc.flight is not None and svc.flight.guard.state is GuardState.ENGAGED
         # Pre-streamed for longer than a second before the switch (the fake enforces it).
         first = parts.link.setpoints[0].t_s
         switch = next(s.t_s for s in parts.link.setpoints if s.mode is FlightMode.OFFBOARD)
@@ -140,7 +179,7 @@ async def test_rejected_offboard_start_leaves_the_service_idle(parts: Parts) -> 
         with pytest.raises(VehicleRejectedError) as info:
             await svc.start()
         assert info.value.result == "COMMAND_DENIED"
-        assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
         n = len(parts.link.setpoints)
         await asyncio.sleep(0.2)
         assert len(parts.link.setpoints) == n
@@ -151,7 +190,7 @@ async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -
         await flying(svc)
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         assert svc.loop is not None
-        await wait_until(lambda: svc.loop.mode is LoopMode.IDLE)
+        await wait_until(lambda: svc.flight.mode is LoopMode.IDLE)
         sent = len(parts.link.setpoints)
         await asyncio.sleep(0.3)
         assert len(parts.link.setpoints) == sent
@@ -159,7 +198,7 @@ async def test_pilot_override_stops_commanding_until_a_new_start(parts: Parts) -
         assert svc.status()["loop"]["guard"] == "overridden"
         await svc.start()  # explicit: takes control again
         await wait_until(lambda: len(parts.link.setpoints) > sent + 3)
-        assert svc.loop.guard.state is GuardState.ENGAGED
+        assert svc.flight.guard.state is GuardState.ENGAGED
 
 
 async def test_camera_freeze_in_flight_holds_then_lands(parts: Parts) -> None:
@@ -234,18 +273,18 @@ async def test_link_loss_leaves_it_to_the_autopilot_and_does_not_fight_on_return
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        await parts.pass_time(5.0, until=lambda: "action_hold_skipped" in parts.recorder.events())
         # The autopilot's offboard-loss failsafe switched modes while the link was down.
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         parts.link.restore_link()
-        await asyncio.sleep(1.5)  # well past hold_after_s + escalate_after_s
+        await parts.pass_time(1.5)  # well past hold_after_s + escalate_after_s
         assert "hold" not in parts.link.calls
         assert "land" not in parts.link.calls
         # The skipped hold ended MAVSDK's re-sending locally instead (else it reaches the
         # vehicle on return).
         assert "stop_setpoints" in parts.link.calls
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
-        assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
 
 
 async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts) -> None:
@@ -256,7 +295,7 @@ async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await asyncio.sleep(1.6)  # telemetry stale at 1 s; the hold falls due at 2 s
+        await parts.pass_time(1.6)  # telemetry stale at 1 s; the hold falls due at 2 s
         parts.heartbeat = False
         parts.link.restore_link(heartbeat=False)
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
@@ -269,7 +308,7 @@ async def test_a_hold_due_as_the_link_returns_waits_for_a_heartbeat(parts: Parts
         await wait_until(lambda: any(
             e.startswith("escalation_yielded") for e in parts.recorder.events()
         ))
-        await asyncio.sleep(2.5)  # past a hold retry
+        await parts.pass_time(2.5)  # past a hold retry
         assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
 
@@ -295,24 +334,24 @@ async def test_single_target_mission_lands_and_reports_where(parts: Parts) -> No
 async def test_an_action_asked_for_before_an_operator_command_is_never_performed_late(
     parts: Parts,
 ) -> None:
-    from companion.loop import Action
+    from companion.flight import Action
 
     async with run_service(service_config(), **parts.kwargs()) as svc:
         await svc.arm()
         await svc.takeoff(5.0)  # the fake holds after takeoff: LAND would be allowed from there
         await frames_flowing(svc)
         assert svc.loop is not None
-        before_start = svc._epoch
+        before_start = svc.flight.epoch
         starting = asyncio.create_task(svc.start())
-        await wait_until(lambda: svc.loop.mode is LoopMode.PRESTREAM)
+        await wait_until(lambda: svc.flight.mode is LoopMode.PRESTREAM)
         # An escalation's LAND, asked for just before the operator's start, reaches the action
         # runner while start holds the command lock (the runner was busy with a slow command).
-        svc._actions.put_nowait((Action.LAND, before_start))
+        svc.flight.actions.put_nowait((Action.LAND, before_start))
         await starting
         await asyncio.sleep(0.3)  # the action runner has had its turn
         assert "land" not in parts.link.calls
         assert parts.link.telemetry().flight_mode is FlightMode.OFFBOARD
-        assert svc.loop.guard.state is GuardState.ENGAGED
+        assert svc.flight.guard.state is GuardState.ENGAGED
         assert "action_land_skipped" in parts.recorder.events()
 
 
@@ -371,15 +410,18 @@ async def test_a_hung_event_loop_gets_its_setpoint_zeroed_by_the_watchdog_thread
     parts: Parts,
 ) -> None:
     hang = asyncio.Event()
+    log = parts.recorder.log
 
-    class HangingEvidence(FakeEvidence):
-        def process(self, frame):
-            if hang.is_set():
-                hang.clear()
-                time.sleep(1.0)  # blocks the whole event loop, as a stuck native call would
-            return super().process(frame)
+    def hanging_log(channel: str, t_s: float, message: dict) -> None:
+        # (Frames are processed in the frame worker, off the event loop: the stuck call is one
+        # the event loop makes itself, here the recorder's, as a stuck native call would be.)
+        if hang.is_set() and channel == "/control/step":
+            hang.clear()
+            time.sleep(1.0)  # blocks the whole event loop
+        log(channel, t_s, message)
 
-    kwargs = {**parts.kwargs(), "evidence": HangingEvidence()}
+    parts.recorder.log = hanging_log  # type: ignore[method-assign]
+    kwargs = parts.kwargs()
     async with run_service(service_config(), **kwargs) as svc:
         await flying(svc)
         await wait_until(lambda: parts.link.setpoints[-1].command.forward_m_s > 0.0)
@@ -401,7 +443,7 @@ async def test_escalation_hold_is_performed_when_a_heartbeat_is_late(parts: Part
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.heartbeat = False
-        await asyncio.sleep(1.0)
+        await parts.pass_time(1.0)
         parts.camera.push = lambda frame: None  # the camera freezes: hold ~0.5 s later
         await wait_until(lambda: "action_hold_done" in parts.recorder.events()
                          or "action_hold_skipped" in parts.recorder.events())
@@ -418,13 +460,13 @@ async def test_after_a_skipped_hold_a_hold_seen_on_return_is_the_failsafes_and_w
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        await parts.pass_time(5.0, until=lambda: "action_hold_skipped" in parts.recorder.events())
         parts.link.pilot_sets_mode(FlightMode.HOLD)  # the failsafe, while the link is down
         parts.link.restore_link()
         await wait_until(lambda: any(
             e.startswith("escalation_yielded") for e in parts.recorder.events()
         ))
-        await asyncio.sleep(2.5)  # past escalate_after_s and a retry
+        await parts.pass_time(2.5)  # past escalate_after_s and a retry
         assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
 
 
@@ -437,17 +479,17 @@ async def test_guided_after_the_loss_is_still_ours_and_is_held_once_the_link_ret
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.link.lose_link()
-        await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
+        await parts.pass_time(5.0, until=lambda: "action_hold_skipped" in parts.recorder.events())
         assert "hold" not in parts.link.calls
         parts.link.restore_link()
-        await wait_until(lambda: "hold" in parts.link.calls, 8.0)
+        await parts.pass_time(8.0, until=lambda: "hold" in parts.link.calls)
         assert parts.link.telemetry().flight_mode is FlightMode.HOLD
 
 
 async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
     parts: Parts,
 ) -> None:
-    from companion.loop import Action
+    from companion.flight import Action
 
     # Heartbeats stop (positions come): the loop still streams (zero) until its own escalation;
     # an action skipped meanwhile must not end that stream under it.
@@ -455,9 +497,9 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
     async with run_service(cfg, **parts.kwargs()) as svc:
         await flying(svc)
         parts.heartbeat = False
-        await asyncio.sleep(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
-        assert svc.loop is not None and svc.loop.mode is LoopMode.ACTIVE
-        svc._request_action(Action.HOLD)
+        await parts.pass_time(3.3)  # the mode older than telemetry deadline + 2 heartbeat periods
+        assert svc.flight is not None and svc.flight.mode is LoopMode.ACTIVE
+        svc.flight.request(Action.HOLD)
         await wait_until(lambda: "action_hold_skipped" in parts.recorder.events())
         assert "stop_setpoints" not in parts.link.calls
         sent = len(parts.link.setpoints)
@@ -469,14 +511,14 @@ async def test_a_skipped_action_leaves_the_stream_alone_while_the_loop_commands(
 async def test_the_action_runner_never_acts_on_a_vehicle_someone_else_flies(
     parts: Parts, action: str
 ) -> None:
-    from companion.loop import Action
+    from companion.flight import Action
 
     async with run_service(service_config(), **parts.kwargs()) as svc:
         await svc.arm()
         await svc.takeoff(5.0)
         parts.link.pilot_sets_mode(FlightMode.POSCTL)
         await asyncio.sleep(0.05)
-        svc._request_action(Action(action))  # what an escalation or mission end asks for
+        svc.flight.request(Action(action))  # what an escalation or mission end asks for
         await wait_until(lambda: f"action_{action}_skipped" in parts.recorder.events())
         assert parts.link.telemetry().flight_mode is FlightMode.POSCTL
         assert not {"hold", "land", "return_to_launch"} & set(parts.link.calls)
@@ -513,3 +555,157 @@ async def test_systemd_watchdog_is_not_fed_while_setpoints_cannot_be_sent(parts:
         assert notifier.pings == 0
         parts.link.clear_injections()
         await wait_until(lambda: notifier.pings > 0)
+
+
+# --- operator commands ask the flight state machine (issue 13 items 2 and 7, issue 12) ---------
+
+
+async def test_takeoff_is_refused_unless_armed_on_the_ground(parts: Parts) -> None:
+    # Two `takeoff --altitude 25` used to stack to 52.6 m under a 30 m ceiling: a takeoff in the
+    # air, while the service flies OFFBOARD, or while landing is refused with what to do.
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        with pytest.raises(SafetyError, match="refused: the vehicle is on the ground, disarmed; "
+                           "run `companion arm` first"):
+            await svc.takeoff(5.0)
+        await svc.arm()
+        await svc.takeoff(5.0)
+        with pytest.raises(SafetyError, match="takeoff: refused: the vehicle is airborne.*"
+                           "takeoff only from the ground, armed"):
+            await svc.takeoff(5.0)
+        await frames_flowing(svc)
+        await svc.start()
+        with pytest.raises(SafetyError, match="refused: the service is commanding"):
+            await svc.takeoff(5.0)
+        await svc.land()
+        with pytest.raises(SafetyError, match="refused: the vehicle is landing"):
+            await svc.takeoff(5.0)
+        assert parts.link.calls.count("takeoff") == 1
+        assert parts.link.telemetry().relative_altitude_m == 5.0
+
+
+async def test_land_and_return_on_a_disarmed_vehicle_on_the_ground_are_refused(
+    parts: Parts,
+) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        for command, word in ((svc.land, "land"), (svc.return_to_launch, "return")):
+            with pytest.raises(SafetyError, match=f"{word}: refused: the vehicle is on the "
+                               f"ground, disarmed; nothing to {word}"):
+                await command()
+        assert not {"land", "return_to_launch"} & set(parts.link.calls)
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_start_is_refused_during_a_landing(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await flying(svc)
+        await svc.land()
+        with pytest.raises(SafetyError, match="start: refused: the vehicle is landing; let it "
+                           "land"):
+            await svc.start()
+        await asyncio.sleep(0.1)
+        assert parts.link.telemetry().flight_mode is FlightMode.LAND
+        assert parts.link.calls.count("start_offboard") == 1
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
+
+
+async def test_start_is_refused_during_the_autopilots_low_battery_return(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await flying(svc)
+        # The autopilot's low-battery failsafe (6 %) returns the vehicle: the pilot guard stops
+        # commanding; a `start` would take the vehicle back from the failsafe.
+        parts.link.set_state(battery_remaining=0.06)
+        parts.link.pilot_sets_mode(FlightMode.RETURN_TO_LAUNCH)
+        await wait_until(lambda: svc.flight is not None and svc.flight.mode is LoopMode.IDLE)
+        with pytest.raises(SafetyError, match="start: refused: the autopilot's failsafe .*"
+                           "the autopilot's failsafe wins"):
+            await svc.start()
+        await asyncio.sleep(0.1)
+        assert parts.link.telemetry().flight_mode is FlightMode.RETURN_TO_LAUNCH
+        assert parts.link.calls.count("start_offboard") == 1
+        assert svc.status()["state"] == "failsafe"
+
+
+async def test_stop_with_nothing_to_stop_says_what_the_vehicle_does(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        result = await svc.stop()
+        assert result["held"] is False
+        assert result["note"] == (
+            "was not commanding; the vehicle is on the ground, disarmed (mode hold); to fly: "
+            "`companion arm`, `companion takeoff`, `companion start`"
+        )
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.pilot_sets_mode(FlightMode.POSCTL)
+        await asyncio.sleep(0.05)
+        result = await svc.stop()
+        assert "the pilot flies the vehicle (mode posctl)" in result["note"]
+        assert "hold" not in parts.link.calls  # the pilot's vehicle is left alone
+
+
+async def test_stop_holds_a_vehicle_left_in_offboard_with_nobody_streaming(parts: Parts) -> None:
+    # PX4 after `land` issued while flying OFFBOARD and aborted, ArduCopter stopped in GUIDED
+    # after GUID_TIMEOUT: in OFFBOARD/GUIDED, airborne, and nobody streams to it.
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await svc.arm()
+        await svc.takeoff(5.0)
+        parts.link.pilot_sets_mode(FlightMode.OFFBOARD)
+        await asyncio.sleep(0.05)
+        result = await svc.stop()
+        assert result["held"] is True
+        assert parts.link.calls[-2:] == ["set_velocity_body", "hold"]
+        assert parts.link.setpoints[-1].command.is_zero()
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+
+
+async def test_a_security_event_stops_commanding_and_holds(parts: Parts) -> None:
+    async with run_service(service_config(), **parts.kwargs()) as svc:
+        await flying(svc)
+        svc.security_event("a second source claims system 1")
+        await wait_until(lambda: "action_security_hold_done" in parts.recorder.events())
+        assert parts.link.telemetry().flight_mode is FlightMode.HOLD
+        assert parts.link.setpoints[-1].command.is_zero()
+        assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
+        assert svc.status()["security"] == "a second source claims system 1"
+
+
+# --- frame-triggered control (issue 14 item 4) ------------------------------------------------
+
+
+async def test_each_new_frame_is_processed_off_the_event_loop_and_its_setpoint_sent_at_once(
+    parts: Parts,
+) -> None:
+    import threading
+
+    threads: set[str] = set()
+
+    class WhereEvidence(FakeEvidence):
+        def process(self, frame):  # type: ignore[no-untyped-def]
+            threads.add(threading.current_thread().name)
+            return super().process(frame)
+
+    # A slow keep-alive (4 Hz): a 30 Hz camera must still get one setpoint per frame.
+    cfg = service_config(loop={"setpoint_rate_hz": 4.0})
+    kwargs = {**parts.kwargs(), "evidence": WhereEvidence()}
+    async with run_service(cfg, **kwargs) as svc:
+        await flying(svc)
+        assert svc.loop is not None
+        processed = svc.loop.status.frames_processed
+        sent = len(parts.link.setpoints)
+        await asyncio.sleep(1.0)
+        frames = svc.loop.status.frames_processed - processed
+        setpoints = len(parts.link.setpoints) - sent
+        assert frames >= 10  # the 30 Hz camera, on a loaded machine
+        assert setpoints >= frames  # one per frame (and keep-alives): not 4 a second
+        assert threads and all(name.startswith("frame-worker") for name in threads)
+
+
+async def test_the_keep_alive_streams_while_no_frames_come(parts: Parts) -> None:
+    async with run_service(service_config(freshness={"hold_after_s": 30.0}),
+                           **parts.kwargs()) as svc:
+        await flying(svc)
+        parts.camera.push = lambda frame: None  # the camera stops
+        await asyncio.sleep(0.1)
+        sent = len(parts.link.setpoints)
+        await asyncio.sleep(0.5)
+        assert len(parts.link.setpoints) - sent >= 5  # the 20 Hz keep-alive (zero: stale frame)
+        assert parts.link.setpoints[-1].command.is_zero()
