@@ -390,6 +390,14 @@ def test_without_signing_a_rebooted_autopilot_is_held_and_the_event_says_what_to
         for p in (first, moved, mavsdk):
             p.close()
 
+def _wait_for_datagrams(relay: LinkRelay, n: int, timeout_s: float = 5.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while relay.status().counters.get("datagrams_in", 0) < n and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
 def test_a_flood_from_many_ports_is_dropped_and_logs_stay_bounded(
     peers: dict[str, Peer], caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -401,10 +409,12 @@ def test_a_flood_from_many_ports_is_dropped_and_logs_stay_bounded(
         ap.send(ap.heartbeat(), vehicle_port)
         assert _types(mavsdk.received()) == ["HEARTBEAT"]
         with caplog.at_level("WARNING", logger="companion.vehicle.relay"):
-            for _ in range(400):  # 400 spoofers, each from its own port
+            for i in range(400):  # 400 spoofers, each from its own port
                 s = Peer(1)
                 s.send(s.heartbeat(), vehicle_port)
                 s.close()
+                if i % 50 == 49:  # in bursts the socket buffer holds (no kernel drops on a
+                    _wait_for_datagrams(relay, i + 2)  # loaded machine: 1 + i + 1 so far)
             mavsdk.received(0.5)
         assert relay.status().security_events == 400
         assert len(caplog.records) <= 257  # one per source for the first 256, then one shared
