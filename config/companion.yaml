@@ -12,6 +12,8 @@ camera:                       # where frames come from (companion.camera)
   width_px: 256               # expected frame size; other sizes are resized. Must equal
   height_px: 144              #   controller.evidence_width x controller.evidence_height
   stall_timeout_s: 1.0        # recv() reports a stalled camera after this long without a frame
+  max_frame_pixels: 8294400   # mjpeg: a part whose JPEG header declares more pixels (width x
+                              #   height; 3840 x 2160) is dropped before decoding
   open_timeout_s: 5.0         # deadline for opening the camera at startup
   reconnect:                  # bounded back-off between reconnection attempts
     initial_delay_s: 0.2
@@ -77,6 +79,8 @@ controller:                   # evidence -> neural decision dynamics -> command 
     commit_share: 0.8         # commit only when the leading option holds this share of the activity
     commit_margin: 0.6        # ... and leads the next one by this share
     reversal_s: 0.2           # another option leading like that for this long after a commitment: Reversal
+    match_deg: 20.0           # after a commitment the chosen option is followed as the option
+                              #   nearest its last bearing, within this angle (deg)
 
 link:                         # MAVSDK (in process) to the autopilot
   address: "udpin://127.0.0.1:14540"   # listen for the vehicle (PX4 SITL convention; overridden
@@ -106,6 +110,8 @@ link:                         # MAVSDK (in process) to the autopilot
     px4_require_stick_override: false          # require COM_RC_OVERRIDE bit 1 (sticks win)
     ardupilot_max_guided_timeout_s: 3.0        # GUID_TIMEOUT must be in (0, this]
     ardupilot_require_fence: false             # require FENCE_ENABLE = 1, FENCE_RADIUS >= ours
+    ardupilot_allowed_gcs_failsafe: [0, 1, 3, 4, 5, 6, 7]   # allowed FS_GCS_ENABLE values
+    max_return_altitude_m: 30.0                # RTL_RETURN_ALT / RTL_ALT at most this (the ceiling)
   # Only the autopilot is believed (docs/threat-model.md). MAVSDK connects to a filtering relay
   # on a private loopback port; the relay opens `address` (udpin/udpout/tcpout; serial and tcpin
   # are point to point and not relayed) and locks onto the autopilot's source.

@@ -83,7 +83,7 @@ async def test_dry_run_flies_the_service_without_commanding_the_vehicle() -> Non
 
             # The pilot still wins: a real mode change ends the virtual offboard.
             fake.pilot_sets_mode(FlightMode.POSCTL)
-            await wait_until(lambda: svc.loop is not None and svc.loop.mode is LoopMode.IDLE)
+            await wait_until(lambda: svc.flight is not None and svc.flight.mode is LoopMode.IDLE)
             assert svc.status()["loop"]["guard"] == "overridden"
             await svc.land()
         assert not COMMANDS & set(fake.calls) and fake.setpoints == []

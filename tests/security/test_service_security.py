@@ -71,7 +71,7 @@ async def test_security_event_holds_and_refuses_start() -> None:
             assert svc.status()["link_security"]["event"] is None
             link.spoof()
             await _until(lambda: link.telemetry().flight_mode is FlightMode.HOLD)
-            assert svc.loop is not None and svc.loop.mode is LoopMode.IDLE
+            assert svc.flight is not None and svc.flight.mode is LoopMode.IDLE
             assert link.setpoints[-1].command.is_zero()
             assert "hold" in link.calls
             status = svc.status()["link_security"]
