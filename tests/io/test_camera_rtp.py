@@ -16,7 +16,7 @@ from companion.camera import CaptureTimeSource, open_camera, parse_camera_config
 from companion.camera.rtp_packets import H264Depacketizer, parse_rtp  # noqa: E402
 from companion.config import FreshnessConfig  # noqa: E402
 from companion.errors import CameraOpenError  # noqa: E402
-from companion.safety import Escalation, FreshnessMonitor, StaleReason  # noqa: E402
+from companion.flight import Escalation, FreshnessMonitor, StaleReason  # noqa: E402
 from sitl.rtp import H264RtpSender  # noqa: E402
 
 W_PX, H_PX = 128, 72

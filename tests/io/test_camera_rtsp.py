@@ -14,7 +14,7 @@ from companion.camera import CaptureTimeSource, open_camera  # noqa: E402
 from companion.camera.rtsp import low_latency_options  # noqa: E402
 from companion.config import FreshnessConfig  # noqa: E402
 from companion.errors import CameraOpenError  # noqa: E402
-from companion.safety import Escalation, FreshnessMonitor  # noqa: E402
+from companion.flight import Escalation, FreshnessMonitor  # noqa: E402
 from tests.io.rtsp_server import RtspServer, serve_rtsp  # noqa: E402
 
 BASE = (np.random.default_rng(1).random((72, 128, 3)) * 255).astype(np.uint8)

@@ -16,7 +16,7 @@ import pytest
 from companion.camera import CaptureTimeSource, open_camera
 from companion.config import FreshnessConfig
 from companion.errors import CameraOpenError
-from companion.safety import Escalation, FreshnessMonitor
+from companion.flight import Escalation, FreshnessMonitor
 from tests.io.camera_fakes import DELAY_S
 
 
