@@ -4,7 +4,10 @@ in process (real MJPEG camera, HSV evidence, neural controller, recorder, MAVSDK
 off, starts and flies for ``--seconds``. Run from the repo root::
 
     python -m benchmarks service_sitl [--quick] [--json]
-    python benchmarks/bench_service_sitl.py [--autopilot px4|ardupilot] [--seconds 20] [--json]
+    python benchmarks/bench_service_sitl.py [--autopilot px4|ardupilot] [--seconds 20]
+        [--camera-rate HZ] [--json]
+
+``--camera-rate``: the SITL camera's frame rate (the ``sym2`` scenario's 15 Hz unless given).
 
 Numbers on the shared 2-core dev machine are noisy (other engineers' runs load it).
 """
@@ -32,9 +35,26 @@ def rss_mb() -> float:
     return float("nan")
 
 
-async def measure(autopilot: str, seconds: float) -> dict[str, object]:
+def _scenario(tmp: Path, camera_rate_hz: float | None) -> str:
+    """``sym2``, or a copy of it with the camera at ``camera_rate_hz``."""
+    if camera_rate_hz is None:
+        return "sym2"
+    import yaml
+
+    repo = Path(__file__).resolve().parents[1]
+    data = yaml.safe_load((repo / "config" / "scenarios" / "sym2.yaml").read_text())
+    data["camera"]["rate_hz"] = camera_rate_hz
+    path = tmp / f"sym2-{camera_rate_hz:g}hz.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+async def measure(
+    autopilot: str, seconds: float, camera_rate_hz: float | None = None
+) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
-        async with running_sitl(Path(tmp), autopilot, camera=True) as info:
+        scenario = _scenario(Path(tmp), camera_rate_hz)
+        async with running_sitl(Path(tmp), autopilot, scenario, camera=True) as info:
             cfg = parse_config(
                 {
                     "link": {"address": info["mavlink_url"], "connect_timeout_s": 20.0},
@@ -63,6 +83,7 @@ async def measure(autopilot: str, seconds: float) -> dict[str, object]:
     return {
         "autopilot": autopilot,
         "seconds": seconds,
+        "camera_rate_hz": camera_rate_hz if camera_rate_hz is not None else 15.0,
         "setpoints_sent": status["loop"]["setpoints_sent"],
         "overrun_ticks": status["loop"]["overrun_ticks"],
         "rss_peak_mb": round(peak, 1),
@@ -89,9 +110,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--camera-rate", type=float, default=None, help="SITL camera Hz (10-30)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    result = asyncio.run(measure(args.autopilot, args.seconds))
+    result = asyncio.run(measure(args.autopilot, args.seconds, args.camera_rate))
     if args.json:
         print(json.dumps(result))
     else:
