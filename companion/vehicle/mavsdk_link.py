@@ -501,7 +501,16 @@ class MavsdkLink:
             lambda: action.set_takeoff_altitude(float(altitude_m)),
             cfg.command_timeout_s,
         )
-        await self._call("takeoff", action.takeoff, cfg.command_timeout_s)
+        try:
+            await self._call("takeoff", action.takeoff, cfg.command_timeout_s)
+        except VehicleRejectedError as exc:
+            raise VehicleRejectedError(
+                "takeoff",
+                f"the autopilot refused ({exc.result}; mode {self._tel.flight_mode.value}, "
+                f"armed {self._tel.armed}, in_air {self._tel.in_air}); it said: "
+                f"{self._last_text()!r}",
+                exc.result,
+            ) from None
         reached = await self._wait_for(
             lambda: self._tel.in_air and self._tel.relative_altitude_m >= 0.9 * altitude_m,
             cfg.takeoff_timeout_s,
