@@ -90,3 +90,40 @@ def test_setpoint_and_ack_encoding():
     assert ack_result('{"command": 400, "result": 0}') == "SUCCESS"
     assert ack_result('{"command": 400, "result": 4}') == "FAILED"
     assert ack_result("") == "NO_ACK"
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize(("autopilot", "extra"), [
+    ("ardupilot", ("--arming-delay", "5")),
+    ("px4", ()),
+])
+async def test_persona_missions_exercise_the_arducopter_arming_delay(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, autopilot: str, extra: tuple[str, ...]
+) -> None:
+    """The real ArduCopter arms only ~41 s after boot: its persona refuses arming for 5 s in
+    every mission, so the service's arm retries are flown each time."""
+    from companion.missions import mission
+
+    requests = []
+
+    class FakeSitl:
+        def __init__(self, request: object, ports: object, **kw: object) -> None:
+            requests.append(request)
+
+        async def start(self) -> None:
+            raise _Stop
+
+        async def close(self) -> None:
+            pass
+
+        def kill_now(self) -> None:
+            pass
+
+    monkeypatch.setattr(mission, "SitlProcess", FakeSitl)
+    with pytest.raises(_Stop):
+        async with mission.Flight(mission.MissionSpec(autopilot=autopilot, out_dir=tmp_path)):
+            pass
+    assert requests[0].extra_args == extra
