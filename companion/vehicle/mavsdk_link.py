@@ -314,7 +314,15 @@ class MavsdkLink:
             self._update(connected=bool(ok), t_connection_s=clock())
 
         def on_mode(mode: Any) -> None:
-            self._update(flight_mode=_flight_mode(mode), t_mode_s=clock())
+            flight_mode = _flight_mode(mode)
+            if flight_mode is not self._tel.flight_mode:
+                log.info("flight mode: %s", flight_mode.value)
+            self._update(flight_mode=flight_mode, t_mode_s=clock())
+
+        def on_armed(armed: Any) -> None:
+            if bool(armed) is not self._tel.armed:
+                log.info("armed: %s", bool(armed))
+            self._update(armed=bool(armed))
 
         def on_position(pos: Any) -> None:
             fields: dict[str, Any] = {
@@ -347,12 +355,13 @@ class MavsdkLink:
             self._update(battery_remaining=float(bat.remaining_percent) / 100.0)
 
         def on_text(text: Any) -> None:
+            log.info("autopilot: %s", text.text)  # its own words, for the service log
             self._texts = (self._texts + [str(text.text)])[-10:]
             self._update(status_texts=tuple(self._texts))
 
         self._watch("connection", system.is_connected_state, on_connected)
         self._watch("flight_mode", tel.subscribe_flight_mode, on_mode)
-        self._watch("armed", tel.subscribe_armed, lambda v: self._update(armed=bool(v)))
+        self._watch("armed", tel.subscribe_armed, on_armed)
         self._watch("in_air", tel.subscribe_in_air, lambda v: self._update(in_air=bool(v)))
         self._watch("home", tel.subscribe_home, on_home)
         self._watch("position", tel.subscribe_position, on_position)
