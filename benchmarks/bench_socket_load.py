@@ -122,7 +122,8 @@ async def measure(clients: int, idle: int, seconds: float) -> dict[str, object]:
                 await svc.arm()
                 await svc.takeoff(5.0)
                 await svc.start()
-                assert svc.loop is not None
+                if svc.loop is None:
+                    raise RuntimeError("the service runs but has no control loop")
                 svc.loop._latencies_s.clear()  # measure the loaded flight only
                 svc.loop._e2e_s.clear()
                 svc.loop._send_t_s.clear()

@@ -400,7 +400,8 @@ class DecisionDetector:
     ) -> Reversal | None:
         """Follow the chosen option; while committed, a decisive lead of another one for
         ``reversal_s`` is a reversal."""
-        assert self._chosen is not None
+        if self._chosen is None:
+            raise RuntimeError("_follow called with no chosen option")
         prev = self._chosen
         near = min(options, key=lambda o: abs(o.azimuth_deg - prev.azimuth_deg))
         if abs(near.azimuth_deg - prev.azimuth_deg) <= self.config.match_deg:

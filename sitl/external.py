@@ -99,6 +99,8 @@ class ExternalVehicle(asyncio.DatagramProtocol):
     _yaw_offset_deg: float | None = None
     transport: Any = field(default=None, repr=False)
     mav: Any = field(default=None, repr=False)
+    #: Set once :attr:`ready` (frames tied and the autopilot's system id known).
+    became_ready: asyncio.Event = field(default_factory=asyncio.Event, repr=False)
 
     def __post_init__(self) -> None:
         self.mav = M.MAVLink(None, srcSystem=252, srcComponent=M.MAV_COMP_ID_ONBOARD_COMPUTER)
@@ -119,6 +121,8 @@ class ExternalVehicle(asyncio.DatagramProtocol):
                 continue
             self.received += 1
             self._on(msg, now)
+        if self.ready:
+            self.became_ready.set()
 
     def _on(self, msg: Any, now: float) -> None:
         kind = msg.get_type()
@@ -142,7 +146,8 @@ class ExternalVehicle(asyncio.DatagramProtocol):
             self.battery_remaining_frac = msg.battery_remaining / 100.0
 
     def _tie_frames(self) -> None:
-        assert self.position is not None and self.attitude is not None
+        if self.position is None or self.attitude is None:
+            raise RuntimeError("_tie_frames before the first position and attitude")
         self._origin_local = (self.position.value[0], self.position.value[1])
         self._yaw_offset_deg = self.start_yaw_deg - self.attitude.value[2]
 
@@ -182,7 +187,8 @@ class ExternalVehicle(asyncio.DatagramProtocol):
         return self.armed and self.pose().position_ned_m[2] < self.start_ned_m[2] - 0.3
 
     def _to_world(self, north: float, east: float) -> tuple[float, float]:
-        assert self._origin_local is not None and self._yaw_offset_deg is not None
+        if self._origin_local is None or self._yaw_offset_deg is None:
+            raise RuntimeError("_to_world before the frames were tied (no position yet)")
         dn, de = north - self._origin_local[0], east - self._origin_local[1]
         c, s = math.cos(math.radians(self._yaw_offset_deg)), math.sin(
             math.radians(self._yaw_offset_deg)
@@ -412,8 +418,7 @@ async def run_follow(options: Any, scenario: Any = None) -> AsyncIterator[Follow
     try:
         try:
             async with asyncio.timeout(30.0):
-                while not vehicle.ready:
-                    await asyncio.sleep(0.05)
+                await vehicle.became_ready.wait()
         except TimeoutError:
             raise SitlError(
                 f"no pose from the vehicle on {options.follow} within 30 s "

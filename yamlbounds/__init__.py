@@ -86,7 +86,7 @@ class _BoundedLoader(yaml.SafeLoader):
                 depth = self.limits.max_depth
                 raise _fail(self.source, self.limits,
                             f"nested more than {depth} levels deep{{at}}; allowed: at most {depth}",
-                            mark=self.peek_event().start_mark)  # type: ignore[no-untyped-call]
+                            mark=self.peek_event().start_mark)
             return super().compose_node(parent, index)
         finally:
             self._depth -= 1

@@ -157,7 +157,8 @@ class RtpH264Source(ThreadedSource):
 
     def _produce(self, emit: Callable[[Frame], None], emit_wait: Callable[[Frame], bool]) -> None:
         rtp, rtcp = self._rtp, self._rtcp
-        assert rtp is not None and rtcp is not None
+        if rtp is None or rtcp is None:
+            raise RuntimeError("RTP capture thread started before the sockets were opened")
         while not self._stop.is_set():
             readable, _, _ = select.select([rtp, rtcp], [], [], POLL_S)
             if rtcp in readable:

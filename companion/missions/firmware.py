@@ -208,7 +208,8 @@ class FirmwareProcess:
     # --- PX4 -----------------------------------------------------------------------------------
 
     async def _start_px4(self) -> None:
-        assert self.workdir is not None  # set by start()
+        if self.workdir is None:  # set by start()
+            raise RuntimeError("firmware: _start_px4 before start() made the working directory")
         loc = self.request.location.resolve()
         self.instance, self._lock_fd = _free_px4_instance()
         self.system_id = self.instance + 1
@@ -255,7 +256,9 @@ class FirmwareProcess:
     # --- ArduCopter ----------------------------------------------------------------------------
 
     async def _start_arducopter(self) -> None:
-        assert self.workdir is not None  # set by start()
+        if self.workdir is None:  # set by start()
+            raise RuntimeError("firmware: _start_arducopter before start() made the working "
+                               "directory")
         loc = self.request.location.resolve()
         self.instance, self._lock_fd = _free_arducopter_instance()
         api, second, monitor = _free_udp_ports(3)
@@ -306,7 +309,8 @@ class FirmwareProcess:
     # --- common --------------------------------------------------------------------------------
 
     async def _spawn(self, argv: list[str], env: dict[str, str]) -> None:
-        assert self._log is not None and self.workdir is not None
+        if self._log is None or self.workdir is None:
+            raise RuntimeError("firmware: _spawn before start() set the log and working directory")
         log = self._log.open("wb")
         try:
             self._proc = await asyncio.create_subprocess_exec(

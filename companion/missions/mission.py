@@ -249,7 +249,8 @@ class Flight:
         mavlink_url: str | None = None
         if self.firmware is not None or self.spec.firmware is not None:
             fw = self.firmware or await self._start_firmware()
-            assert fw.ports is not None
+            if fw.ports is None:
+                raise RuntimeError("the firmware started but reported no ports")
             extra_args = ("--follow", f"{fw.ports.second_mode}:{fw.ports.second_port}")
             mavlink_url = fw.mavlink_url
         elif self.spec.autopilot == "ardupilot" and self.spec.ardupilot_arming_delay_s > 0:

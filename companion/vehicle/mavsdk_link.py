@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import threading
@@ -311,7 +312,7 @@ class MavsdkLink:
         ):
             setter = getattr(tel, f"set_rate_{name}")
             try:
-                await self._call(f"telemetry.set_rate_{name}", lambda s=setter, r=rate: s(r), 3.0)
+                await self._call(f"telemetry.set_rate_{name}", functools.partial(setter, rate), 3.0)
             except VehicleError as exc:  # PX4 sends most of these anyway; note and go on
                 log.info("could not set %s rate: %s", name, exc)
         if self._cfg.position_source == "local":  # GPS-denied: LOCAL_POSITION_NED carries it all
@@ -503,9 +504,8 @@ class MavsdkLink:
             value: float | None = None
             for getter in (param.get_param_float, param.get_param_int):
                 try:
-                    value = float(
-                        await self._call(f"param {name}", lambda g=getter, n=name: g(n), timeout_s)
-                    )
+                    read = functools.partial(getter, name)
+                    value = float(await self._call(f"param {name}", read, timeout_s))
                     break
                 except VehicleRejectedError as exc:
                     if exc.result in ("WRONG_TYPE", "TYPE_MISMATCH"):
