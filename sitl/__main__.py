@@ -18,7 +18,8 @@ import logging
 import sys
 from pathlib import Path
 
-from sitl.runner import DEFAULT_SCENARIO, SitlError, SitlOptions, describe, run_until_stopped
+from sitl.runner import DEFAULT_SCENARIO, SitlError, SitlOptions, describe
+from sitl.serve import run_until_stopped
 
 
 def parser() -> argparse.ArgumentParser:

@@ -18,9 +18,8 @@ import collections
 import contextlib
 import logging
 import math
-import signal
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -495,42 +494,3 @@ def describe(info: dict[str, Any]) -> list[str]:
         '{"fault": "link_loss", "duration_s": 2})',
         f"  truth:   {info['truth_path']}",
     ]
-
-
-async def run_until_stopped(
-    options: SitlOptions,
-    on_ready: Callable[[dict[str, Any]], None],
-    duration_s: float | None = None,
-) -> str:
-    """Run until SIGINT/SIGTERM (or ``duration_s``), calling ``on_ready(info)`` once every socket
-    is bound. Restores the previous signal handlers. Returns why it stopped."""
-    stop = asyncio.Event()
-    reason = "duration"
-    loop = asyncio.get_running_loop()
-    installed: list[signal.Signals] = []
-
-    def on_signal(signame: str) -> None:
-        nonlocal reason
-        reason = signame
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, on_signal, sig.name)
-            installed.append(sig)
-    try:
-        if options.follow:
-            from sitl.external import run_follow
-
-            runner: Any = run_follow(options)
-        else:
-            runner = run_sitl(options)
-        async with runner as sitl:
-            on_ready(sitl.ready_info())
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(duration_s):
-                    await stop.wait()
-    finally:
-        for sig in installed:
-            loop.remove_signal_handler(sig)
-    return reason

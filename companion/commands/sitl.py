@@ -44,7 +44,8 @@ def register(app: typer.Typer) -> None:
         import asyncio
 
         from sitl.__main__ import print_ready
-        from sitl.runner import SitlError, SitlOptions, run_until_stopped
+        from sitl.runner import SitlError, SitlOptions
+        from sitl.serve import run_until_stopped
 
         try:
             options = SitlOptions(
