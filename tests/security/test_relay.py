@@ -3,6 +3,7 @@ spoofer and MAVSDK (the real-MAVSDK path is in test_spoofing_sitl.py)."""
 
 from __future__ import annotations
 
+import logging
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -417,7 +418,14 @@ def test_a_flood_from_many_ports_is_dropped_and_logs_stay_bounded(
                     _wait_for_datagrams(relay, i + 2)  # loaded machine: 1 + i + 1 so far)
             mavsdk.received(0.5)
         assert relay.status().security_events == 400
-        assert len(caplog.records) <= 257  # one per source for the first 256, then one shared
+        # The relay's warnings (an INFO record of its start can be captured too when an earlier
+        # test in this process configured logging at INFO): one per source for the first 256,
+        # then one shared.
+        warnings = [
+            r for r in caplog.records
+            if r.name == "companion.vehicle.relay" and r.levelno >= logging.WARNING
+        ]
+        assert len(warnings) <= 257
         assert mavsdk.received(0.1) == []
     finally:
         relay.close()
